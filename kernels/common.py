@@ -1,0 +1,53 @@
+"""Shared array helpers: the one validity mask, labels, AABB geometry."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+PAD_LABEL = -1
+
+
+def labels(points):
+    """Integer labels of ``points: f32[... M 4]`` -> ``i32[... M]``."""
+    return jnp.round(points[..., 3]).astype(jnp.int32)
+
+
+def valid_mask(points):
+    """The validity mask: ``points: f32[... M 4]`` -> ``bool[... M]``.
+
+    A row is valid iff its label is not the padding label (-1). This is the
+    only place in the project that decides what padding is.
+    """
+    return labels(points) != PAD_LABEL
+
+
+def label_mask(points, label):
+    """``bool[... M]``: valid rows whose label equals ``label`` (traced int)."""
+    return labels(points) == jnp.asarray(label, jnp.int32)
+
+
+def aabb_gap(a, b):
+    """Euclidean gap between axis-aligned boxes; 0 when they overlap.
+
+    Args:
+      a: f32[... 6] box ``(xmin, ymin, zmin, xmax, ymax, zmax)`` in metres.
+      b: f32[... 6] box, broadcast against ``a``.
+
+    Returns:
+      f32[...] ``‖max(0, a_min − b_max, b_min − a_max)‖₂`` per axis.
+    """
+    lo = jnp.maximum(a[..., :3] - b[..., 3:], b[..., :3] - a[..., 3:])
+    gap = jnp.maximum(lo, 0.0)
+    return jnp.sqrt(jnp.sum(gap * gap, axis=-1))
+
+
+def aabb_centre(box):
+    """``f32[... 6]`` box -> ``f32[... 3]`` centre."""
+    return 0.5 * (box[..., :3] + box[..., 3:])
+
+
+def safe_norm(x, axis=-1):
+    """Euclidean norm with a finite gradient at 0 (the "double where")."""
+    sq = jnp.sum(x * x, axis=axis)
+    nz = sq > 0
+    return jnp.where(nz, jnp.sqrt(jnp.where(nz, sq, 1.0)), 0.0)

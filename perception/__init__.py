@@ -1,0 +1,1 @@
+"""Torch perception stages that turn doorway crops into sampled worlds."""
