@@ -1,0 +1,31 @@
+"""The ``mdjax`` command line (typer).
+
+Sub-command modules register themselves through ``register(app, eval_app)``.
+"""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.splitlines()[0])
+eval_app = typer.Typer(add_completion=False, no_args_is_help=True, help="Evaluate sampled worlds against GT.")
+app.add_typer(eval_app, name="eval")
+
+
+def _register_all() -> None:
+    import importlib
+
+    for name in ("mdjax.cli_gen", "mdjax.cli_collide", "mdjax.cli_plan", "perception.cli"):
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name == name:
+                continue
+            raise
+        mod.register(app, eval_app)
+
+
+_register_all()
+
+if __name__ == "__main__":
+    app()
