@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from kernels import coverage as coverage_kernels
 from kernels import events
 from mdjax import bounds, validate
 from mdjax.tasks import SearchVolume
@@ -268,5 +269,45 @@ def empirical_prior(predicate: Callable, worlds, *args, per_task: bool = False, 
     return _estimates(ind if ind.ndim == 2 else ind[None], ind.ndim == 2, **kw)
 
 
-__all__ = ["p_det", "p_det_reg", "empirical_prior", "predicate_indicators", "detection_indicators",
+# -- first-hit coverage -----------------------------------------------------
+_joint_hits_tn = jax.jit(jax.vmap(coverage_kernels.joint_hits, in_axes=(0, 0, 0, 0, None)))
+_coverage_jit = jax.jit(coverage_kernels.first_hit_coverage)
+
+
+def first_hit_coverage(worlds, label, volume, *, ks: Sequence[int]) -> dict[str, Any]:
+    """Planner-facing first-hit coverage ``C_K`` over tasks (see :mod:`kernels.coverage`).
+
+    Args:
+      worlds: Worlds or f32[T N M 4] (or f32[N M 4]: one task), samples in order.
+      label: queried class per task (name / id, or one per task).
+      volume: the search volume (SearchVolume / dict), or one per task.
+      ks: sample budgets K, each in [1, N].
+
+    Returns:
+      dict with ``K`` (list), ``coverage`` (list, one C_K per K), ``first``
+      (first-hit index per task, ``None`` for no hit), ``median_first``,
+      ``p90_first`` (``None`` when no task has a hit), ``mean_hits`` and
+      ``num_tasks``.
+    """
+    pts, vocab, _ = as_points(worlds)
+    t, n = pts.shape[0], pts.shape[1]
+    ks = validate.as_ints(ks, field="K", minimum=1, maximum=n)
+    labels = jnp.asarray(as_labels(label, t, vocab=vocab))
+    kind, *reg = as_region(volume, t, field="volume")
+    if kind != "prism":
+        validate.fail("volume", "a search volume {polygon, z} (or one per task)", "an AABB")
+    hits = _joint_hits_tn(pts, labels, jnp.asarray(reg[0]), jnp.asarray(reg[1]), vocab.floor)
+    cov = _coverage_jit(hits, jnp.asarray(ks, jnp.int32))
+
+    def num(x):
+        x = float(x)
+        return x if np.isfinite(x) else None
+
+    return {"K": list(ks), "coverage": [float(c) for c in np.asarray(cov.coverage)],
+            "first": [int(f) if f > 0 else None for f in np.asarray(cov.first)],
+            "median_first": num(cov.median_first), "p90_first": num(cov.p90_first),
+            "mean_hits": float(cov.mean_hits), "num_tasks": int(t)}
+
+
+__all__ = ["p_det", "p_det_reg", "empirical_prior", "first_hit_coverage", "predicate_indicators", "detection_indicators",
            "as_points", "as_label", "as_labels", "as_region"]
