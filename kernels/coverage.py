@@ -75,7 +75,10 @@ def joint_hit(points, label, polygon, z, *, floor_label=FLOOR_LABEL):
 
 def joint_hits(points, label, polygon, z, *, floor_label=FLOOR_LABEL):
     """:func:`joint_hit` for every world of one task: ``f32[N M 4] -> bool[N]``."""
-    return jax.vmap(joint_hit, in_axes=(0, None, None, None, None))(points, label, polygon, z, floor_label)
+    def one(w):
+        return joint_hit(w, label, polygon, z, floor_label=floor_label)
+
+    return jax.vmap(one)(points)
 
 
 def first_hit_index(hits):

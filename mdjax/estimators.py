@@ -270,7 +270,11 @@ def empirical_prior(predicate: Callable, worlds, *args, per_task: bool = False, 
 
 
 # -- first-hit coverage -----------------------------------------------------
-_joint_hits_tn = jax.jit(jax.vmap(coverage_kernels.joint_hits, in_axes=(0, 0, 0, 0, None)))
+def _joint_hits_task(points, label, polygon, z, floor_label):
+    return coverage_kernels.joint_hits(points, label, polygon, z, floor_label=floor_label)
+
+
+_joint_hits_tn = jax.jit(jax.vmap(_joint_hits_task, in_axes=(0, 0, 0, 0, None)))
 _coverage_jit = jax.jit(coverage_kernels.first_hit_coverage)
 
 
