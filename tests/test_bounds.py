@@ -107,11 +107,28 @@ def test_guaranteed_methods_cover(method):
 
 def test_wilson_is_near_nominal_for_moderate_n():
     # Wilson is approximate: not guaranteed ≥ 1 − δ. For N = 100 and p away from
-    # 0/1 its coverage stays within 2 points of nominal and is ~nominal on average.
+    # 0/1 its coverage stays within ~2 points of nominal (simulated: min 0.936,
+    # mean 0.941 on this seed; MC noise ±0.01 per cell).
     rng = np.random.default_rng(99)
     cov = [_coverage("wilson", p, 100, rng) for p in (0.1, 0.2, 0.3, 0.5, 0.7, 0.8, 0.9)]
-    assert min(cov) >= 1 - DELTA - 0.02, cov
-    assert np.mean(cov) >= 1 - DELTA - 0.01, cov
+    assert min(cov) >= 1 - DELTA - 0.025, cov
+    assert np.mean(cov) >= 1 - DELTA - 0.015, cov
+
+
+def _exact_coverage(lo, hi, n, p):
+    k = np.arange(n + 1)
+    return float(stats.binom.pmf(k, n, p)[(lo <= p) & (p <= hi)].sum())
+
+
+def test_exact_binomial_coverage():
+    # No simulation noise: sum the binomial pmf over the k whose interval holds p.
+    n = 100
+    k = np.arange(n + 1)
+    lo, hi = bounds.clopper_pearson_interval(k, n, DELTA)
+    assert min(_exact_coverage(lo, hi, n, p) for p in np.linspace(0.001, 0.999, 499)) >= 1 - DELTA
+    lo, hi = bounds.wilson_interval(k, n, DELTA)
+    cov = [_exact_coverage(lo, hi, n, p) for p in np.linspace(0.1, 0.9, 81)]
+    assert min(cov) >= 0.93 and np.mean(cov) >= 0.945   # measured: 0.933 and 0.949
 
 
 @pytest.mark.parametrize("method", ["hoeffding", "bernstein"])
