@@ -1,0 +1,594 @@
+"""Host API for occupancy, sound SE(2) collision checks and the PRM roadmap.
+
+This is the jit boundary for :mod:`kernels.occupancy`,
+:mod:`kernels.collision` and :mod:`kernels.roadmap`: every function here
+validates its inputs eagerly (``ValueError`` naming the field) and then
+calls jitted kernels with bucketed static shapes.
+
+Typical use (one task)::
+
+    cs = build_cspace(worlds, task.search_volume, label=task.label)
+    hit = collides(configs, cs)                  # bool[B N]
+    p, lo, hi = p_coll(configs, cs)              # f32[B] each
+    rm = build_roadmap(cs, task.start)           # nodes, edges, bits
+    poses = path_poses(rm, [0, 17, 42])          # f32[P 3] checked poses
+
+Conventions: see :mod:`kernels.occupancy` (grid, packed world bits) and
+:mod:`kernels.collision` (discretisation and soundness). The grid covers the
+search volume's bounding box grown by ``robot circumradius + goal radius +
+2 voxels`` and is rounded up to a multiple of 16 cells per axis, so tasks of
+similar size share one compiled kernel.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kernels import collision as kc
+from kernels import occupancy as ko
+from kernels import roadmap as kr
+from mdjax import validate
+from mdjax.tasks import SearchVolume
+from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
+from mdjax.worlds import Worlds, bucket_size
+
+#: Grid shapes are rounded up to a multiple of this many cells per axis.
+GRID_BUCKET = 16
+#: Default k of the k-nearest PRM (about 5·10⁴ unique edges for 3000 nodes).
+DEFAULT_K = 30
+#: Edges per block of the all-edge kernel.
+EDGE_BLOCK = 2048
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotConfig:
+    """Rectangular mobile base (Stretch defaults, SPEC §5).
+
+    Attributes:
+      length: footprint extent along the heading (m).
+      width: footprint extent across the heading (m).
+      height: top of the height band (m); points above are ignored.
+      clearance: bottom of the band (m); points at ``z <= clearance`` (and
+        floor-labelled points) are ignored.
+    """
+
+    length: float = 0.34
+    width: float = 0.33
+    height: float = 1.4
+    clearance: float = 0.20
+
+    def __post_init__(self):
+        for f in ("length", "width", "height"):
+            validate.as_positive(getattr(self, f), field=f"robot.{f}")
+        c = float(self.clearance)
+        if not (math.isfinite(c) and 0 <= c < float(self.height)):
+            validate.fail("robot.clearance", f"a number in [0, height={self.height})", self.clearance)
+
+    @property
+    def circumradius(self) -> float:
+        return 0.5 * math.hypot(self.length, self.width)
+
+
+@dataclasses.dataclass(frozen=True)
+class GridConfig:
+    """Discretisation of occupancy and C-space (see :mod:`kernels.collision`).
+
+    Attributes:
+      voxel: voxel edge (m); voxel index ``floor(x / voxel)``.
+      bins: orientation bins over the full turn (even, >= 4).
+      subdiv: C-space cells per voxel edge (centre quantisation ``voxel/subdiv``).
+      angle_samples: headings sampled per bin for the swept footprint.
+      goal_radius: largest goal radius the grid margin allows (m).
+    """
+
+    voxel: float = 0.05
+    bins: int = 64
+    subdiv: int = 2
+    angle_samples: int = 16
+    goal_radius: float = 0.25
+
+    def __post_init__(self):
+        validate.as_positive(self.voxel, field="grid.voxel")
+        validate.as_positive(self.goal_radius, field="grid.goal_radius")
+        if int(self.bins) != self.bins or self.bins < 4 or self.bins % 2:
+            validate.fail("grid.bins", "an even integer >= 4", self.bins)
+        if int(self.subdiv) != self.subdiv or not 1 <= self.subdiv <= 8:
+            validate.fail("grid.subdiv", "an integer in [1, 8]", self.subdiv)
+        if int(self.angle_samples) != self.angle_samples or self.angle_samples < 1:
+            validate.fail("grid.angle_samples", "a positive integer", self.angle_samples)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class CSpace:
+    """Per-task occupancy and C-space of N worlds (bits packed 32 worlds a word).
+
+    Attributes:
+      bits: u32[K Hc Wc Wd] C-space obstacle bits (K = bins/2, Hc = H·subdiv);
+        bit n set: a pose in that cell and bin may collide in world n.
+      occupied: u32[H W Wd] height-band occupancy per world.
+      floor: u32[H W Wd] floor cells per world.
+      target: u32[H W Wd] cells holding the queried label (any height).
+      free_floor: bool[H W] C_F: floor in some world, cell inside the polygon.
+      origin: i32[2] voxel index of grid cell (0, 0).
+      polygon: f32[P 2] the convex CCW search polygon (padded by repeating a vertex).
+      z: f32[2] the search volume's z range.
+      num_worlds: static N.
+      robot: static :class:`RobotConfig`.
+      grid: static :class:`GridConfig`.
+      label: static queried label (-2 when none).
+    """
+
+    bits: jax.Array
+    occupied: jax.Array
+    floor: jax.Array
+    target: jax.Array
+    free_floor: jax.Array
+    origin: jax.Array
+    polygon: jax.Array
+    z: jax.Array
+    num_worlds: int = dataclasses.field(metadata=dict(static=True))
+    robot: RobotConfig = dataclasses.field(default=RobotConfig(), metadata=dict(static=True))
+    grid: GridConfig = dataclasses.field(default=GridConfig(), metadata=dict(static=True))
+    label: int = dataclasses.field(default=-2, metadata=dict(static=True))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.occupied.shape[:2])
+
+    def occupied_mask(self) -> np.ndarray:
+        """bool[N H W] unpacked band occupancy (host copy)."""
+        return np.moveaxis(np.asarray(ko.unpack_worlds(self.occupied, num_worlds=self.num_worlds)), -1, 0)
+
+    def cell_bounds(self) -> np.ndarray:
+        """f64[4] ``(xmin, ymin, xmax, ymax)`` of the grid in metres."""
+        v = self.grid.voxel
+        o = np.asarray(self.origin, np.float64)
+        h, w = self.shape
+        return np.array([o[0] * v, o[1] * v, (o[0] + h) * v, (o[1] + w) * v])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Roadmap:
+    """A PRM over C_F with per-world edge and goal bits.
+
+    Attributes:
+      nodes: f32[V 3] poses ``(x, y, θ)``; node 0 is the start.
+      edges: i32[E 2] undirected edges ``i < j`` (rows past ``num_edges`` are pad ``(0, 0)``).
+      edge_mask: bool[E] real edges.
+      edge_free: u32[E Wd] bit n: world n free at every checked pose of the edge.
+      goal: u32[V Wd] bit n: the node reaches world n's target (see :mod:`kernels.roadmap`).
+      length: f32[E] translation length ‖Δxy‖ (m).
+      rotation: f32[E] |wrap(Δθ)| (rad).
+      steps: i32[E] interpolation intervals n (the edge is checked at n + 1 poses).
+      num_worlds: static N.
+      num_edges: static number of real edges.
+      max_steps: static poses per edge in the padded kernels (>= max n + 1).
+      trans_step, rot_step: static interpolation steps (m, rad).
+    """
+
+    nodes: jax.Array
+    edges: jax.Array
+    edge_mask: jax.Array
+    edge_free: jax.Array
+    goal: jax.Array
+    length: jax.Array
+    rotation: jax.Array
+    steps: jax.Array
+    num_worlds: int = dataclasses.field(metadata=dict(static=True))
+    num_edges: int = dataclasses.field(metadata=dict(static=True))
+    max_steps: int = dataclasses.field(metadata=dict(static=True))
+    trans_step: float = dataclasses.field(default=0.05, metadata=dict(static=True))
+    rot_step: float = dataclasses.field(default=0.10, metadata=dict(static=True))
+
+    @property
+    def num_nodes(self) -> int:
+        return self.nodes.shape[0]
+
+    def edge_free_mask(self) -> np.ndarray:
+        """bool[E N] unpacked edge bits of the real edges (host copy)."""
+        m = ko.unpack_worlds(self.edge_free[: self.num_edges], num_worlds=self.num_worlds)
+        return np.asarray(m)
+
+    def goal_mask(self) -> np.ndarray:
+        """bool[V N] unpacked goal bits (host copy)."""
+        return np.asarray(ko.unpack_worlds(self.goal, num_worlds=self.num_worlds))
+
+
+# -- validation ---------------------------------------------------------------
+
+def _points_of(worlds, vocab: Vocabulary) -> tuple[np.ndarray, Vocabulary]:
+    if isinstance(worlds, Worlds):
+        vocab = worlds.vocab
+        pts = np.asarray(worlds.points)
+        if pts.ndim != 3:
+            validate.fail("worlds.points", "one task [N M 4] (index a task first: worlds[t])",
+                          f"shape {pts.shape}")
+        if pts.shape[0] == 0:
+            validate.fail("worlds.points.shape[0] (N)", "at least 1 world", f"shape {pts.shape}")
+        return pts.astype(np.float32, copy=False), vocab
+    arr = np.asarray(worlds)
+    if arr.ndim == 3 and arr.shape[0] == 0:
+        validate.fail("worlds.points.shape[0] (N)", "at least 1 world", f"shape {arr.shape}")
+    return validate.as_points(arr, field="worlds.points", ranks=(3,), vocab=vocab), vocab
+
+
+def _volume_of(volume, pts: np.ndarray, vocab: Vocabulary, robot: RobotConfig) -> SearchVolume:
+    if volume is None:
+        valid = pts[..., 3] != vocab.pad
+        if not valid.any():
+            validate.fail("worlds.points", "at least one valid point (to bound the search volume)", "none")
+        xy = pts[valid][:, :2]
+        lo, hi = xy.min(0), xy.max(0)
+        if not (hi > lo).all():
+            validate.fail("search_volume", "points spanning a non-degenerate xy box", f"{lo.tolist()}..{hi.tolist()}")
+        poly = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], np.float32)
+        return SearchVolume(poly, np.array([robot.clearance, robot.height], np.float32))
+    if isinstance(volume, dict):
+        return SearchVolume.parse(volume)
+    if not isinstance(volume, SearchVolume):
+        validate.fail("search_volume", "a SearchVolume, a {polygon, z} dict or None", type(volume).__name__)
+    return SearchVolume(validate.as_polygon(volume.polygon), validate.as_z_range(volume.z))
+
+
+def _as_configs(configs, *, field: str) -> np.ndarray:
+    arr = np.asarray(configs)
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        validate.fail(field, "a float array [B, 3] of (x, y, theta)", f"dtype {arr.dtype}")
+    if arr.ndim == 1 and arr.shape == (3,):
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        validate.fail(field, "an array [B, 3] of (x, y, theta)", f"shape {arr.shape}")
+    if arr.shape[0] == 0:
+        validate.fail(f"{field}.shape[0] (B)", "at least 1 configuration", f"shape {arr.shape}")
+    arr = arr.astype(np.float32)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        b = int(np.argwhere(bad)[0][0])
+        validate.fail(f"{field}[{b}]", "finite (x, y, theta)", arr[b].tolist())
+    return arr
+
+
+def _inside_polygon_np(xy: np.ndarray, poly: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    e = np.roll(poly, -1, axis=0) - poly
+    d = xy[:, None, :] - poly[None]
+    cross = e[None, :, 0] * d[..., 1] - e[None, :, 1] * d[..., 0]
+    return (cross >= -tol).all(-1)
+
+
+def _check_inside(configs: np.ndarray, cs: CSpace, *, field: str) -> None:
+    poly = np.asarray(cs.polygon, np.float64)
+    inside = _inside_polygon_np(configs[:, :2].astype(np.float64), poly)
+    if not inside.all():
+        b = int(np.argmin(inside))
+        validate.fail(f"{field}[{b}]", "a position inside the search polygon", configs[b].tolist())
+
+
+# -- C-space ------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=32)
+def _swept_table(length, width, voxel, subdiv, bins, angle_samples):
+    table, levels, ext = kc.swept_rows(length=length, width=width, voxel=voxel, subdiv=subdiv,
+                                       bins=bins, angle_samples=angle_samples)
+    return table, levels, ext
+
+
+def grid_for_volume(volume: SearchVolume, robot: RobotConfig = RobotConfig(),
+                    grid: GridConfig = GridConfig()) -> tuple[np.ndarray, tuple[int, int]]:
+    """Grid origin (voxel index, i32[2]) and bucketed shape ``(H, W)`` for a volume."""
+    v = float(grid.voxel)
+    margin = robot.circumradius + grid.goal_radius + 2 * v
+    lo = volume.polygon.min(0).astype(np.float64) - margin
+    hi = volume.polygon.max(0).astype(np.float64) + margin
+    origin = np.floor(lo / v).astype(np.int64)
+    size = np.ceil(hi / v).astype(np.int64) - origin
+    size = -(-size // GRID_BUCKET) * GRID_BUCKET
+    return origin.astype(np.int32), (int(size[0]), int(size[1]))
+
+
+def _pad_polygon(poly: np.ndarray) -> np.ndarray:
+    p = max(8, -(-poly.shape[0] // 8) * 8)
+    return np.concatenate([poly, np.repeat(poly[-1:], p - poly.shape[0], 0)], 0).astype(np.float32)
+
+
+@functools.partial(jax.jit, static_argnames=("shape", "voxel", "subdiv", "ext", "levels", "num_worlds"))
+def _build_cspace_jit(points, origin, polygon, table, floor_label, target_label, z_lo, z_hi, *,
+                      shape, voxel, subdiv, ext, levels, num_worlds):
+    occ, flo, tgt = ko.occupancy_grids(points, origin, shape=shape, voxel=voxel, floor_label=floor_label,
+                                       target_label=target_label, z_lo=z_lo, z_hi=z_hi)
+    occ_w, flo_w, tgt_w = ko.pack_worlds(occ), ko.pack_worlds(flo), ko.pack_worlds(tgt)
+    bits = kc.dilate(occ_w, table, ext=ext, levels=levels, subdiv=subdiv)
+    inside = ko.polygon_cells(polygon, origin, shape=shape, voxel=voxel)
+    free_floor = jnp.any(flo, axis=0) & inside
+    return bits, occ_w, flo_w, tgt_w, free_floor
+
+
+def build_cspace(worlds, volume: SearchVolume | dict | None = None, *, label: int | str | None = None,
+                 robot: RobotConfig = RobotConfig(), grid: GridConfig = GridConfig(),
+                 vocab: Vocabulary = DEFAULT_VOCAB, require_floor: bool = True) -> CSpace:
+    """Occupancy and C-space of one task's N worlds.
+
+    Args:
+      worlds: :class:`Worlds` of one task (``points: f32[N M 4]``) or the array.
+      volume: the task's convex :class:`SearchVolume`; None: the xy bounding
+        box of all valid points with the robot's height band.
+      label: queried label (int or class name) for goal bits; None for none.
+      robot, grid: configurations (static).
+      vocab: vocabulary when ``worlds`` is an array.
+      require_floor: raise when C_F is empty (planning needs it; pure
+        collision queries do not).
+
+    Returns:
+      :class:`CSpace`.
+    """
+    if not isinstance(robot, RobotConfig):
+        validate.fail("robot", "a RobotConfig", type(robot).__name__)
+    if not isinstance(grid, GridConfig):
+        validate.fail("grid", "a GridConfig", type(grid).__name__)
+    pts, vocab = _points_of(worlds, vocab)
+    vol = _volume_of(volume, pts, vocab, robot)
+    if label is None:
+        lab = -2
+    elif isinstance(label, str):
+        lab = vocab.label_of(label)
+    else:
+        lab = int(label)
+        if not 0 <= lab < vocab.num_labels:
+            validate.fail("label", f"a label in [0, {vocab.num_labels - 1}]", label)
+    origin, shape = grid_for_volume(vol, robot, grid)
+    table, levels, ext = _swept_table(float(robot.length), float(robot.width), float(grid.voxel),
+                                      int(grid.subdiv), int(grid.bins), int(grid.angle_samples))
+    n = pts.shape[0]
+    bits, occ_w, flo_w, tgt_w, free_floor = _build_cspace_jit(
+        jnp.asarray(pts), jnp.asarray(origin), jnp.asarray(_pad_polygon(vol.polygon)), jnp.asarray(table),
+        vocab.floor, lab, float(robot.clearance), float(robot.height),
+        shape=shape, voxel=float(grid.voxel), subdiv=int(grid.subdiv), ext=ext, levels=levels, num_worlds=n)
+    if require_floor and not bool(np.asarray(free_floor).any()):
+        validate.fail("worlds (C_F)", "floor-labelled points (label "
+                      f"{vocab.floor}) in cells inside the search polygon", "an empty free floor")
+    return CSpace(bits=bits, occupied=occ_w, floor=flo_w, target=tgt_w, free_floor=free_floor,
+                  origin=jnp.asarray(origin), polygon=jnp.asarray(_pad_polygon(vol.polygon)),
+                  z=jnp.asarray(vol.z), num_worlds=n, robot=robot, grid=grid, label=lab)
+
+
+@functools.partial(jax.jit, static_argnames=("voxel", "subdiv", "bins", "num_worlds"))
+def _collision_words_jit(configs, bits, origin, *, voxel, subdiv, bins, num_worlds):
+    del num_worlds
+    return kc.collision_words(configs, bits, origin, voxel=voxel, subdiv=subdiv, bins=bins)
+
+
+def _padded(configs: np.ndarray) -> np.ndarray:
+    b = configs.shape[0]
+    p = bucket_size(b, minimum=64)
+    return np.concatenate([configs, np.repeat(configs[-1:], p - b, 0)], 0)
+
+
+def collision_words(configs, cs: CSpace, *, field: str = "configs", check_volume: bool = True) -> jax.Array:
+    """u32[B Wd] packed verdicts (bit n: may collide in world n) of validated poses."""
+    arr = _as_configs(configs, field=field)
+    if check_volume:
+        _check_inside(arr, cs, field=field)
+    g = cs.grid
+    words = _collision_words_jit(jnp.asarray(_padded(arr)), cs.bits, cs.origin, voxel=float(g.voxel),
+                                 subdiv=int(g.subdiv), bins=int(g.bins), num_worlds=cs.num_worlds)
+    return words[: arr.shape[0]]
+
+
+def collides(configs, cs: CSpace, *, check_volume: bool = True) -> np.ndarray:
+    """bool[B N]: configuration b may collide in world n (sound: never False when it collides).
+
+    Args:
+      configs: f32[B 3] poses ``(x, y, θ)`` (metres, radians), inside the
+        search polygon (``check_volume=False`` skips that check; poses off
+        the grid then collide everywhere).
+      cs: the task's :class:`CSpace`.
+    """
+    words = collision_words(configs, cs, check_volume=check_volume)
+    return np.asarray(ko.unpack_worlds(words, num_worlds=cs.num_worlds))
+
+
+def p_coll(configs, cs: CSpace, *, delta: float = 0.05, check_volume: bool = True):
+    """p̂_coll(x) = (1/N) Σ_n 1[x ∉ F(w_n)] with a two-sided Hoeffding interval.
+
+    Returns:
+      ``(p, lo, hi)``, each f64[B]; ``[lo, hi] = p ± sqrt(log(2/δ)/(2N))``
+      clipped to [0, 1] (:func:`mdjax.bounds.hoeffding_interval`).
+    """
+    from mdjax.bounds import hoeffding_interval
+
+    delta = validate.as_delta(delta)
+    hit = collides(configs, cs, check_volume=check_volume)
+    p = hit.mean(axis=1).astype(np.float64)
+    lo, hi = hoeffding_interval(p, cs.num_worlds, delta)
+    return p, np.atleast_1d(lo), np.atleast_1d(hi)
+
+
+# -- roadmap --------------------------------------------------------------------
+
+@functools.partial(jax.jit, static_argnames=("num_nodes", "oversample", "voxel", "subdiv", "bins",
+                                             "num_worlds", "k"))
+def _nodes_jit(key, start, free_floor, bits, origin, rot_weight, *, num_nodes, oversample, voxel, subdiv, bins,
+               num_worlds, k):
+    cand = kr.sample_nodes(key, free_floor, origin, num=(num_nodes - 1) * oversample, voxel=voxel)
+    words = kc.collision_words(cand, bits, origin, voxel=voxel, subdiv=subdiv, bins=bins)
+    nodes = kr.select_nodes(start, cand, words, num_nodes=num_nodes, num_worlds=num_worlds)
+    return nodes, kr.knn(nodes, k=k, rot_weight=rot_weight)
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "voxel", "subdiv", "bins", "num_worlds", "window", "block"))
+def _edges_jit(nodes, edges, edge_mask, bits, origin, target, trans_step, rot_step, radius, *, steps, voxel,
+               subdiv, bins, num_worlds, window, block):
+    free = kr.edge_free_words(nodes, edges, edge_mask, bits, origin, steps=steps, trans_step=trans_step,
+                              rot_step=rot_step, voxel=voxel, subdiv=subdiv, bins=bins, num_worlds=num_worlds,
+                              block=block)
+    goal = kr.goal_words(nodes, target, origin, radius=radius, voxel=voxel, window=window)
+    return free, goal
+
+
+def undirected_edges(nbrs: np.ndarray) -> np.ndarray:
+    """i32[E 2] unique undirected edges ``i < j`` (sorted) from ``nbrs: i32[V k]``."""
+    v, k = nbrs.shape
+    i = np.repeat(np.arange(v, dtype=np.int64), k)
+    j = nbrs.reshape(-1).astype(np.int64)
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    key = np.unique(lo * v + hi)
+    return np.stack([key // v, key % v], -1).astype(np.int32)
+
+
+@jax.jit
+def _edge_geometry_jit(nodes, edges, trans_step, rot_step):
+    a, b = nodes[edges[:, 0]], nodes[edges[:, 1]]
+    n = kr.edge_steps(a, b, trans_step=trans_step, rot_step=rot_step)
+    dxy = b[:, :2] - a[:, :2]
+    length = jnp.sqrt(jnp.sum(dxy * dxy, -1))
+    rot = jnp.abs(kr.wrap_angle(b[:, 2] - a[:, 2]))
+    return n, length, rot
+
+
+def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_K, seed: int = 0,
+                  radius: float = 0.25, trans_step: float = 0.05, rot_step: float = 0.10,
+                  oversample: int = 4, rot_weight: float = kr.ROT_WEIGHT) -> Roadmap:
+    """PRM in C_F with every-edge × every-world validity and per-node goal bits.
+
+    Args:
+      cs: the task's :class:`CSpace` (its ``label`` sets the goal cells).
+      start: f32[3] start pose ``(x, y, θ)`` inside the search polygon, free
+        in at least one world; it becomes node 0.
+      num_nodes: V including the start (default 3000).
+      k: neighbours per node (default 30: about 5·10⁴ unique edges for 3000 nodes).
+      seed: PRNG seed; the roadmap is a deterministic function of it.
+      radius: goal radius (m), at most ``cs.grid.goal_radius``.
+      trans_step, rot_step: interpolation steps (m, rad).
+      oversample: candidates drawn per node (those free in some world are kept first).
+      rot_weight: metres per radian in the SE(2) distance.
+
+    Returns:
+      :class:`Roadmap`.
+    """
+    if not isinstance(cs, CSpace):
+        validate.fail("cspace", "a CSpace from build_cspace", type(cs).__name__)
+    st = _as_configs(start, field="start")
+    if st.shape[0] != 1:
+        validate.fail("start", "one pose (x, y, theta)", f"shape {np.asarray(start).shape}")
+    _check_inside(st, cs, field="start")
+    num_nodes = validate.as_ints([num_nodes], field="num_nodes", minimum=2)[0]
+    k = validate.as_ints([k], field="k", minimum=1, maximum=num_nodes - 1)[0]
+    oversample = validate.as_ints([oversample], field="oversample", minimum=1)[0]
+    trans_step = validate.as_positive(trans_step, field="trans_step")
+    rot_step = validate.as_positive(rot_step, field="rot_step")
+    rot_weight = float(rot_weight)
+    if not (math.isfinite(rot_weight) and rot_weight >= 0):
+        validate.fail("rot_weight", "a finite number >= 0", rot_weight)
+    radius = validate.as_positive(radius, field="radius")
+    if radius > cs.grid.goal_radius + 1e-9:
+        validate.fail("radius", f"at most grid.goal_radius={cs.grid.goal_radius} (the grid margin)", radius)
+    try:
+        seed = int(seed)
+    except (TypeError, ValueError):
+        validate.fail("seed", "an integer", seed)
+    g = cs.grid
+    sw = np.asarray(collision_words(st, cs, field="start"))
+    if not (np.asarray(ko.unpack_worlds(jnp.asarray(sw), num_worlds=cs.num_worlds))[0] == 0).any():
+        validate.fail("start", "a pose free in at least one world", f"{st[0].tolist()} collides in all "
+                      f"{cs.num_worlds} worlds")
+    static = dict(voxel=float(g.voxel), subdiv=int(g.subdiv), bins=int(g.bins), num_worlds=cs.num_worlds)
+    nodes, nbrs = _nodes_jit(jax.random.PRNGKey(seed), jnp.asarray(st[0]), cs.free_floor, cs.bits, cs.origin,
+                             rot_weight, num_nodes=num_nodes, oversample=oversample, k=k, **static)
+    edges = undirected_edges(np.asarray(nbrs))
+    e = edges.shape[0]
+    ep = -(-bucket_size(e, minimum=EDGE_BLOCK) // EDGE_BLOCK) * EDGE_BLOCK
+    pad = ep - e
+    edges_p = np.concatenate([edges, np.zeros((pad, 2), np.int32)], 0)
+    mask = np.concatenate([np.ones(e, bool), np.zeros(pad, bool)])
+    n, length, rot = (np.asarray(x) for x in _edge_geometry_jit(nodes, jnp.asarray(edges_p), trans_step, rot_step))
+    steps = int(n[:e].max()) + 1
+    steps = -(-steps // 4) * 4
+    window = int(math.ceil(radius / g.voxel)) + 1
+    free, goal = _edges_jit(nodes, jnp.asarray(edges_p), jnp.asarray(mask), cs.bits, cs.origin, cs.target,
+                            trans_step, rot_step, radius, steps=steps, window=window, block=EDGE_BLOCK, **static)
+    live = lambda x: jnp.asarray(np.where(mask, x, 0).astype(x.dtype))
+    return Roadmap(nodes=nodes, edges=jnp.asarray(edges_p), edge_mask=jnp.asarray(mask), edge_free=free, goal=goal,
+                   length=live(length), rotation=live(rot), steps=jnp.asarray(np.where(mask, n, 1).astype(np.int32)),
+                   num_worlds=cs.num_worlds, num_edges=e,
+                   max_steps=steps, trans_step=trans_step, rot_step=rot_step)
+
+
+@functools.partial(jax.jit, static_argnames=("steps",))
+def _edge_poses_jit(nodes, edges, trans_step, rot_step, *, steps):
+    return kr.edge_poses(nodes, edges, steps=steps, trans_step=trans_step, rot_step=rot_step)
+
+
+def edge_poses(rm: Roadmap, edge_ids) -> list[np.ndarray]:
+    """The checked poses of roadmap edges, in stored direction ``i → j``.
+
+    Args:
+      rm: the roadmap.
+      edge_ids: i[L] edge indices (< ``rm.num_edges``).
+
+    Returns:
+      L arrays f32[n_e + 1, 3]: exactly the poses :func:`build_roadmap` checked.
+    """
+    ids = np.asarray(edge_ids, np.int64).reshape(-1)
+    if ids.size and (ids.min() < 0 or ids.max() >= rm.num_edges):
+        validate.fail("edge_ids", f"indices in [0, {rm.num_edges - 1}]", ids.tolist())
+    if ids.size == 0:
+        return []
+    p = bucket_size(ids.size, minimum=64)
+    sel = np.concatenate([ids, np.repeat(ids[-1:], p - ids.size)])
+    edges = jnp.asarray(np.asarray(rm.edges)[sel])
+    poses = np.asarray(_edge_poses_jit(rm.nodes, edges, rm.trans_step, rm.rot_step, steps=rm.max_steps))
+    n = np.asarray(rm.steps)[ids]
+    return [poses[i, : n[i] + 1] for i in range(ids.size)]
+
+
+def edge_index(rm: Roadmap) -> dict[tuple[int, int], int]:
+    """``{(i, j): e}`` for the real edges (``i < j``)."""
+    ed = np.asarray(rm.edges)[: rm.num_edges]
+    return {(int(a), int(b)): e for e, (a, b) in enumerate(ed)}
+
+
+def path_edges(rm: Roadmap, path: Sequence[int], *, index: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Edge ids and directions (True: stored ``i → j``) along a node path."""
+    path = [int(p) for p in path]
+    if any(p < 0 or p >= rm.num_nodes for p in path):
+        validate.fail("path", f"node ids in [0, {rm.num_nodes - 1}]", path)
+    index = edge_index(rm) if index is None else index
+    ids, fwd = [], []
+    for a, b in zip(path[:-1], path[1:]):
+        key = (min(a, b), max(a, b))
+        if key not in index:
+            validate.fail("path", "consecutive nodes joined by a roadmap edge", f"no edge {a}-{b}")
+        ids.append(index[key])
+        fwd.append(a < b)
+    return np.asarray(ids, np.int64), np.asarray(fwd, bool)
+
+
+def path_poses(rm: Roadmap, path: Sequence[int], *, index: dict | None = None) -> np.ndarray:
+    """f32[P 3]: every checked pose along a node path, in travel order.
+
+    Consecutive edges share their end node once; a one-node path gives that
+    node. The poses are those :func:`build_roadmap` checked (edges stored
+    ``i → j`` are reversed when travelled ``j → i``).
+    """
+    path = [int(p) for p in path]
+    if not path:
+        validate.fail("path", "at least one node", path)
+    if len(path) == 1:
+        if not 0 <= path[0] < rm.num_nodes:
+            validate.fail("path", f"node ids in [0, {rm.num_nodes - 1}]", path)
+        return np.asarray(rm.nodes)[path[0]][None].astype(np.float32)
+    ids, fwd = path_edges(rm, path, index=index)
+    parts = edge_poses(rm, ids)
+    out = []
+    for i, (p, f) in enumerate(zip(parts, fwd)):
+        p = p if f else p[::-1]
+        out.append(p if i == 0 else p[1:])
+    return np.concatenate(out, 0).astype(np.float32)
