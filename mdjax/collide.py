@@ -521,6 +521,27 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
                    max_steps=steps, trans_step=trans_step, rot_step=rot_step)
 
 
+def recheck_roadmap(rm: Roadmap, cs: CSpace, *, radius: float = 0.25) -> Roadmap:
+    """The same roadmap (nodes, edges, interpolation) with edge and goal bits of another CSpace.
+
+    Use it to score one roadmap under several world sets (baselines, GT
+    replay): only ``edge_free``, ``goal`` and ``num_worlds`` change.
+    """
+    if not isinstance(rm, Roadmap):
+        validate.fail("roadmap", "a Roadmap from build_roadmap", type(rm).__name__)
+    if not isinstance(cs, CSpace):
+        validate.fail("cspace", "a CSpace from build_cspace", type(cs).__name__)
+    radius = validate.as_positive(radius, field="radius")
+    if radius > cs.grid.goal_radius + 1e-9:
+        validate.fail("radius", f"at most grid.goal_radius={cs.grid.goal_radius} (the grid margin)", radius)
+    g = cs.grid
+    window = int(math.ceil(radius / g.voxel)) + 1
+    free, goal = _edges_jit(rm.nodes, rm.edges, rm.edge_mask, cs.bits, cs.origin, cs.target, rm.trans_step,
+                            rm.rot_step, radius, steps=rm.max_steps, window=window, block=EDGE_BLOCK,
+                            voxel=float(g.voxel), subdiv=int(g.subdiv), bins=int(g.bins), num_worlds=cs.num_worlds)
+    return dataclasses.replace(rm, edge_free=free, goal=goal, num_worlds=cs.num_worlds)
+
+
 @functools.partial(jax.jit, static_argnames=("steps",))
 def _edge_poses_jit(nodes, edges, trans_step, rot_step, *, steps):
     return kr.edge_poses(nodes, edges, steps=steps, trans_step=trans_step, rot_step=rot_step)
