@@ -1,0 +1,50 @@
+"""Placement energy: the energy score of detected box centres (SPEC §4, paper eq. placement energy).
+
+For one task with detected samples D (centres ``c_i``) and GT centre ``c*``:
+
+``E = (1/|D|) Σ_i ‖c_i − c*‖ − (1 / (2|D|²)) Σ_{i,j} ‖c_i − c_j‖``
+
+This is the V-statistic ("nrg") estimator of the energy score (scoringrules'
+``estimator="nrg"``); with one detection it is the centre error. With no
+detection it is undefined: NaN here, ``null`` in reports, never 0.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from kernels.common import safe_norm
+
+
+def placement_energy(centres, detected, target):
+    """Energy of one task's detected centres.
+
+    Args:
+      centres: f32[N 3] per-sample box centres in metres (ignored where not detected).
+      detected: bool[N] which samples count.
+      target: f32[3] GT centre in metres.
+
+    Returns:
+      f32[] the V-statistic energy; NaN when no sample is detected.
+    """
+    w = detected.astype(jnp.float32)
+    n = jnp.sum(w)
+    c = jnp.where(detected[:, None], centres, 0.0)
+    err = safe_norm(c - target[None, :])
+    pair = safe_norm(c[:, None, :] - c[None, :, :])
+    first = jnp.sum(w * err) / jnp.maximum(n, 1.0)
+    second = jnp.sum(w[:, None] * w[None, :] * pair) / (2.0 * jnp.maximum(n, 1.0) ** 2)
+    return jnp.where(n > 0, first - second, jnp.nan)
+
+
+def placement_energy_budget(centres, detected, target, ks):
+    """Energy over the first k samples for each budget: ``f32[K]`` (NaN where none detected).
+
+    Args:
+      centres: f32[N 3]; detected: bool[N]; target: f32[3].
+      ks: i32[K] budgets in 1..N.
+    """
+    n = centres.shape[0]
+    prefix = jnp.arange(n)[None, :] < ks[:, None]  # [K N]
+    return jax.vmap(lambda m: placement_energy(centres, detected & m, target))(prefix)

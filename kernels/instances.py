@@ -1,0 +1,220 @@
+"""Per-sample target instances and the placement distance ``d`` (SPEC §4).
+
+For one world and a queried label:
+
+1. The points with that label go into a fixed-capacity buffer of ``capacity``
+   slots (static). When the world is label-sorted (``presorted=True``, the
+   layout :class:`mdjax.Worlds` builds) this is a binary search and a slice;
+   otherwise a prefix-sum compaction. The true count is returned so the host
+   can detect overflow and retry with a larger buffer (as jax-md does for
+   neighbour lists).
+2. Each point gets the voxel index ``floor(x / voxel)`` in the world frame.
+   Two points are connected when their voxels are equal or 26-neighbours
+   (Chebyshev distance ≤ 1). Occupied voxels are hashed into a static local
+   grid of shape ``grid`` by their index relative to the world's minimum
+   voxel, modulo the grid shape; every point checks that its cell holds its
+   own voxel, so any aliasing (target points spanning more voxels than the
+   grid along an axis) is detected and reported, never silently merged.
+   Components come from min-label propagation over the 26 neighbour cells
+   with pointer jumping, until a fixed point.
+3. One AABB per component. ``d`` is the smallest AABB-to-AABB Euclidean gap
+   (0 when overlapping) from any component to any GT box; ``d = inf`` when the
+   world has no target point. The component attaining ``d`` (ties broken by
+   the smaller centre distance to the centre of GT box 0) gives the centre
+   used by the placement energy.
+
+The host wrapper (:mod:`mdjax.generative`) reads ``count`` and ``extent`` and
+re-runs with a larger ``capacity`` or ``grid`` when a buffer overflowed, so
+results never depend on the buffer sizes.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kernels.common import aabb_centre, aabb_gap, labels
+
+_OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
+                     if (dx, dy, dz) != (0, 0, 0)], np.int32)
+DEFAULT_GRID = (32, 32, 32)
+
+
+class Placement(NamedTuple):
+    """Per-sample placement statistics (leading batch axes allowed).
+
+    Fields:
+      d: f32[] smallest AABB gap to any GT box in metres (inf: no target point).
+      centre: f32[3] centre of the component attaining ``d`` (NaN if none).
+      detected: bool[] the world has at least one target point.
+      num_instances: i32[] number of components.
+      count: i32[] number of target points (overflow when > capacity).
+      extent: i32[3] voxel extent of the target points (overflow when > grid).
+    """
+
+    d: jax.Array
+    centre: jax.Array
+    detected: jax.Array
+    num_instances: jax.Array
+    count: jax.Array
+    extent: jax.Array
+
+
+def _prefix_sum(x):
+    # lax.associative_scan is ~2.5x faster than jnp.cumsum on XLA:CPU here.
+    return jax.lax.associative_scan(jnp.add, x)
+
+
+def target_slots(points, label, *, capacity: int, presorted: bool):
+    """Row indices of the points with ``label``.
+
+    Args:
+      points: f32[M 4] one world.
+      label: i32[] queried label.
+      capacity: static number of slots P.
+      presorted: static; rows are sorted by label (ascending).
+
+    Returns:
+      ``(idx i32[P], live bool[P], count i32[])``.
+    """
+    lab = labels(points)
+    m = lab.shape[0]
+    k = jnp.arange(capacity, dtype=jnp.int32)
+    if presorted:
+        start = jnp.searchsorted(lab, label, side="left").astype(jnp.int32)
+        end = jnp.searchsorted(lab, label, side="right").astype(jnp.int32)
+        count = end - start
+        idx = start + k
+        live = k < count
+    else:
+        mask = lab == label
+        pos = _prefix_sum(mask.astype(jnp.int32)) - 1
+        count = pos[-1] + 1
+        dest = jnp.where(mask & (pos < capacity), pos, capacity)
+        idx = jnp.zeros((capacity,), jnp.int32).at[dest].set(jnp.arange(m, dtype=jnp.int32), mode="drop")
+        live = k < count
+    return jnp.where(live, jnp.minimum(idx, m - 1), 0), live, count
+
+
+def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAULT_GRID):
+    """26-connected components of points on a voxel grid.
+
+    Args:
+      xyz: f32[P 3] points in metres.
+      live: bool[P] which slots hold points.
+      voxel: f32[] voxel edge in metres (traced).
+      grid: static local hash-grid shape.
+
+    Returns:
+      ``(comp i32[P], extent i32[3])``: for live slots ``comp[p]`` is the
+      smallest slot index of p's component (valid when ``extent <= grid``);
+      ``extent`` is the number of voxels spanned per axis.
+    """
+    p = xyz.shape[0]
+    ar = jnp.arange(p, dtype=jnp.int32)
+    v = jnp.floor(xyz / voxel).astype(jnp.int32)
+    vmin = jnp.min(jnp.where(live[:, None], v, jnp.iinfo(jnp.int32).max), axis=0)
+    rel = jnp.where(live[:, None], v - vmin, 0)
+    extent = jnp.max(rel, axis=0) + 1
+    g = jnp.asarray(grid, jnp.int32)
+    ncell = grid[0] * grid[1] * grid[2]
+
+    def cell(r):
+        m = r % g
+        return (m[..., 0] * grid[1] + m[..., 1]) * grid[2] + m[..., 2]
+
+    def key(r):  # exact voxel identity, 10 bits per axis (wraps only past 1024 voxels)
+        r = r & 1023
+        return (r[..., 0] << 20) | (r[..., 1] << 10) | r[..., 2]
+
+    own = jnp.where(live, cell(rel), ncell)
+    table = jnp.full((ncell,), -1, jnp.int32).at[own].max(ar, mode="drop")
+    rep = jnp.where(live, table[jnp.minimum(own, ncell - 1)], ar)
+    vkey = key(rel)
+    nrel = rel[:, None, :] + jnp.asarray(_OFFSETS)[None]
+    nrep = table[cell(nrel)]  # [P 26]
+    hit = (nrep >= 0) & live[:, None] & (vkey[jnp.maximum(nrep, 0)] == key(nrel))
+    nbr = jnp.where(hit, nrep, rep[:, None])
+
+    def step(state):
+        lab, _ = state
+        new = jnp.minimum(lab, jnp.min(lab[nbr], axis=1))
+        new = new[new]
+        new = new[new]
+        return new, jnp.any(new != lab)
+
+    lab, _ = jax.lax.while_loop(lambda s: s[1], step, (rep, jnp.array(True)))
+    return lab, extent
+
+
+def target_extent(points, label, voxel):
+    """Sizes for the buffers: ``(count i32[], extent i32[3])`` of ``label`` in one world.
+
+    A cheap pass (one masked reduction) the host runs before
+    :func:`placement` so that ``capacity`` and ``grid`` fit at the first try.
+    """
+    mask = labels(points) == label
+    v = jnp.floor(points[:, :3] / voxel).astype(jnp.int32)
+    big = jnp.iinfo(jnp.int32).max
+    lo = jnp.min(jnp.where(mask[:, None], v, big), axis=0)
+    hi = jnp.max(jnp.where(mask[:, None], v, -big), axis=0)
+    count = jnp.sum(mask).astype(jnp.int32)
+    return count, jnp.where(count > 0, hi - lo + 1, 0)
+
+
+def placement(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presorted: bool = False,
+              grid: tuple[int, int, int] = DEFAULT_GRID) -> Placement:
+    """``d`` and the attaining centre for one world (SPEC §4).
+
+    Args:
+      points: f32[M 4] world-frame points in metres, label last; pad label -1.
+      label: i32[] queried label.
+      gt_boxes: f32[G 6] GT AABBs ``(xmin, ymin, zmin, xmax, ymax, zmax)``;
+        box 0 is the task's instance (its centre breaks ties).
+      gt_mask: bool[G] which GT boxes are real.
+      voxel: f32[] instance voxel edge in metres (0.10 by default upstream).
+      capacity: static target-point buffer size.
+      presorted: static; ``points`` rows are sorted by label.
+      grid: static hash-grid shape for the components.
+    """
+    idx, live, count = target_slots(points, label, capacity=capacity, presorted=presorted)
+    xyz = points[idx, :3]
+    comp, extent = connected_components(xyz, live, voxel, grid=grid)
+    seg = jnp.where(live, comp, capacity)  # dead slots go to an extra segment
+    big = jnp.float32(jnp.inf)
+    lo = jax.ops.segment_min(jnp.where(live[:, None], xyz, big), seg, num_segments=capacity + 1)[:capacity]
+    hi = jax.ops.segment_max(jnp.where(live[:, None], xyz, -big), seg, num_segments=capacity + 1)[:capacity]
+    boxes = jnp.concatenate([lo, hi], axis=-1)
+    root = live & (comp == jnp.arange(capacity))
+    gap = aabb_gap(boxes[:, None, :], gt_boxes[None, :, :])  # [P G]
+    gap = jnp.where(gt_mask[None, :], gap, jnp.inf)
+    dcomp = jnp.where(root, jnp.min(gap, axis=1), jnp.inf)
+    d = jnp.min(dcomp)
+    centres = aabb_centre(boxes)
+    cdist = jnp.linalg.norm(centres - aabb_centre(gt_boxes[0]), axis=-1)
+    best = jnp.argmin(jnp.where(root & (dcomp == d), cdist, jnp.inf))
+    detected = count > 0
+    centre = jnp.where(detected, centres[best], jnp.nan)
+    return Placement(d, centre, detected, jnp.sum(root).astype(jnp.int32), count, extent)
+
+
+def placement_batch(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presorted: bool = False,
+                    grid: tuple[int, int, int] = DEFAULT_GRID) -> Placement:
+    """:func:`placement` vmapped over tasks and samples.
+
+    Args:
+      points: f32[T N M 4] worlds of T tasks.
+      label: i32[T] queried label per task.
+      gt_boxes: f32[T G 6]; gt_mask: bool[T G].
+
+    Returns:
+      :class:`Placement` with leading axes ``[T N]``.
+    """
+    def per_world(pts, lab, gb, gm):
+        return placement(pts, lab, gb, gm, voxel=voxel, capacity=capacity, presorted=presorted, grid=grid)
+
+    per_task = jax.vmap(per_world, in_axes=(0, None, None, None))
+    return jax.vmap(per_task, in_axes=(0, 0, 0, 0))(points, label, gt_boxes, gt_mask)

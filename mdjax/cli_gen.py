@@ -1,0 +1,74 @@
+"""``mdjax eval gen`` and ``mdjax example``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mdjax import report
+
+
+def _split(text: str, cast, field: str):
+    try:
+        return tuple(cast(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise typer.BadParameter(f"{field}: expected a comma-separated list, got {text!r}") from None
+
+
+def eval_gen(
+    tasks: Path = typer.Option(..., "--tasks", help="Tasks JSON Lines file."),
+    worlds: Path = typer.Option(..., "--worlds", help="Worlds .npz (points [T,N,M,4], task_ids [T])."),
+    out: Path = typer.Option(..., "--out", help="Write the JSON report here (atomically)."),
+    k: str = typer.Option("1,2,4,8,16,32,64,100", "--K", help="Sample budgets, comma-separated (each <= N)."),
+    tau: str = typer.Option("0.25,0.5,1.0", "--tau", help="OPR tolerances in metres, comma-separated."),
+    voxel: float = typer.Option(0.10, help="Instance-splitting voxel (m)."),
+    chamfer: str = typer.Option("exact", help="Chamfer mode: exact | grid | none."),
+    chamfer_voxel: float = typer.Option(0.05, help="Grid-mode Chamfer voxel h (error <= 2*sqrt(3)*h)."),
+    delta: float = typer.Option(0.05, help="Interval miss probability."),
+    interval: str = typer.Option("hoeffding", help="hoeffding | wilson | clopper_pearson | bernstein."),
+    task_batch: int = typer.Option(8, help="Tasks per jitted chunk."),
+    fuse_visible: bool = typer.Option(False, help="Fuse the file's 'visible' cloud into every world."),
+    checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint directory (resume an interrupted run)."),
+    metrics: Optional[str] = typer.Option(None, help="Registered metrics to report (default: all)."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+):
+    """Generative metrics (p_det, mOPR/bOPR over K x tau, energy, Chamfer, D_sem, coverage)."""
+    from mdjax.generative import GenConfig, evaluate_gen
+    from mdjax.io import load_worlds, write_json
+    from mdjax.tasks import read_tasks
+
+    try:
+        cfg = GenConfig(ks=_split(k, int, "K"), taus=_split(tau, float, "tau"), voxel=voxel, chamfer=chamfer,
+                        chamfer_voxel=chamfer_voxel, delta=delta, interval=interval, task_batch=task_batch,
+                        metrics=None if metrics is None else _split(metrics, str, "metrics"))
+        task_list = read_tasks(tasks)
+        w, ids, _ = load_worlds(worlds, fuse_visible=fuse_visible)
+        result = evaluate_gen(task_list, w, task_ids=ids, config=cfg, checkpoint_dir=checkpoint, progress=progress)
+    except ValueError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2)
+    write_json(out, result)
+    typer.echo(report.gen_table(result))
+    typer.echo(f"wrote {out}")
+
+
+def example(
+    out: Path = typer.Argument(..., help="Directory to write tasks.jsonl, worlds.npz and gt/*.npy."),
+    tasks: int = typer.Option(6, help="Number of tasks."),
+    worlds: int = typer.Option(16, help="Sampled worlds per task."),
+    seed: int = typer.Option(0, help="Random seed."),
+):
+    """Writes the small built-in example dataset (seeded, procedural)."""
+    from mdjax.example import write_example
+
+    info = write_example(out, num_tasks=tasks, num_worlds=worlds, seed=seed)
+    typer.echo(json.dumps(info))
+
+
+def register(app: typer.Typer, eval_app: typer.Typer) -> None:
+    eval_app.command("gen")(eval_gen)
+    app.command("example")(example)

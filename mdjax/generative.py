@@ -1,0 +1,500 @@
+"""Generative evaluation: every SPEC §4 metric for all tasks and samples (the jit boundary).
+
+``evaluate_gen`` validates everything eagerly, then walks the tasks in
+fixed-size chunks (the last chunk padded by repeating a task, so shapes and
+jit compiles stay bounded), and per chunk runs one jitted call each for
+
+* placement (:mod:`kernels.instances`): ``d``, the attaining centre and the
+  instance count per sample, with host-side retry when a buffer overflowed;
+* the registered metrics (:mod:`mdjax.registry`), p_det among them;
+* class presence for the semantic KL (:mod:`kernels.semantic`);
+* Chamfer per sample against the task's GT cloud (:mod:`kernels.chamfer`).
+
+From the per-sample statistics it then computes, each in one jitted call,
+the mOPR/bOPR grid over all K × τ (:mod:`kernels.opr`), the placement energy
+(overall and per budget, :mod:`kernels.energy`), first-hit coverage
+(:mod:`kernels.coverage`) and D_sem. Undefined values are ``None`` in the
+JSON (never 0). With ``checkpoint_dir`` the per-chunk statistics are saved
+with orbax after every chunk; a rerun with the same inputs and settings
+resumes after the last saved chunk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+from pathlib import Path
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kernels import chamfer as chamfer_k
+from kernels import coverage as coverage_k
+from kernels import energy as energy_k
+from kernels import opr as opr_k
+from kernels import semantic as semantic_k
+from kernels.events import pad_polygon
+from kernels.instances import DEFAULT_GRID, placement_batch, target_extent
+from mdjax import bounds, validate
+from mdjax.registry import METRICS, Metric, MetricRegistry, TaskContext, metric_values
+from mdjax.tasks import ROOMS, Task
+from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
+from mdjax.worlds import Worlds, bucket_size
+
+PAPER_KS = (1, 2, 4, 8, 16, 32, 64, 100)
+PAPER_TAUS = (0.25, 0.5, 1.0)
+CHAMFER_MODES = ("exact", "grid", "none")
+
+
+@dataclasses.dataclass(frozen=True)
+class GenConfig:
+    """Settings of a generative evaluation (array-free, hashable).
+
+    Attributes:
+      ks: sample budgets K (each 1..N).
+      taus: OPR tolerances τ in metres (each ≥ 0).
+      voxel: instance-splitting voxel in metres (SPEC §4 default 0.10).
+      chamfer: ``exact`` | ``grid`` | ``none``.
+      chamfer_voxel: grid-mode voxel h; error ≤ 2·√3·h.
+      delta: interval miss probability.
+      interval: interval method (see :mod:`mdjax.bounds`).
+      alpha: D_sem smoothing.
+      task_batch: tasks per jitted chunk.
+      metrics: names of registered metrics to report (None: all that apply).
+    """
+
+    ks: tuple[int, ...] = PAPER_KS
+    taus: tuple[float, ...] = PAPER_TAUS
+    voxel: float = 0.10
+    chamfer: str = "exact"
+    chamfer_voxel: float = 0.05
+    delta: float = 0.05
+    interval: str = "hoeffding"
+    alpha: float = 1.0
+    task_batch: int = 8
+    metrics: tuple[str, ...] | None = None
+
+    def validated(self, num_worlds: int) -> "GenConfig":
+        ks = validate.as_ints(self.ks, field="K", minimum=1)
+        if max(ks) > num_worlds:
+            validate.fail("K", f"budgets <= N = {num_worlds} (the number of sampled worlds)", max(ks))
+        taus = validate.as_floats(self.taus, field="tau", minimum=0.0)
+        validate.as_positive(self.voxel, field="voxel")
+        validate.as_positive(self.chamfer_voxel, field="chamfer_voxel")
+        validate.as_positive(self.alpha, field="alpha")
+        validate.as_delta(self.delta)
+        if self.chamfer not in CHAMFER_MODES:
+            validate.fail("chamfer", f"one of {CHAMFER_MODES}", self.chamfer)
+        if self.interval not in bounds.METHODS:
+            validate.fail("interval", f"one of {bounds.METHODS}", self.interval)
+        if int(self.task_batch) < 1:
+            validate.fail("task_batch", "a positive integer", self.task_batch)
+        return dataclasses.replace(self, ks=ks, taus=taus, task_batch=int(self.task_batch))
+
+
+# -- task arrays -----------------------------------------------------------------
+
+
+def task_context(tasks: Sequence[Task], vocab: Vocabulary = DEFAULT_VOCAB) -> TaskContext:
+    """Stacks what kernels need from the tasks into a :class:`TaskContext` with axis T."""
+    t = len(tasks)
+    g = max(x.gt_boxes.shape[0] for x in tasks)
+    boxes = np.zeros((t, g, 6), np.float32)
+    mask = np.zeros((t, g), bool)
+    nverts = max([4] + [x.search_volume.polygon.shape[0] for x in tasks if x.search_volume is not None])
+    huge = np.array([[-1e9, -1e9], [1e9, -1e9], [1e9, 1e9], [-1e9, 1e9]], np.float32)
+    polys = np.zeros((t, nverts, 2), np.float32)
+    zs = np.zeros((t, 2), np.float32)
+    has = np.zeros((t,), bool)
+    region = np.tile(np.array([-np.inf] * 3 + [np.inf] * 3, np.float32), (t, 1))
+    for i, x in enumerate(tasks):
+        boxes[i, : len(x.gt_boxes)] = x.gt_boxes
+        mask[i, : len(x.gt_boxes)] = True
+        if x.search_volume is not None:
+            polys[i] = np.asarray(pad_polygon(x.search_volume.polygon, size=nverts))
+            zs[i] = x.search_volume.z
+            has[i] = True
+        else:
+            polys[i] = np.asarray(pad_polygon(huge, size=nverts))
+            zs[i] = (-1e9, 1e9)
+        if x.score_region is not None:
+            region[i] = x.score_region
+    return TaskContext(
+        label=jnp.asarray([x.label for x in tasks], jnp.int32), gt_boxes=jnp.asarray(boxes),
+        gt_mask=jnp.asarray(mask), score_region=jnp.asarray(region), polygon=jnp.asarray(polys),
+        z=jnp.asarray(zs), has_volume=jnp.asarray(has),
+        floor_label=jnp.full((t,), vocab.floor, jnp.int32))
+
+
+def align_tasks(tasks: Sequence[Task], task_ids: Sequence[str] | None, num_tasks: int) -> list[Task]:
+    """Orders ``tasks`` like the worlds file; raises when the id sets differ."""
+    if task_ids is None:
+        if num_tasks != len(tasks):
+            validate.fail("worlds.task_ids", f"ids for {num_tasks} tasks (the tasks file has {len(tasks)})",
+                          "none in the worlds file")
+        return list(tasks)
+    by_id = {t.task_id: t for t in tasks}
+    missing = [i for i in task_ids if i not in by_id]
+    extra = sorted(set(by_id) - set(task_ids))
+    if missing or extra or len(set(task_ids)) != len(task_ids):
+        validate.fail("task_ids", "the same task ids in the tasks and worlds files",
+                      f"only in worlds: {missing[:5]}, only in tasks: {extra[:5]}")
+    return [by_id[i] for i in task_ids]
+
+
+# -- jitted per-chunk work ---------------------------------------------------------
+
+
+@functools.partial(jax.jit, static_argnames=("capacity", "grid", "presorted"))
+def _placement(points, ctx: TaskContext, voxel, *, capacity, grid, presorted):
+    return placement_batch(points, ctx.label, ctx.gt_boxes, ctx.gt_mask, voxel=voxel, capacity=capacity,
+                           presorted=presorted, grid=grid)
+
+
+@functools.partial(jax.jit, static_argnames=("object_labels",))
+def _presence(points, *, object_labels):
+    return semantic_k.presence(points, object_labels=object_labels)
+
+
+@jax.jit
+def _extents(points, label, voxel):
+    per_task = jax.vmap(target_extent, in_axes=(0, None, None))
+    count, extent = jax.vmap(per_task, in_axes=(0, 0, None))(points, label, voxel)
+    return jnp.max(count), jnp.max(extent.reshape(-1, 3), axis=0)
+
+
+class _Buffers:
+    """Host-side buffer sizes: fitted to the data by one cheap pass, grown on
+    overflow (never expected after the pass) and kept for later chunks."""
+
+    def __init__(self, points, label, voxel):
+        count, extent = _extents(points, label, voxel)
+        self.capacity = bucket_size(max(int(count), 1), minimum=64)
+        self.grid = self._grid_for(np.asarray(extent))
+
+    @staticmethod
+    def _grid_for(extent) -> tuple[int, int, int]:
+        need = np.maximum(np.asarray(DEFAULT_GRID) // 4, extent)
+        if int(np.max(need)) > 1021:
+            validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
+                          f"{int(np.max(need))} voxels")
+        return tuple(int(1 << int(math.ceil(math.log2(max(int(v), 1))))) for v in need)
+
+    def placement(self, points, ctx, voxel, presorted):
+        while True:
+            out = _placement(points, ctx, voxel, capacity=self.capacity, grid=self.grid, presorted=presorted)
+            count = int(jnp.max(out.count))
+            extent = np.asarray(jnp.max(out.extent.reshape(-1, 3), axis=0))
+            grow = False
+            if count > self.capacity:
+                self.capacity = bucket_size(count)
+                grow = True
+            if np.any(extent > np.asarray(self.grid)):
+                self.grid = self._grid_for(np.maximum(np.asarray(self.grid), extent))
+                grow = True
+            if not grow:
+                return out
+
+
+def _chunks(num: int, size: int):
+    for lo in range(0, num, size):
+        yield lo, min(lo + size, num)
+
+
+def _pad_index(lo: int, hi: int, size: int) -> np.ndarray:
+    idx = np.arange(lo, hi)
+    return np.concatenate([idx, np.full(size - len(idx), hi - 1)]) if len(idx) < size else idx
+
+
+def _gt_cloud_array(tasks: Sequence[Task], vocab: Vocabulary) -> np.ndarray:
+    """``f32[T P 4]`` GT clouds padded to a shared bucketed size (all padding for tasks without)."""
+    sizes = [t.gt_points.shape[0] for t in tasks if t.gt_points is not None]
+    p = bucket_size(max(sizes)) if sizes else 1
+    out = np.zeros((len(tasks), p, 4), np.float32)
+    out[..., 3] = vocab.pad
+    for i, t in enumerate(tasks):
+        if t.gt_points is not None:
+            out[i, : t.gt_points.shape[0]] = t.gt_points
+    return out
+
+
+def _fingerprint(tasks, points_shape, cfg: GenConfig, metric_names, data_digest: str) -> str:
+    blob = json.dumps({"tasks": [t.to_json() for t in tasks], "shape": list(points_shape),
+                       "config": dataclasses.asdict(cfg), "metrics": metric_names, "data": data_digest},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _data_digest(points: np.ndarray) -> str:
+    """A cheap digest of the worlds (strided sample of the bytes)."""
+    flat = points.reshape(-1)
+    step = max(1, flat.size // 65536)
+    return hashlib.sha256(np.ascontiguousarray(flat[::step]).tobytes()).hexdigest()
+
+
+# -- the evaluation -----------------------------------------------------------------
+
+
+def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig, metrics: tuple[Metric, ...], *,
+                          checkpoint_dir=None, progress: bool = True, mesh=None, presorted: bool = False) -> dict:
+    """Runs the per-chunk kernels; returns numpy arrays with leading axes ``[T N]``."""
+    from tqdm.auto import tqdm
+
+    points_all = worlds.points
+    t_total, n = points_all.shape[0], points_all.shape[1]
+    vocab = worlds.vocab
+    ctx_all = task_context(tasks, vocab)
+    gt_all = _gt_cloud_array(tasks, vocab) if cfg.chamfer != "none" else None
+    ks = jnp.asarray(cfg.ks, jnp.int32)
+    object_labels = vocab.object_labels
+    size = cfg.task_batch
+    if mesh is not None:
+        ndev = mesh.devices.size
+        size = int(math.ceil(size / ndev) * ndev)
+    state = {
+        "d": np.full((t_total, n), np.inf, np.float32),
+        "centre": np.full((t_total, n, 3), np.nan, np.float32),
+        "detected": np.zeros((t_total, n), bool),
+        "num_instances": np.zeros((t_total, n), np.int32),
+        "presence": np.zeros((t_total, n, len(object_labels)), bool),
+        "chamfer": np.full((t_total, n), np.nan, np.float32),
+        **{f"metric/{m.name}": np.zeros((t_total, n) if m.level == "world" else (t_total,), np.float32)
+           for m in metrics},
+    }
+    start_chunk = 0
+    ckpt = None
+    if checkpoint_dir is not None:
+        from mdjax.checkpoint import ChunkCheckpoint
+
+        fp = _fingerprint(tasks, points_all.shape, cfg, [m.name for m in metrics], _data_digest(np.asarray(points_all)))
+        ckpt = ChunkCheckpoint(checkpoint_dir, fp)
+        restored = ckpt.restore(state)
+        if restored is not None:
+            start_chunk, state = restored
+    buffers = _Buffers(points_all, ctx_all.label, jnp.float32(cfg.voxel))
+    chunks = list(_chunks(t_total, size))
+    sharding = None
+    if mesh is not None:
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        sharding = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
+    bar = tqdm(total=len(chunks), initial=start_chunk, desc="eval gen", unit="chunk", disable=not progress,
+               leave=False)
+    for ci in range(start_chunk, len(chunks)):
+        lo, hi = chunks[ci]
+        idx = _pad_index(lo, hi, size)
+        pts = points_all[idx]
+        ctx = jax.tree_util.tree_map(lambda a: a[idx], ctx_all)
+        if sharding is not None:
+            pts = jax.device_put(pts, sharding)
+            ctx = jax.tree_util.tree_map(lambda a: jax.device_put(a, sharding), ctx)
+        k = hi - lo
+        pl = buffers.placement(pts, ctx, jnp.float32(cfg.voxel), presorted)
+        state["d"][lo:hi] = np.asarray(pl.d)[:k]
+        state["centre"][lo:hi] = np.asarray(pl.centre)[:k]
+        state["detected"][lo:hi] = np.asarray(pl.detected)[:k]
+        state["num_instances"][lo:hi] = np.asarray(pl.num_instances)[:k]
+        state["presence"][lo:hi] = np.asarray(_presence(pts, object_labels=object_labels))[:k]
+        if metrics:
+            vals = metric_values(pts, ctx, ks, metrics=metrics)
+            for m in metrics:
+                per_task, _, per_world = vals[m.name]
+                state[f"metric/{m.name}"][lo:hi] = np.asarray(per_world if m.level == "world" else per_task)[:k]
+        if gt_all is not None:
+            gt = jnp.asarray(gt_all[idx])
+            state["chamfer"][lo:hi] = np.asarray(chamfer_k.chamfer_batch(
+                pts, gt, region=ctx.score_region, mode=cfg.chamfer, voxel=cfg.chamfer_voxel))[:k]
+        if ckpt is not None:
+            ckpt.save(ci + 1, state)
+        bar.update(1)
+    bar.close()
+    if ckpt is not None:
+        ckpt.close()
+    return state
+
+
+@functools.partial(jax.jit, static_argnames=())
+def _summaries(d, centre, detected, target, ks, taus):
+    mopr_t, bopr_t = opr_k.opr_per_task(d, ks, taus)
+    energy = jax.vmap(energy_k.placement_energy)(centre, detected, target)
+    energy_k_ = jax.vmap(energy_k.placement_energy_budget, in_axes=(0, 0, 0, None))(centre, detected, target, ks)
+    best = opr_k.best_distance(d, ks)
+    return mopr_t, bopr_t, energy, energy_k_, best
+
+
+def _num(x):
+    """JSON number or None for NaN/inf."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _nanmean(x) -> float:
+    x = np.asarray(x, np.float64)
+    ok = np.isfinite(x)
+    return float(x[ok].mean()) if ok.any() else math.nan
+
+
+def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple[Metric, ...],
+              vocab: Vocabulary = DEFAULT_VOCAB) -> dict:
+    """Turns per-sample statistics into the JSON report (see the CLI docstring)."""
+    t_total, n = stats["d"].shape
+    ks = jnp.asarray(cfg.ks, jnp.int32)
+    taus = jnp.asarray(cfg.taus, jnp.float32)
+    target = np.stack([0.5 * (t.gt_boxes[0, :3] + t.gt_boxes[0, 3:]) for t in tasks]).astype(np.float32)
+    mopr_t, bopr_t, energy, energy_by_k, best = (np.asarray(a) for a in _summaries(
+        jnp.asarray(stats["d"]), jnp.asarray(stats["centre"]), jnp.asarray(stats["detected"]),
+        jnp.asarray(target), ks, taus))
+    det = stats["detected"]
+    p_det_t = det.mean(axis=1)
+    det_est = bounds.interval(det.sum(axis=1).astype(int), n, method=cfg.interval, delta=cfg.delta)
+    agg_det = bounds.interval(int(det.sum()), int(det.size), method=cfg.interval, delta=cfg.delta)
+    cd = stats["chamfer"]
+    cd_ok = np.isfinite(cd)
+    cd_mean = np.where(cd_ok.any(1), np.nansum(np.where(cd_ok, cd, 0), 1) / np.maximum(cd_ok.sum(1), 1), np.nan)
+    cd_min = np.where(cd_ok.any(1), np.min(np.where(cd_ok, cd, np.inf), axis=1), np.nan)
+
+    aggregate = {
+        "num_tasks": t_total, "num_samples": n,
+        "p_det": _num(p_det_t.mean()), "p_det_interval": agg_det.to_json(),
+        "mOPR": mopr_t.mean(0).tolist(), "bOPR": bopr_t.mean(0).tolist(),
+        "energy": _num(_nanmean(energy)),
+        "energy_by_K": [_num(_nanmean(energy_by_k[:, j])) for j in range(len(cfg.ks))],
+        "best_distance_by_K": [_num(np.median(np.where(np.isfinite(best[:, j]), best[:, j], np.nan)))
+                               if np.isfinite(best[:, j]).any() else None for j in range(len(cfg.ks))],
+        "chamfer": _num(_nanmean(cd_mean)) if cfg.chamfer != "none" else None,
+        "chamfer_min": _num(_nanmean(cd_min)) if cfg.chamfer != "none" else None,
+        "chamfer_mode": cfg.chamfer,
+        "chamfer_error_bound": (float(chamfer_k.grid_bound(cfg.chamfer_voxel)) if cfg.chamfer == "grid"
+                                else 0.0 if cfg.chamfer == "exact" else None),
+    }
+    # semantic KL: model = per-sample presence rates, GT = presence in the GT cloud (when given)
+    aggregate.update(_semantic(tasks, stats["presence"], cfg, vocab))
+    # first-hit coverage over tasks with a search volume
+    hit_key = "metric/joint_hit"
+    vol = np.array([t.search_volume is not None for t in tasks])
+    if hit_key in stats and vol.any():
+        cov = coverage_k.first_hit_coverage(jnp.asarray(stats[hit_key][vol] > 0.5), ks)
+        aggregate["coverage"] = {"num_tasks": int(vol.sum()), "C_K": np.asarray(cov.coverage).tolist(),
+                                 "median_first": _num(cov.median_first), "p90_first": _num(cov.p90_first),
+                                 "mean_hits": _num(cov.mean_hits), "num_with_hit": int(cov.num_with_hit)}
+    else:
+        aggregate["coverage"] = None
+    metric_json = {}
+    task_metrics = [dict() for _ in tasks]
+    for m in metrics:
+        key = f"metric/{m.name}"
+        need_vol = "search_volume" in m.requires
+        rows = vol if need_vol else np.ones(t_total, bool)
+        if not rows.any():
+            metric_json[m.name] = None
+            continue
+        vals = stats[key]
+        if m.level == "world":
+            per_task = _reduce_np(vals, m.reduction)
+            by_k = np.stack([_reduce_np(vals[:, :k], m.reduction) for k in cfg.ks], axis=1)
+        else:
+            per_task, by_k = vals, None
+        entry = {"value": _num(per_task[rows].mean()), "direction": m.direction, "doc": m.doc,
+                 "by_K": None if by_k is None else [_num(v) for v in by_k[rows].mean(0)]}
+        if m.indicator:
+            entry["interval"] = bounds.interval(int(vals[rows].sum()), int(vals[rows].size), method=cfg.interval,
+                                                delta=cfg.delta).to_json()
+            ests = bounds.interval(vals.sum(axis=1).astype(int), n, method=cfg.interval, delta=cfg.delta)
+        metric_json[m.name] = entry
+        for i in range(t_total):
+            if rows[i]:
+                te = {"value": _num(per_task[i])}
+                if m.indicator:
+                    te["interval"] = ests[i].to_json()
+                task_metrics[i][m.name] = te
+            else:
+                task_metrics[i][m.name] = None
+    aggregate["metrics"] = metric_json
+
+    per_task_json = {}
+    for i, t in enumerate(tasks):
+        per_task_json[t.task_id] = {
+            "room": t.room, "object": t.object, "split": t.split,
+            "p_det": _num(p_det_t[i]), "p_det_interval": det_est[i].to_json(),
+            "d": [_num(v) for v in stats["d"][i]],
+            "num_instances": stats["num_instances"][i].tolist(),
+            "mOPR": mopr_t[i].tolist(), "bOPR": bopr_t[i].tolist(),
+            "energy": _num(energy[i]),
+            "chamfer": _num(cd_mean[i]) if cfg.chamfer != "none" else None,
+            "chamfer_min": _num(cd_min[i]) if cfg.chamfer != "none" else None,
+            "chamfer_per_sample": [_num(v) for v in cd[i]] if cfg.chamfer != "none" else None,
+            "metrics": task_metrics[i],
+        }
+    return {"K": list(cfg.ks), "tau": list(cfg.taus), "config": dataclasses.asdict(cfg),
+            "aggregate": aggregate, "tasks": per_task_json}
+
+
+def _reduce_np(vals, reduction):
+    return {"mean": np.mean, "sum": np.sum, "min": np.min, "max": np.max}[reduction](vals, axis=1)
+
+
+def _semantic(tasks, presence, cfg: GenConfig, vocab: Vocabulary) -> dict:
+    rooms = [ROOMS.index(t.room) if t.room in ROOMS else -1 for t in tasks]
+    if all(r < 0 for r in rooms):
+        return {"D_sem": None, "D_sem_uniform": None, "D_sem_by_room": None}
+    room = jnp.asarray(rooms, jnp.int32)
+    model = presence.mean(axis=1).astype(np.float32)  # [T O]
+    gt = np.zeros_like(model)
+    labels = vocab.object_labels
+    for i, t in enumerate(tasks):
+        if t.gt_points is not None:
+            lab = np.round(t.gt_points[:, 3]).astype(int)
+            gt[i] = [float((lab == l).any()) for l in labels]
+        gt[i, labels.index(t.label)] = 1.0  # the queried object is present in its room
+    nr = len(ROOMS)
+    gt_c = semantic_k.room_counts(jnp.asarray(gt), room, num_rooms=nr)
+    model_c = semantic_k.room_counts(jnp.asarray(model), room, num_rooms=nr)
+    mask = semantic_k.rooms_present(room, num_rooms=nr)
+    d, per_room = semantic_k.d_sem(gt_c, model_c, mask, alpha=cfg.alpha)
+    du, _ = semantic_k.d_sem_uniform(gt_c, mask, alpha=cfg.alpha)
+    return {"D_sem": _num(d), "D_sem_uniform": _num(du),
+            "D_sem_by_room": {r: _num(v) for r, v in zip(ROOMS, np.asarray(per_room))}}
+
+
+def evaluate_gen(tasks: Sequence[Task], worlds: Worlds, *, task_ids: Sequence[str] | None = None,
+                 config: GenConfig = GenConfig(), registry: MetricRegistry = METRICS, checkpoint_dir=None,
+                 progress: bool = True, mesh=None, presorted: bool = False) -> dict:
+    """Evaluates sampled worlds against GT tasks (SPEC §4); returns the JSON-ready report.
+
+    Args:
+      tasks: parsed tasks (:func:`mdjax.tasks.read_tasks`).
+      worlds: :class:`Worlds` with points ``f32[T N M 4]`` (or ``[N M 4]`` for one task).
+      task_ids: the worlds' task ids in order (None: same order as ``tasks``).
+      config: :class:`GenConfig`.
+      registry: metrics to report (default: the built-in registry).
+      checkpoint_dir: resume/save per-chunk statistics here (orbax).
+      progress: show a progress bar.
+      mesh: optional ``jax.sharding.Mesh``; the task axis is sharded over its first axis.
+      presorted: worlds rows are sorted by label (faster target extraction).
+    """
+    if not isinstance(worlds, Worlds):
+        worlds = Worlds.from_numpy(worlds)
+    if worlds.points.ndim == 3:
+        worlds = Worlds(worlds.points[None], worlds.vocab)
+    t_total, n = worlds.points.shape[0], worlds.points.shape[1]
+    cfg = config.validated(n)
+    tasks = align_tasks(tasks, task_ids, t_total)
+    for t in tasks:
+        if not 0 <= t.label < worlds.vocab.num_labels:
+            validate.fail(f"task {t.task_id!r}.object", "a label in the worlds' vocabulary", t.label)
+    if cfg.metrics is None:
+        metrics = tuple(registry)
+    else:
+        metrics = registry.select(cfg.metrics)
+    metrics = tuple(m for m in metrics if not ("search_volume" in m.requires
+                                               and all(t.search_volume is None for t in tasks)))
+    stats = per_sample_statistics(tasks, worlds, cfg, metrics, checkpoint_dir=checkpoint_dir, progress=progress,
+                                  mesh=mesh, presorted=presorted)
+    return summarise(tasks, stats, cfg, metrics, worlds.vocab)
