@@ -10,8 +10,11 @@ indicators over the world axis N:
 
 Regions: an axis-aligned box ``f32[6] (xmin, ymin, zmin, xmax, ymax, zmax)``,
 or a convex prism ``polygon f32[P 2]`` (counter-clockwise) × ``z f32[2]``.
-Membership is *inclusive* (points on the boundary are inside), with exact
-comparisons (no tolerance).
+Membership is *inclusive* (points on the boundary are inside). Box tests are
+exact comparisons; polygon half-plane tests accept points up to ``tol``
+(default 1e-5 m) outside an edge line, so that boundary points stay inside
+even when XLA fuses the cross product into an FMA (which can round an exact
+zero to a tiny negative number).
 
 Polygon padding: a polygon with fewer than the static P vertices is padded by
 **repeating its last vertex** (:func:`pad_polygon`). A repeated vertex makes
@@ -64,16 +67,19 @@ def in_aabb(xyz, box):
     return jnp.all((xyz >= lo) & (xyz <= hi), axis=-1)
 
 
-def in_convex_polygon(xy, polygon):
+def in_convex_polygon(xy, polygon, *, tol=1e-5):
     """Inclusive point-in-convex-polygon test by half-planes.
 
     For a counter-clockwise polygon with edges ``a_j → b_j`` (``b_j = a_{j+1}``,
-    cyclic), ``p`` is inside iff ``cross(b_j − a_j, p − a_j) ≥ 0`` for all j.
+    cyclic), ``p`` is inside iff ``cross(b_j − a_j, p − a_j) ≥ −tol ‖b_j − a_j‖``
+    for all j (signed distance to each edge line ≥ −tol). Padded zero-length
+    edges give exactly ``0 ≥ 0``.
 
     Args:
       xy: f32[... 2] points.
       polygon: f32[P 2] counter-clockwise convex polygon, padded by repeating
         its last vertex (see module docstring).
+      tol: boundary tolerance in metres (traced), default 1e-5.
 
     Returns:
       bool[...].
@@ -82,10 +88,11 @@ def in_convex_polygon(xy, polygon):
     e = jnp.roll(polygon, -1, axis=0) - a                    # [P 2]
     rel = xy[..., None, :] - a                                # [... P 2]
     cross = e[:, 0] * rel[..., 1] - e[:, 1] * rel[..., 0]     # [... P]
-    return jnp.all(cross >= 0, axis=-1)
+    slack = tol * jnp.sqrt(jnp.sum(e * e, axis=-1))           # [P]
+    return jnp.all(cross >= -slack, axis=-1)
 
 
-def in_convex_prism(xyz, polygon, z):
+def in_convex_prism(xyz, polygon, z, *, tol=1e-5):
     """Inclusive point-in-prism test: polygon (xy) × ``[z0, z1]``.
 
     Args:
@@ -93,12 +100,13 @@ def in_convex_prism(xyz, polygon, z):
       polygon: f32[P 2] counter-clockwise convex floor polygon (padded by
         repeating the last vertex).
       z: f32[2] ``(zmin, zmax)``.
+      tol: polygon boundary tolerance in metres (see :func:`in_convex_polygon`).
 
     Returns:
       bool[...].
     """
     inside_z = (xyz[..., 2] >= z[0]) & (xyz[..., 2] <= z[1])
-    return inside_z & in_convex_polygon(xyz[..., :2], polygon)
+    return inside_z & in_convex_polygon(xyz[..., :2], polygon, tol=tol)
 
 
 def _target(points, label):
