@@ -1,0 +1,153 @@
+"""Chamfer timing: ms/sample of kernels.chamfer (exact, grid) vs scipy cKDTree.
+
+One task: N generated room-like worlds of M points against one GT room of P
+points (synthetic, fixed seed; see :func:`room_cloud`). Our kernels build the
+GT-side structure once per task; so does the cKDTree baseline (one GT tree
+per task, then per sample: build the sample's tree and query both
+directions). Compile time is measured separately from run time (first call vs
+the best of ``repeats`` later calls).
+
+    python experiments/chamfer_timing.py --samples 4 --m 20000 --p 20000 [--json out.json]
+
+Prints ``chamfer_ratio_vs_ckdtree`` = ckdtree_ms / ours_ms per mode, against
+cKDTree using all cores (``workers=-1``, the same cores JAX uses) and, for
+reference, its single-threaded default (``workers=1``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+import jax
+import jax.numpy as jnp
+from scipy.spatial import cKDTree
+
+from kernels import chamfer as C
+
+
+def room_cloud(rng, n, *, size=(6.0, 5.0, 2.7), jitter=0.01, objects=6):
+    """``f32[n 4]`` points on the floor, walls, ceiling and a few boxes of a room.
+
+    Area-uniform samples on the room's six faces and on ``objects`` random
+    furniture-sized boxes, plus Gaussian jitter (m); label 0 (structure).
+    """
+    size = np.asarray(size, float)
+    boxes = [(np.zeros(3), size)]
+    for _ in range(objects):
+        ext = rng.uniform([0.4, 0.4, 0.4], [1.5, 1.5, 1.8])
+        lo = rng.uniform(0, 1, 3) * (size - ext)
+        lo[2] = 0.0
+        boxes.append((lo, lo + ext))
+    faces = []
+    for lo, hi in boxes:
+        e = hi - lo
+        for ax in range(3):
+            for side in (lo[ax], hi[ax]):
+                u, v = [k for k in range(3) if k != ax]
+                faces.append((ax, side, u, v, lo, e, e[u] * e[v]))
+    area = np.array([f[-1] for f in faces])
+    pick = rng.choice(len(faces), size=n, p=area / area.sum())
+    xyz = np.empty((n, 3))
+    for i, (ax, side, u, v, lo, e, _) in enumerate(faces):
+        sel = pick == i
+        k = int(sel.sum())
+        xyz[sel, ax] = side
+        xyz[sel, u] = lo[u] + rng.uniform(0, e[u], k)
+        xyz[sel, v] = lo[v] + rng.uniform(0, e[v], k)
+    xyz += rng.normal(0, jitter, xyz.shape)
+    return np.c_[xyz, np.zeros(n)].astype(np.float32)
+
+
+def _ckdtree_ms(samples, gt, workers, repeats):
+    g = gt[:, :3].astype(np.float64)
+    best = np.inf
+    out = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        gtree = cKDTree(g)
+        out = []
+        for s in samples:
+            a = s[:, :3].astype(np.float64)
+            atree = cKDTree(a)
+            out.append(gtree.query(a, workers=workers)[0].mean() + atree.query(g, workers=workers)[0].mean())
+        best = min(best, time.perf_counter() - t0)
+    return 1e3 * best / len(samples), np.asarray(out)
+
+
+def _ours_ms(points, gt, repeats, **kw):
+    t0 = time.perf_counter()
+    cd = jax.block_until_ready(C.chamfer_batch(points, gt, **kw))
+    first = time.perf_counter() - t0
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        cd = jax.block_until_ready(C.chamfer_batch(points, gt, **kw))
+        best = min(best, time.perf_counter() - t0)
+    n = points.shape[0]
+    return 1e3 * best / n, 1e3 * max(first - best, 0.0), np.asarray(cd)
+
+
+def measure(num_samples=4, m=20000, p=20000, seed=0, *, voxel=C.DEFAULT_VOXEL, repeats=2,
+            modes=("exact", "grid")):
+    """Times exact, grid and cKDTree on one synthetic task.
+
+    Args:
+      num_samples: N generated worlds.
+      m: points per generated world.
+      p: GT points.
+      seed: RNG seed.
+      voxel: grid-mode voxel edge (m).
+      repeats: timed repetitions (best is kept) after the compile call.
+      modes: which of our modes to time.
+
+    Returns:
+      dict of figures: ``{mode}_ms`` (run ms/sample), ``{mode}_compile_ms``,
+      ``ckdtree_ms`` (workers=-1), ``ckdtree_1thread_ms``,
+      ``chamfer_ratio_vs_ckdtree`` {mode: ckdtree_ms / {mode}_ms},
+      ``chamfer_ratio_vs_ckdtree_1thread``, ``{mode}_max_abs_err_m`` vs
+      cKDTree, ``grid_bound_m``, and the sizes.
+    """
+    rng = np.random.default_rng(seed)
+    gt = room_cloud(rng, p)
+    samples = np.stack([room_cloud(rng, m, jitter=0.03) for _ in range(num_samples)])
+    ck_ms, ref = _ckdtree_ms(samples, gt, -1, repeats)
+    ck1_ms, _ = _ckdtree_ms(samples, gt, 1, 1)
+    res = dict(num_samples=num_samples, m=m, p=p, seed=seed, voxel=voxel,
+               device=str(jax.devices()[0]), ckdtree_ms=ck_ms, ckdtree_1thread_ms=ck1_ms,
+               grid_bound_m=C.grid_bound(voxel), chamfer_ratio_vs_ckdtree={},
+               chamfer_ratio_vs_ckdtree_1thread={})
+    pts, g = jnp.asarray(samples), jnp.asarray(gt)
+    for mode in modes:
+        ms, compile_ms, cd = _ours_ms(pts, g, repeats, mode=mode, voxel=voxel)
+        res[f"{mode}_ms"] = ms
+        res[f"{mode}_compile_ms"] = compile_ms
+        res[f"{mode}_max_abs_err_m"] = float(np.max(np.abs(cd - ref)))
+        res["chamfer_ratio_vs_ckdtree"][mode] = ck_ms / ms
+        res["chamfer_ratio_vs_ckdtree_1thread"][mode] = ck1_ms / ms
+    return res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=4)
+    ap.add_argument("--m", type=int, default=20000)
+    ap.add_argument("--p", type=int, default=20000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--voxel", type=float, default=C.DEFAULT_VOXEL)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--json", default=None, help="write the figures to this path")
+    args = ap.parse_args(argv)
+    res = measure(args.samples, args.m, args.p, args.seed, voxel=args.voxel, repeats=args.repeats)
+    for k, v in res.items():
+        print(f"{k}: {v}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,638 @@
+"""Symmetric, non-squared Chamfer distance between generated worlds and GT (SPEC §4).
+
+For point sets ``A`` (one generated world) and ``B`` (the task's GT cloud),
+both restricted to their *valid* rows (:func:`kernels.common.valid_mask`) and,
+optionally, to a score-region AABB ``r``::
+
+    CD(A, B) = mean_{a∈A} min_{b∈B} ‖a − b‖₂ + mean_{b∈B} min_{a∈A} ‖a − b‖₂   [m]
+
+Plain means over points (each point weight 1), Euclidean (not squared)
+distances, in metres. When ``A`` or ``B`` is empty after masking the value is
+undefined and the kernels return NaN (the caller maps NaN to ``null``); it is
+never 0.
+
+Two estimators of the same quantity:
+
+* ``mode="exact"``: blocked brute force. Both clouds are sorted along a
+  Morton curve (so each block is spatially compact), padded to a multiple of
+  the block size, and the ``[ba, bb]`` squared-distance blocks are visited by
+  a ``lax.scan`` over blocks of ``A`` with a nested ``lax.scan`` over blocks
+  of ``B``; each block updates the running row minima (A→B) *and* the running
+  column minima (B→A), so every pair is computed once and memory is
+  ``O(ba·bb + M + P)``. Squared distances use the matmul form ``|a|² + |b|² −
+  2a·b`` (clamped at 0) in coordinates relative to the A block's box centre:
+  ≈ 3× faster than coordinate differences on CPU, and the local origin keeps
+  the float32 cancellation error ∝ (block extent)² instead of (scene
+  extent)²; against a float64 KD-tree the error is ≲ 1e-6 m on room-scale
+  clouds (``form="diff"`` removes it at 3× the cost).
+* ``mode="grid"``: both clouds are quantised to a world-frame voxel grid
+  ``floor(x / h)`` (the instance-splitting convention); each occupied voxel
+  is replaced by one representative ``r(v)`` — by default the centroid of
+  its points (``rep="centroid"``), optionally the voxel centre — with the
+  voxel's point count as its weight, and the *weighted* exact Chamfer between
+  the representatives is returned. This equals the exact Chamfer of the
+  clouds with every point ``x`` moved to ``r(x)``.
+
+Error bound of ``mode="grid"``. Write ``δ(x) = ‖x − r(x)‖``. For a fixed
+``a``, ``min_b ‖a − b‖`` is 1-Lipschitz in ``a`` and moves by at most
+``max_b δ(b)`` when every ``b`` is moved to ``r(b)`` (the nearest
+representative is no farther than ``r(b*)``; and every representative lies
+within ``min_{b∈v} δ(b) ≤ max_b δ(b)`` of a point of ``B``). Averaging::
+
+    |CD_grid − CD_exact| ≤ mean_a δ(a) + max_b δ(b) + mean_b δ(b) + max_a δ(a)
+
+(the data-dependent bound, :func:`grid_error_bound`). A priori, with
+centroids: a centroid lies in its voxel, so ``δ ≤ √3·h``; and the mean
+distance of a voxel's points to their centroid is at most the square root of
+their total variance, ≤ ``√(3·h²/4) = √3·h/2``. Hence::
+
+    |CD_grid − CD_exact| ≤ 3·√3·h                 (rep="centroid", grid_bound)
+    |CD_grid − CD_exact| ≤ 2·√3·h                 (rep="centre": δ ≤ √3·h/2)
+
+The voxel-centre bound is attained in the limit (two single points at far
+corners of two voxels on a body diagonal). For centroids the tests build a
+case reaching ``√3·h`` (a third of the bound); whether the remaining factor
+can be attained is open. Centroids are nevertheless the default: a voxel's
+displacements sum to zero, so the error cancels to first order wherever the
+distance field is smooth, and on room-scale clouds the observed error is a
+few percent of ``h`` (e.g. ≈ 0.01 m at h = 0.2 m), whereas voxel centres
+collapse nearby surfaces onto each other and bias the distance low by ≈ h/3.
+
+Grid mode is fast when ``h`` is larger than the point spacing (few occupied
+voxels): its cost is ``O(U_A · U_B)`` in the voxel *capacities*. The capacity
+is static (a shape); the kernel reports an overflow flag when a cloud has more
+occupied voxels than the capacity (the jax-md neighbour-list pattern), and the
+host wrappers (:func:`chamfer`, :func:`chamfer_batch`) either size it from an
+exact count or retry with a doubled capacity.
+
+Per-task aggregates (:func:`chamfer_summary`): a sample's CD is defined iff it
+emits geometry (≥ 1 valid point in the region) and the GT is non-empty. The
+task's ``chamfer`` is the mean over its *defined* samples, ``chamfer_min`` the
+minimum over them; both are NaN when no sample is defined. The count of
+defined samples is returned as well so the report can say how many were used.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from kernels.common import valid_mask
+
+#: Default block edge of the exact kernel (rows of A × rows of B per block).
+DEFAULT_BLOCK = 1024
+#: Default voxel edge (m) of the grid mode; a priori bound 3·√3·h ≈ 1.04 m,
+#: observed error on room-scale clouds ≈ 0.01 m (see experiments/chamfer_timing.py).
+DEFAULT_VOXEL = 0.20
+#: Smallest voxel capacity chosen by the host wrappers.
+MIN_CAPACITY = 256
+
+_BIG_KEY = np.iinfo(np.int32).max
+
+
+def grid_bound(voxel, *, rep="centroid"):
+    """A priori bound on ``|CD_grid − CD_exact|`` for voxel edge ``h`` (m).
+
+    ``3·√3·h`` for ``rep="centroid"``, ``2·√3·h`` for ``rep="centre"``.
+    """
+    return (3.0 if rep == "centroid" else 2.0) * math.sqrt(3.0) * voxel
+
+
+# ---------------------------------------------------------------------------
+# masks and shared preprocessing
+# ---------------------------------------------------------------------------
+
+
+def _in_region(xyz, region):
+    """``bool[M]``: ``xyz: f32[M 3]`` inside the closed box ``region: f32[6]``."""
+    if region is None:
+        return jnp.ones(xyz.shape[:-1], bool)
+    region = jnp.asarray(region, xyz.dtype)
+    return jnp.all((xyz >= region[:3]) & (xyz <= region[3:]), axis=-1)
+
+
+def point_weights(points, region=None):
+    """Weights of the points that take part: valid and inside ``region``.
+
+    Args:
+      points: f32[M 4] world-frame points in metres, label last; pad label −1.
+      region: optional f32[6] score-region AABB ``(xmin, ymin, zmin, xmax,
+        ymax, zmax)``; an infinite box (or ``None``) means no restriction.
+
+    Returns:
+      f32[M] 1 for points that count, 0 otherwise.
+    """
+    xyz = points[..., :3]
+    return (valid_mask(points) & _in_region(xyz, region)).astype(jnp.float32)
+
+
+def _round_up(n, k):
+    return -(-n // k) * k
+
+
+def _block_of(n, block):
+    """Static block edge: ``block`` or less for small clouds (multiple of 8)."""
+    return int(min(block, _round_up(max(n, 1), 8)))
+
+
+def _pad_rows(x, n):
+    pad = n - x.shape[0]
+    if pad == 0:
+        return x
+    return jnp.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1))
+
+
+# ---------------------------------------------------------------------------
+# the blocked pairwise core (weighted, both directions from the same blocks)
+# ---------------------------------------------------------------------------
+
+
+class _Side(NamedTuple):
+    """One cloud, Morton-sorted, padded and blocked for the pairwise core.
+
+    Fields:
+      xyz: f32[nb bs 3] coordinates, sorted along a Morton curve so that each
+        block is spatially compact; padding rows at the end.
+      pen: f32[nb bs] 0 for rows that take part, +inf for the others.
+      w: f32[nb bs] weights (0 for rows that do not take part).
+      lo: f32[nb 3] AABB minimum of each block's participating rows (+inf if none).
+      hi: f32[nb 3] AABB maximum (−inf if none).
+      mu: f32[nb 3] centre of each block's AABB (0 if empty): the local origin
+        of the matmul form, which keeps its cancellation error ∝ block size².
+    """
+
+    xyz: jax.Array
+    pen: jax.Array
+    w: jax.Array
+    lo: jax.Array
+    hi: jax.Array
+    mu: jax.Array
+
+
+def _spread_bits(v):
+    """Interleaves the low 10 bits of ``v: u32[...]`` with two zero bits each."""
+    v = v & jnp.uint32(0x3FF)
+    v = (v | (v << 16)) & jnp.uint32(0x030000FF)
+    v = (v | (v << 8)) & jnp.uint32(0x0300F00F)
+    v = (v | (v << 4)) & jnp.uint32(0x030C30C3)
+    return (v | (v << 2)) & jnp.uint32(0x09249249)
+
+
+def _morton(xyz, live):
+    """``u32[M]`` 30-bit Morton keys over the live rows' bounding box (dead rows last)."""
+    lo = jnp.min(jnp.where(live[:, None], xyz, jnp.inf), axis=0)
+    hi = jnp.max(jnp.where(live[:, None], xyz, -jnp.inf), axis=0)
+    ext = jnp.max(jnp.where(jnp.isfinite(hi - lo), hi - lo, 0.0))
+    scale = 1023.0 / jnp.maximum(ext, 1e-6)
+    q = jnp.clip(jnp.floor((xyz - jnp.where(jnp.isfinite(lo), lo, 0.0)) * scale), 0, 1023)
+    q = q.astype(jnp.uint32)
+    key = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << 1) | (_spread_bits(q[:, 2]) << 2)
+    return jnp.where(live, key, jnp.uint32(0xFFFFFFFF))
+
+
+def _side(xyz, w, *, block):
+    """Builds a :class:`_Side` from ``xyz: f32[M 3]`` and weights ``w: f32[M]``."""
+    n = xyz.shape[0]
+    bs = _block_of(n, block)
+    npad = _round_up(n, bs)
+    live = w > 0
+    key = _morton(xyz, live)
+    _, x, y, z, w = lax.sort((key, xyz[:, 0], xyz[:, 1], xyz[:, 2], w), num_keys=1)
+    xyz = jnp.stack([x, y, z], axis=-1)
+    nb = npad // bs
+    xyz = _pad_rows(xyz, npad).reshape(nb, bs, 3)
+    w = _pad_rows(w, npad).reshape(nb, bs)
+    live = (w > 0)[..., None]
+    pen = jnp.where(w > 0, 0.0, jnp.inf)
+    lo = jnp.min(jnp.where(live, xyz, jnp.inf), axis=1)
+    hi = jnp.max(jnp.where(live, xyz, -jnp.inf), axis=1)
+    mu = jnp.where(jnp.isfinite(lo), 0.5 * (lo + hi), 0.0)
+    return _Side(xyz, pen, w, lo, hi, mu)
+
+
+def _sqdist(a, b, form):
+    """``f32[ba bb]`` squared distances between ``a: f32[ba 3]``, ``b: f32[bb 3]``.
+
+    ``"dot"``: ``|a|² + |b|² − 2 a·b`` clamped at 0 (float32 cancellation can
+    make it negative); the caller passes coordinates relative to a local
+    origin. ``"diff"``: ``Σ_k (a_k − b_k)²``, no cancellation, ≈ 3× slower on
+    CPU.
+    """
+    if form == "diff":
+        return sum((a[:, k, None] - b[None, :, k]) ** 2 for k in range(3))
+    ab = lax.dot_general(a, b, (((1,), (1,)), ((), ())), precision=lax.Precision.HIGHEST)
+    sa = jnp.sum(a * a, axis=-1)
+    sb = jnp.sum(b * b, axis=-1)
+    return jnp.maximum(sa[:, None] + sb[None, :] - 2.0 * ab, 0.0)
+
+
+def _nn_sq_dense(A: _Side, B: _Side, *, form):
+    """Squared NN distances both ways by visiting every block pair once.
+
+    Returns (``f32[nA bA]`` A→B, ``f32[nB bB]`` B→A); each ``[bA, bB]`` block
+    updates the running row minima and the running column minima.
+    """
+
+    def a_block(colmin, xa):
+        a, pa, mu = xa
+        a = a - mu
+
+        def b_block(rowmin, xb):
+            b, pb, cm = xb
+            d = _sqdist(a, b - mu, form) + pa[:, None] + pb[None, :]
+            return jnp.minimum(rowmin, jnp.min(d, axis=1)), jnp.minimum(cm, jnp.min(d, axis=0))
+
+        rowmin0 = jnp.full(a.shape[0], jnp.inf, a.dtype)
+        rowmin, colmin = lax.scan(b_block, rowmin0, (B.xyz, B.pen, colmin))
+        return colmin, rowmin
+
+    colmin0 = jnp.full(B.pen.shape, jnp.inf, B.xyz.dtype)
+    colmin, rowmin = lax.scan(a_block, colmin0, (A.xyz, A.pen, A.mu))
+    return rowmin, colmin
+
+
+def _directional_mean(minsq, w):
+    """``Σ w·√minsq / Σ w`` over rows with ``w > 0`` (0/0 handled by the caller)."""
+    d = jnp.sqrt(jnp.where(w > 0, minsq, 0.0))
+    return jnp.sum(w * d) / jnp.maximum(jnp.sum(w), 1e-30)
+
+
+def _weighted_cd(A: _Side, B: _Side, *, form):
+    ra, rb = _nn_sq_dense(A, B, form=form)
+    cd = _directional_mean(ra, A.w) + _directional_mean(rb, B.w)
+    defined = (jnp.sum(A.w) > 0) & (jnp.sum(B.w) > 0)
+    return jnp.where(defined, cd, jnp.nan)
+
+
+# ---------------------------------------------------------------------------
+# voxelisation (sort keys, unique, counts) with a fixed capacity
+# ---------------------------------------------------------------------------
+
+
+class Voxels(NamedTuple):
+    """Occupied voxels of one cloud, padded to a fixed capacity.
+
+    Fields:
+      centres: f32[C 3] voxel centres ``h·(key + ½)`` in metres (0 for unused).
+      counts: f32[C] number of points in each voxel (0 for unused slots).
+      num: i32[] number of occupied voxels (may exceed C: then ``overflow``).
+      overflow: bool[] more occupied voxels than the capacity C.
+    """
+
+    centres: jax.Array
+    counts: jax.Array
+    num: jax.Array
+    overflow: jax.Array
+
+
+def _voxel_keys(xyz, w, voxel):
+    key = jnp.floor(xyz / voxel).astype(jnp.int32)
+    return jnp.where((w > 0)[:, None], key, _BIG_KEY)
+
+
+def voxelise(xyz, w, voxel, *, capacity, rep="centroid"):
+    """Quantises a weighted cloud to one representative point per occupied voxel.
+
+    Args:
+      xyz: f32[M 3] coordinates in metres.
+      w: f32[M] weights; rows with 0 are ignored.
+      voxel: f32[] voxel edge ``h`` in metres (traced).
+      capacity: static number of voxel slots ``C``.
+      rep: static; ``"centroid"`` (weighted mean of the voxel's points) or
+        ``"centre"`` (``h·(floor(x / h) + ½)``).
+
+    Returns:
+      :class:`Voxels` with ``C`` slots (voxels in lexicographic key order);
+      voxel ``v`` has count ``Σ_{x ∈ v} w(x)``.
+    """
+    voxel = jnp.asarray(voxel, xyz.dtype)
+    key = _voxel_keys(xyz, w, voxel)
+    kx, ky, kz, ws, x, y, z = lax.sort((key[:, 0], key[:, 1], key[:, 2], w, xyz[:, 0], xyz[:, 1],
+                                        xyz[:, 2]), num_keys=3)
+    k = jnp.stack([kx, ky, kz], axis=-1)
+    live = ws > 0
+    new = jnp.concatenate([jnp.ones((1,), bool), jnp.any(k[1:] != k[:-1], axis=-1)]) & live
+    seg = jnp.cumsum(new) - 1
+    num = jnp.sum(new).astype(jnp.int32)
+    seg = jnp.where(live & (seg < capacity), seg, capacity)  # slot C = dropped
+    counts = jnp.zeros(capacity + 1, ws.dtype).at[seg].add(ws)[:capacity]
+    if rep == "centre":
+        first = jnp.where(new, seg, capacity)
+        keys = jnp.zeros((capacity + 1, 3), jnp.int32).at[first].set(k)[:capacity]
+        centres = (keys.astype(xyz.dtype) + 0.5) * voxel
+    else:
+        pts = jnp.stack([x, y, z], axis=-1) * ws[:, None]
+        sums = jnp.zeros((capacity + 1, 3), xyz.dtype).at[seg].add(pts)[:capacity]
+        centres = sums / jnp.maximum(counts, 1e-30)[:, None]
+    centres = jnp.where((counts > 0)[:, None], centres, 0.0)
+    return Voxels(centres, counts, num, num > capacity)
+
+
+def _count_voxels(xyz, w, voxel):
+    """``i32[]`` number of occupied voxels of a weighted cloud (no capacity)."""
+    key = _voxel_keys(xyz, w, jnp.asarray(voxel, xyz.dtype))
+    kx, ky, kz, ws = lax.sort((key[:, 0], key[:, 1], key[:, 2], w), num_keys=3)
+    k = jnp.stack([kx, ky, kz], axis=-1)
+    new = jnp.concatenate([jnp.ones((1,), bool), jnp.any(k[1:] != k[:-1], axis=-1)]) & (ws > 0)
+    return jnp.sum(new).astype(jnp.int32)
+
+
+# ---------------------------------------------------------------------------
+# jittable kernels: one pair, and one task (N samples sharing a GT)
+# ---------------------------------------------------------------------------
+
+
+def _gt_side(gt, region, *, mode, voxel, capacity, block):
+    """GT-side structure, built once per task. Returns (side, centre, overflow)."""
+    xyz = gt[:, :3]
+    w = point_weights(gt, region)
+    # Centre on the GT centroid (accuracy of the matmul form, harmless otherwise).
+    centre = jnp.sum(xyz * w[:, None], axis=0) / jnp.maximum(jnp.sum(w), 1.0)
+    if mode == "exact":
+        return _side(xyz - centre, w, block=block), centre, jnp.zeros((), bool)
+    vox = voxelise(xyz, w, voxel, capacity=capacity)
+    return _side(vox.centres - centre, vox.counts, block=block), centre, vox.overflow
+
+
+def _sample_cd(points, gside, centre, region, *, mode, voxel, capacity, block, form):
+    xyz = points[:, :3]
+    w = point_weights(points, region)
+    if mode == "exact":
+        side = _side(xyz - centre, w, block=block)
+        overflow = jnp.zeros((), bool)
+    else:
+        vox = voxelise(xyz, w, voxel, capacity=capacity)
+        side = _side(vox.centres - centre, vox.counts, block=block)
+        overflow = vox.overflow
+    return _weighted_cd(side, gside, form=form), overflow
+
+
+def _check_mode(mode, form):
+    if mode not in ("exact", "grid"):
+        raise ValueError(f"mode: expected 'exact' or 'grid', got {mode!r}")
+    if form not in ("diff", "dot"):
+        raise ValueError(f"form: expected 'diff' or 'dot', got {form!r}")
+
+
+@functools.partial(jax.jit, static_argnames=("mode", "capacity", "block", "form"))
+def chamfer_task(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact", capacity=None,
+                 block=DEFAULT_BLOCK, form="dot"):
+    """Chamfer distance of each of a task's N samples to the task's GT (jitted).
+
+    The GT-side structure (centred, blocked; voxelised in grid mode) is built
+    once and shared by the N samples, which are mapped with ``lax.map``.
+
+    Args:
+      points: f32[N M 4] generated worlds in metres, label last; pad label −1.
+      gt: f32[P 4] GT cloud of the task (labels ignored except −1 = padding).
+      region: optional f32[6] score-region AABB; ``None`` or an infinite box
+        means no restriction. Points of both clouds outside are dropped.
+      voxel: f32[] voxel edge ``h`` in metres for ``mode="grid"`` (traced).
+      mode: ``"exact"`` or ``"grid"`` (static).
+      capacity: static voxel capacity per cloud (grid mode); ``None`` means
+        ``max(M, P)``, which can never overflow.
+      block: static block edge of the pairwise scan.
+      form: ``"diff"`` (coordinate differences, default) or ``"dot"``
+        (``|a|² + |b|² − 2a·b`` clamped at 0).
+
+    Returns:
+      (cd, overflow): f32[N] Chamfer distances in metres (NaN when undefined),
+      bool[] true when some cloud had more occupied voxels than ``capacity``
+      (the grid values are then wrong; retry with a larger capacity).
+    """
+    _check_mode(mode, form)
+    if capacity is None:
+        capacity = max(points.shape[-2], gt.shape[-2])
+    kw = dict(mode=mode, voxel=voxel, capacity=capacity, block=block)
+    gside, centre, g_over = _gt_side(gt, region, **kw)
+    cd, s_over = lax.map(lambda p: _sample_cd(p, gside, centre, region, form=form, **kw),
+                         points)
+    return cd, g_over | jnp.any(s_over)
+
+
+@functools.partial(jax.jit, static_argnames=("mode", "capacity", "block", "form"))
+def chamfer_tasks(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact", capacity=None,
+                  block=DEFAULT_BLOCK, form="dot"):
+    """:func:`chamfer_task` over T tasks: ``points: f32[T N M 4]``, ``gt: f32[T P 4]``.
+
+    ``region`` is ``None``, f32[6] (shared) or f32[T 6] (per task). Returns
+    ``(f32[T N], bool[])``. Tasks are visited with ``lax.map`` so memory stays
+    that of one task.
+    """
+    _check_mode(mode, form)
+    kw = dict(mode=mode, capacity=capacity, block=block, form=form)
+    if region is None:
+        cd, over = lax.map(lambda x: chamfer_task(x[0], x[1], None, voxel, **kw), (points, gt))
+    else:
+        region = jnp.broadcast_to(jnp.asarray(region, jnp.float32), (points.shape[0], 6))
+        cd, over = lax.map(lambda x: chamfer_task(x[0], x[1], x[2], voxel, **kw), (points, gt, region))
+    return cd, jnp.any(over)
+
+
+# ---------------------------------------------------------------------------
+# host-side wrappers (capacity sizing and overflow retry)
+# ---------------------------------------------------------------------------
+
+
+@jax.jit
+def _max_voxels(points, region, voxel):
+    """``i32[]`` largest number of occupied voxels over the clouds ``f32[... M 4]``."""
+    flat = points.reshape(-1, *points.shape[-2:])
+    if region is None:
+        regs = None
+    else:
+        lead = points.shape[:-2]
+        region = jnp.asarray(region, jnp.float32)
+        # region is f32[6] or f32[T 6]; broadcast over the trailing batch axes.
+        region = region.reshape(region.shape[:-1] + (1,) * (len(lead) - region.ndim + 1) + (6,))
+        regs = jnp.broadcast_to(region, lead + (6,)).reshape(-1, 6)
+
+    def one(x):
+        p, r = x
+        return _count_voxels(p[:, :3], point_weights(p, r), voxel)
+
+    if regs is None:
+        return jnp.max(lax.map(lambda p: one((p, None)), flat))
+    return jnp.max(lax.map(one, (flat, regs)))
+
+
+def _bucket(n, minimum=MIN_CAPACITY):
+    """Rounds up to {2^k, 1.5·2^k} (bounded recompiles, ≤ 50 % slack)."""
+    if n <= minimum:
+        return minimum
+    p = 1 << (int(n) - 1).bit_length()
+    return (3 * p) // 4 if (3 * p) // 4 >= n else p
+
+
+def grid_capacity(points, gt, *, region=None, voxel=DEFAULT_VOXEL):
+    """Host helper: a bucketed voxel capacity that fits every cloud given.
+
+    Args:
+      points: f32[... M 4] generated worlds (any leading batch axes).
+      gt: f32[... P 4] GT cloud(s).
+      region: optional f32[6] or f32[T 6] score region.
+      voxel: voxel edge in metres.
+
+    Returns:
+      int, ``_bucket(max occupied voxels)``, capped at ``max(M, P)``.
+    """
+    gt_region = region
+    n = max(int(_max_voxels(points, region, voxel)), int(_max_voxels(gt, gt_region, voxel)))
+    return int(min(_bucket(n), max(points.shape[-2], gt.shape[-2])))
+
+
+def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
+                  block=DEFAULT_BLOCK, capacity=None, form="dot", max_retries=8):
+    """Per-sample Chamfer distances for one task or many (host entry point).
+
+    Args:
+      points: f32[N M 4] (one task) or f32[T N M 4] generated worlds in
+        metres, label last; pad label −1.
+      gt: f32[P 4] (one task) or f32[T P 4] GT clouds, shared by each task's
+        N samples; padding rows label −1.
+      region: optional score-region AABB, f32[6] or f32[T 6].
+      mode: ``"exact"`` or ``"grid"``.
+      voxel: voxel edge ``h`` (m) for grid mode; error ≤ ``2·√3·h``.
+      block: block edge of the pairwise scan.
+      capacity: voxel capacity; ``None`` sizes it from an exact count of the
+        occupied voxels (one extra sort per cloud). When given and too small,
+        the overflow flag triggers a retry with twice the capacity.
+      form: ``"diff"`` or ``"dot"`` distance evaluation (see module doc).
+      max_retries: retries on overflow before giving up.
+
+    Returns:
+      f32[N] or f32[T N] Chamfer distances in metres; NaN when undefined.
+    """
+    _check_mode(mode, form)
+    points = jnp.asarray(points, jnp.float32)
+    gt = jnp.asarray(gt, jnp.float32)
+    fn = {3: chamfer_task, 4: chamfer_tasks}.get(points.ndim)
+    if fn is None or gt.ndim != points.ndim - 1:
+        raise ValueError(f"points/gt: expected [N M 4]/[P 4] or [T N M 4]/[T P 4], got "
+                         f"{points.shape}/{gt.shape}")
+    if region is not None:
+        region = jnp.asarray(region, jnp.float32)
+    if mode == "exact":
+        return fn(points, gt, region, voxel, mode=mode, block=block, form=form)[0]
+    limit = max(points.shape[-2], gt.shape[-2])
+    if capacity is None:
+        capacity = grid_capacity(points, gt, region=region, voxel=voxel)
+    for _ in range(max_retries + 1):
+        cd, overflow = fn(points, gt, region, voxel, mode=mode, capacity=int(capacity), block=block,
+                          form=form)
+        if not bool(overflow):
+            return cd
+        capacity = min(2 * capacity, limit)
+    raise RuntimeError(f"chamfer_batch: voxel capacity {capacity} still overflows")
+
+
+def chamfer(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL, block=DEFAULT_BLOCK,
+            capacity=None, form="dot"):
+    """Chamfer distance of one generated world to its GT (host entry point).
+
+    ``CD(A, B) = mean_a min_b ‖a − b‖ + mean_b min_a ‖a − b‖`` over valid
+    points inside ``region``; see the module docstring for the estimators.
+
+    Args:
+      points: f32[M 4] generated world in metres, label last; pad label −1.
+      gt: f32[P 4] GT cloud; pad label −1.
+      region: optional f32[6] score-region AABB (infinite box = none).
+      mode: ``"exact"`` or ``"grid"``.
+      voxel: voxel edge ``h`` (m) for grid mode; error ≤ ``2·√3·h``.
+      block: block edge of the pairwise scan.
+      capacity: voxel capacity (grid mode); see :func:`chamfer_batch`.
+      form: ``"diff"`` or ``"dot"``.
+
+    Returns:
+      f32[] Chamfer distance in metres; NaN when either side is empty.
+    """
+    points = jnp.asarray(points, jnp.float32)
+    return chamfer_batch(points[None], gt, region=region, mode=mode, voxel=voxel, block=block,
+                         capacity=capacity, form=form)[0]
+
+
+@jax.jit
+def grid_error_bound(points, gt, region=None, voxel=DEFAULT_VOXEL):
+    """Data-dependent bound on ``|CD_grid − CD_exact|`` for one pair (jitted).
+
+    ``mean_a δ(a) + max_b δ(b) + mean_b δ(b) + max_a δ(a)`` with ``δ(x) =
+    ‖x − r(x)‖`` the distance of a point to its voxel's centroid; never larger
+    than :func:`grid_bound` ``= 3·√3·h``.
+
+    Args:
+      points: f32[M 4] generated world; gt: f32[P 4] GT cloud.
+      region: optional f32[6] score region.
+      voxel: f32[] voxel edge in metres.
+
+    Returns:
+      f32[] bound in metres; NaN when the Chamfer distance is undefined.
+    """
+
+    def disp(p):
+        xyz = p[:, :3]
+        w = point_weights(p, region)
+        key = _voxel_keys(xyz, w, jnp.asarray(voxel, xyz.dtype))
+        # The centroid of each point's voxel, by a sort and a segment sum.
+        kx, ky, kz = key[:, 0], key[:, 1], key[:, 2]
+        order = jnp.lexsort((kz, ky, kx))
+        ks = key[order]
+        new = jnp.concatenate([jnp.ones((1,), bool), jnp.any(ks[1:] != ks[:-1], axis=-1)])
+        seg = jnp.cumsum(new) - 1
+        ws = w[order]
+        xs = xyz[order]
+        n = xyz.shape[0]
+        cnt = jax.ops.segment_sum(ws, seg, num_segments=n)
+        cen = jax.ops.segment_sum(xs * ws[:, None], seg, num_segments=n) / jnp.maximum(cnt, 1e-30)[:, None]
+        d = jnp.sqrt(jnp.sum((xs - cen[seg]) ** 2, axis=-1))
+        tot = jnp.sum(ws)
+        return jnp.sum(ws * d) / jnp.maximum(tot, 1.0), jnp.max(jnp.where(ws > 0, d, 0.0)), tot
+
+    ma, xa, na = disp(points)
+    mb, xb, nb = disp(gt)
+    return jnp.where((na > 0) & (nb > 0), ma + xb + mb + xa, jnp.nan)
+
+
+# ---------------------------------------------------------------------------
+# per-task aggregates
+# ---------------------------------------------------------------------------
+
+
+class ChamferSummary(NamedTuple):
+    """Per-task Chamfer aggregates.
+
+    Fields:
+      mean: f32[...] mean CD over the task's defined samples (NaN if none).
+      min: f32[...] CD_min, the minimum over defined samples (NaN if none).
+      num_defined: i32[...] number of samples with a defined CD.
+    """
+
+    mean: jax.Array
+    min: jax.Array
+    num_defined: jax.Array
+
+
+@jax.jit
+def chamfer_summary(cd):
+    """Per-task mean and CD_min from per-sample distances.
+
+    Args:
+      cd: f32[... N] per-sample Chamfer distances, NaN where undefined (the
+        sample emitted no geometry in the region, or the GT is empty).
+
+    Returns:
+      :class:`ChamferSummary` over the last axis: ``mean = Σ_{i∈D} cd_i /
+      |D|`` and ``min = min_{i∈D} cd_i`` over the defined samples ``D``; NaN
+      when ``D = ∅`` (never 0).
+    """
+    ok = ~jnp.isnan(cd)
+    n = jnp.sum(ok, axis=-1)
+    total = jnp.sum(jnp.where(ok, cd, 0.0), axis=-1)
+    mean = jnp.where(n > 0, total / jnp.maximum(n, 1), jnp.nan)
+    lo = jnp.where(n > 0, jnp.min(jnp.where(ok, cd, jnp.inf), axis=-1), jnp.nan)
+    return ChamferSummary(mean, lo, n.astype(jnp.int32))
