@@ -28,8 +28,9 @@ import numpy as np
 
 from kernels import coverage as coverage_kernels
 from kernels import events
+from kernels import semantic as semantic_kernels
 from mdjax import bounds, validate
-from mdjax.tasks import SearchVolume
+from mdjax.tasks import ROOMS, SearchVolume
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 from mdjax.worlds import Worlds
 
@@ -313,5 +314,71 @@ def first_hit_coverage(worlds, label, volume, *, ks: Sequence[int]) -> dict[str,
             "mean_hits": float(cov.mean_hits), "num_tasks": int(t)}
 
 
-__all__ = ["p_det", "p_det_reg", "empirical_prior", "first_hit_coverage", "predicate_indicators", "detection_indicators",
+# -- semantic KL ----------------------------------------------------------------
+def semantic_kl(model, rooms: Sequence[str], gt, *, alpha: float = 1.0,
+                room_names: Sequence[str] = ROOMS, vocab: Vocabulary = DEFAULT_VOCAB) -> dict[str, Any]:
+    """``D_sem`` with its per-room KL and the uniform-prior reference (see
+    :mod:`kernels.semantic` for the counts used).
+
+    Args:
+      model: Worlds / f32[T N M 4] generated worlds (per-task class presence
+        rates are computed), or f[T O] per-task model scores (e.g. VLM scores
+        in [0, 1]) with O = the vocabulary's object classes.
+      rooms: T room names, one per task (in ``room_names``).
+      gt: f[T O] per-task GT class presence / counts (non-negative), or
+        Worlds / f32[T N M 4] GT clouds (presence of each class in any of the N).
+      alpha: smoothing α > 0.
+      room_names: the room types R (order of ``by_room``).
+
+    Returns:
+      dict with ``d_sem``, ``d_sem_uniform`` (``None`` if undefined), and
+      ``by_room`` / ``uniform_by_room`` mapping each room to its KL (``None``
+      for rooms without tasks).
+    """
+    alpha = validate.as_positive(alpha, field="alpha")
+    objects = tuple(vocab.object_labels)
+    rooms = list(rooms) if not isinstance(rooms, str) else [rooms]
+    for i, r in enumerate(rooms):
+        if r not in room_names:
+            validate.fail(f"rooms[{i}]", f"one of {tuple(room_names)}", repr(r))
+    t = len(rooms)
+
+    def per_task(x, field, rates: bool):
+        if isinstance(x, Worlds) or np.ndim(x) in (3, 4):
+            pts, _, _ = as_points(x, field=field)
+            vals = semantic_kernels.presence_rates(pts, object_labels=objects) if rates else \
+                jnp.any(semantic_kernels.presence(pts, object_labels=objects), axis=-2).astype(jnp.float32)
+            vals = np.asarray(vals)
+        else:
+            vals = np.asarray(x, dtype=np.float64)
+            if vals.ndim != 2 or vals.shape[1] != len(objects):
+                validate.fail(field, f"per-task class values of shape [T, {len(objects)}] or worlds",
+                              f"shape {vals.shape}")
+            if not (np.isfinite(vals).all() and (vals >= 0).all()):
+                validate.fail(field, "finite non-negative class values", "negative or non-finite values")
+        if vals.shape[0] != t:
+            validate.fail(field, f"one row per task ({t} rooms given)", f"{vals.shape[0]} rows")
+        return jnp.asarray(vals, jnp.float32)
+
+    model_v = per_task(model, "model", rates=True)
+    gt_v = per_task(gt, "gt", rates=False)
+    room_idx = jnp.asarray([list(room_names).index(r) for r in rooms], jnp.int32)
+    nr = len(room_names)
+    gt_c = semantic_kernels.room_counts(gt_v, room_idx, num_rooms=nr)
+    model_c = semantic_kernels.room_counts(model_v, room_idx, num_rooms=nr)
+    mask = semantic_kernels.rooms_present(room_idx, num_rooms=nr)
+    d, per = semantic_kernels.d_sem(gt_c, model_c, mask, alpha=alpha)
+    du, per_u = semantic_kernels.d_sem_uniform(gt_c, mask, alpha=alpha)
+
+    def num(x):
+        x = float(x)
+        return x if np.isfinite(x) else None
+
+    return {"d_sem": num(d), "d_sem_uniform": num(du),
+            "by_room": {r: num(v) for r, v in zip(room_names, np.asarray(per))},
+            "uniform_by_room": {r: num(v) for r, v in zip(room_names, np.asarray(per_u))},
+            "alpha": alpha}
+
+
+__all__ = ["p_det", "p_det_reg", "empirical_prior", "first_hit_coverage", "semantic_kl", "predicate_indicators", "detection_indicators",
            "as_points", "as_label", "as_labels", "as_region"]
