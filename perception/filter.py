@@ -1,0 +1,90 @@
+"""Point filters of the lifting chain: floor trim, voxel downsampling, statistical outliers.
+
+All act on a ragged :class:`perception.pack.Cloud` in the floor-aligned
+world frame (z up, floor at z = 0, metres).
+
+Floor trim (paper appendix F: "up to 20 cm above the floor plane is trimmed
+to reduce floating floor-adjacent geometry"): a point is *kept* iff
+
+* it is labelled floor and ``|z| <= height`` (floor pixels stay, so the
+  floor remains in the world — SPEC §4's occupancy drops floor points and
+  the same 0.20 m band itself; free space, search volume and the floor
+  height need them); floor-labelled points farther than ``height`` from the
+  plane are segmentation or depth errors and are removed; or
+* it has any other label and ``z >= height`` — non-floor geometry below
+  the band (the lowest 20 cm of furniture, floor clutter, points under the
+  floor) is removed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import torch
+
+from mdjax.validate import fail
+from perception.pack import Cloud
+
+
+def trim_near_floor(cloud: Cloud, *, height: float = 0.20, floor_label: int = 11) -> Cloud:
+    """Removes floor-adjacent geometry (module docstring).
+
+    Args:
+      cloud: world-frame ragged cloud.
+      height: band height above the floor in metres (0.20).
+      floor_label: vocabulary label of the floor.
+    """
+    if not height >= 0:
+        fail("trim_height", "a non-negative height in metres", height)
+    z = cloud.xyz[:, 2]
+    is_floor = cloud.label == floor_label
+    keep = torch.where(is_floor, z.abs() <= height, z >= height)
+    return cloud.select(keep)
+
+
+def voxel_downsample(cloud: Cloud, *, voxel: float) -> Cloud:
+    """One point per occupied (sample, label, voxel): the centroid of its points.
+
+    Voxels are cubes of side ``voxel`` metres on the grid ``floor(p / voxel)``;
+    labels never merge (two classes in one voxel give two points). Output is
+    sorted by (sample, label, voxel).
+    """
+    if not voxel > 0:
+        fail("voxel_size", "a positive edge length in metres", voxel)
+    if cloud.xyz.shape[0] == 0:
+        return cloud
+    q = torch.floor(cloud.xyz / voxel).to(torch.int64)
+    q = q - q.min(0).values
+    ext = q.max(0).values + 1
+    nl = int(cloud.label.max()) + 1
+    key = (((cloud.sample * nl + cloud.label) * ext[0] + q[:, 0]) * ext[1] + q[:, 1]) * ext[2] + q[:, 2]
+    uniq, inv = torch.unique(key, sorted=True, return_inverse=True)
+    cnt = torch.bincount(inv, minlength=uniq.numel()).to(torch.float32)
+    xyz = torch.zeros(uniq.numel(), 3, dtype=torch.float32).index_add_(0, inv, cloud.xyz) / cnt[:, None]
+    rest = uniq // (ext[0] * ext[1] * ext[2])
+    return Cloud(xyz, rest % nl, rest // nl, cloud.num_samples)
+
+
+def remove_statistical_outliers(cloud: Cloud, *, neighbors: int = 20, std_ratio: float = 2.0) -> Cloud:
+    """Open3D's statistical outlier removal, per sample, over all labels together.
+
+    A point is removed when its mean distance to its ``neighbors`` nearest
+    neighbours exceeds the sample's mean of that statistic by more than
+    ``std_ratio`` standard deviations (``PointCloud.remove_statistical_outlier``;
+    20 and 2.0 are Open3D's documented example values). Samples with no more
+    than ``neighbors`` points are left unchanged.
+    """
+    if int(neighbors) < 1 or not std_ratio > 0:
+        fail("outlier parameters", "neighbors >= 1 and std_ratio > 0", (neighbors, std_ratio))
+    keep = torch.zeros(cloud.xyz.shape[0], dtype=torch.bool)
+    counts = cloud.counts()
+    starts = (torch.cumsum(counts, 0) - counts).tolist()
+    xyz = cloud.xyz.numpy().astype(np.float64)
+    for b, (s, c) in enumerate(zip(starts, counts.tolist())):
+        if c <= neighbors:
+            keep[s:s + c] = True
+            continue
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[s:s + c]))
+        _, ind = pc.remove_statistical_outlier(nb_neighbors=int(neighbors), std_ratio=float(std_ratio))
+        keep[s + torch.as_tensor(np.asarray(ind, np.int64))] = True
+    return cloud.select(keep)

@@ -1,0 +1,202 @@
+"""Floor-plane RANSAC and the floor-aligned world frame (paper appendix F, Stage 2).
+
+Fit, per sample, on points labelled floor (ADE20K floor and rug):
+
+1. ``num_hypotheses`` planes through random point triples drawn from a
+   seeded subset of ``num_samples`` floor points; collinear triples are
+   degenerate. Score: subset points within ``threshold`` of the plane.
+2. Local optimisation: for each of the ``refine_top`` best hypotheses, its
+   inliers among *all* floor points, a total-least-squares refit (smallest
+   eigenvector of the inlier covariance), inliers re-selected against the
+   refit plane and refit once more; the refit plane with most inliers wins.
+3. Accept iff the inlier RMSE (point-to-plane) is ``<= max_rmse`` (0.01 m,
+   the paper's bound), there are at least ``min_inliers`` inliers and the
+   inliers are at least ``min_inlier_ratio`` of the candidates; otherwise
+   ``ValueError`` ("the floor cannot be fitted"). The inlier distance
+   (0.015 m default) is what keeps the RMSE bound meaningful for real
+   sensor noise: uniform residuals within ±0.015 m have RMSE 0.0087 m, so
+   the ratio test, not the RMSE test, is what rejects structureless points.
+
+The plane is ``n·p + h = 0`` with ``n`` oriented so that the camera (the
+origin) is on the positive side, so ``h > 0`` is the camera height above
+the floor. :func:`floor_frame` gives the rigid transform to the world frame
+of SPEC §2: z up (``n``), floor at z = 0, x along the camera's right axis
+projected onto the floor, y = z × x (forward, for a level camera), so a
+camera-frame point ``p`` maps to ``R p + (0, 0, h)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from mdjax.validate import fail
+from perception import _checks
+from perception.align import sample_valid
+
+
+@dataclasses.dataclass(frozen=True)
+class FloorPlane:
+    """Per-sample floor planes ``n·p + h = 0`` in the camera frame.
+
+    Attributes:
+      normal: f32[B 3] unit normal, pointing from the floor towards the camera.
+      height: f32[B] camera height above the floor in metres (``h``).
+      rmse: f32[B] point-to-plane RMSE of the inliers in metres.
+      inlier_ratio: f32[B] inliers / floor points.
+      num_inliers: i64[B].
+    """
+
+    normal: torch.Tensor
+    height: torch.Tensor
+    rmse: torch.Tensor
+    inlier_ratio: torch.Tensor
+    num_inliers: torch.Tensor
+
+    def __getitem__(self, i) -> "FloorPlane":
+        sl = slice(i, i + 1) if isinstance(i, int) else i
+        return FloorPlane(self.normal[sl], self.height[sl], self.rmse[sl], self.inlier_ratio[sl], self.num_inliers[sl])
+
+
+def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 0.01, num_hypotheses: int = 256,
+              num_samples: int = 1024, min_inliers: int = 50, min_inlier_ratio: float = 0.5,
+              refine_top: int = 4, seed: int = 0) -> FloorPlane:
+    """Fits one floor plane per sample (module docstring).
+
+    Args:
+      points: f[B P 3] or f[P 3] camera-frame points in metres.
+      mask: optional bool[B P] (or [P]): which points are floor candidates
+        (floor/rug labelled and valid). Default: all.
+      threshold: RANSAC inlier distance in metres.
+      max_rmse: largest accepted inlier RMSE in metres.
+      num_hypotheses: plane hypotheses per sample.
+      num_samples: floor points per sample used to score hypotheses.
+      min_inliers: fewest inliers accepted.
+      min_inlier_ratio: smallest accepted inliers / candidates (segmented floor
+        pixels are nearly all floor: the paper reports ~98.5 % on average).
+      refine_top: hypotheses refined on all candidates (locally optimised RANSAC).
+      seed: RNG seed.
+
+    Returns:
+      A :class:`FloorPlane` with ``B`` entries.
+
+    Raises:
+      ValueError: non-finite candidate points, fewer than ``min_inliers``
+        (or 3) candidates, only collinear triples, or RMSE above ``max_rmse``.
+    """
+    x = _checks.as_points3(points)
+    b, p = x.shape[:2]
+    m = torch.ones(b, p, dtype=torch.bool) if mask is None else _checks.as_mask(
+        mask if not isinstance(mask, torch.Tensor) or mask.ndim != 1 else mask[None], shape=(b, p), field="mask")
+    if not bool(torch.isfinite(x[m]).all()):
+        fail("points", "finite coordinates for every floor candidate", "NaN or inf")
+    if not (threshold > 0 and max_rmse > 0):
+        fail("threshold/max_rmse", "positive distances in metres", (threshold, max_rmse))
+    n = m.sum(1)
+    need = max(3, int(min_inliers))
+    if bool((n < need).any()):
+        i = int(torch.nonzero(n < need)[0])
+        fail(f"floor[{i}]", f"at least {need} floor points (floor/rug pixels with valid depth)", int(n[i]))
+    gen = torch.Generator().manual_seed(int(seed))
+    idx = sample_valid(m, int(num_samples), gen)  # [B S]
+    xs = x.gather(1, idx[..., None].expand(-1, -1, 3))  # [B S 3]
+    k = int(num_hypotheses)
+    tri = torch.randint(0, idx.shape[1], (b, k, 3), generator=gen)
+    pts = xs.gather(1, tri.reshape(b, -1, 1).expand(-1, -1, 3)).reshape(b, k, 3, 3)
+    nrm = torch.linalg.cross(pts[:, :, 1] - pts[:, :, 0], pts[:, :, 2] - pts[:, :, 0])
+    length = torch.linalg.vector_norm(nrm, dim=-1)
+    ok = length > 1e-9
+    nrm = nrm / torch.where(ok, length, torch.ones_like(length))[..., None]
+    off = -(nrm * pts[:, :, 0]).sum(-1)  # [B K]
+    dist = (torch.einsum("bkc,bsc->bks", nrm, xs) + off[..., None]).abs_()
+    score = torch.where(ok, (dist < threshold).sum(-1), torch.full((b, k), -1, dtype=torch.int64))
+    if bool((score.max(1).values < 0).any()):
+        i = int(torch.nonzero(score.max(1).values < 0)[0])
+        fail(f"floor[{i}]", "floor points that span a plane", "only collinear point triples")
+    # Local optimisation: refit the `top` best hypotheses on all candidates, keep the one with most inliers.
+    top = min(int(refine_top), k)
+    cand = score.topk(top, dim=1).indices  # [B T]
+    n0 = nrm.gather(1, cand[..., None].expand(-1, -1, 3)).reshape(b * top, 3)
+    h0 = off.gather(1, cand).reshape(b * top)
+    xr = x.repeat_interleave(top, dim=0)
+    mr = m.repeat_interleave(top, dim=0)
+    inl = mr & (((xr * n0[:, None]).sum(-1) + h0[:, None]).abs() < threshold)
+    for _ in range(2):
+        n0, h0 = _plane_lstsq(xr, inl, n0, h0)
+        d = (xr * n0[:, None]).sum(-1) + h0[:, None]
+        inl = mr & (d.abs() < threshold)
+    pick = inl.sum(1).reshape(b, top).argmax(1) + torch.arange(b) * top
+    n0, h0, d, inl = n0[pick], h0[pick], d[pick], inl[pick]
+    cnt = inl.sum(1)
+    rmse = torch.sqrt((d.double() ** 2 * inl).sum(1) / torch.clamp(cnt, min=1)).float()
+    flip = h0 < 0
+    n0 = torch.where(flip[:, None], -n0, n0)
+    h0 = torch.where(flip, -h0, h0)
+    plane = FloorPlane(n0.float(), h0.float(), rmse, cnt.float() / n.float(), cnt)
+    bad = (rmse > max_rmse) | (cnt < need) | (plane.inlier_ratio < min_inlier_ratio)
+    if bool(bad.any()):
+        i = int(torch.nonzero(bad)[0])
+        fail(f"floor[{i}]", f"a plane with inlier RMSE <= {max_rmse} m, >= {need} inliers and inlier ratio >= "
+                            f"{min_inlier_ratio} (the floor cannot be fitted)",
+             f"RMSE {float(rmse[i]):.4f} m, {int(cnt[i])} of {int(n[i])} floor points within {threshold} m")
+    return plane
+
+
+def _plane_lstsq(x, w, n_fallback, h_fallback):
+    """Total-least-squares plane through the points with ``w`` (bool[B P]) -> (normal [B 3], offset [B])."""
+    wd = w.double()[..., None]
+    xd = x.double()
+    cnt = wd.sum(1)  # [B 1]
+    mu = (xd * wd).sum(1) / torch.clamp(cnt, min=1)
+    c = xd - mu[:, None]
+    cov = torch.einsum("bpi,bpj->bij", c * wd, c)
+    _, vec = torch.linalg.eigh(cov)
+    nrm = vec[..., 0]
+    nrm = torch.where((nrm * n_fallback.double()).sum(-1, keepdim=True) < 0, -nrm, nrm)
+    ok = cnt[:, 0] >= 3
+    nrm = torch.where(ok[:, None], nrm, n_fallback.double())
+    off = torch.where(ok, -(nrm * mu).sum(-1), h_fallback.double())
+    return nrm.float(), off.float()
+
+
+def floor_frame(plane: FloorPlane, *, right=(1.0, 0.0, 0.0)) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rigid transforms camera -> floor-aligned world frame (module docstring).
+
+    Args:
+      plane: fitted floor planes (B entries).
+      right: f[3] camera-frame axis that becomes world +x after projection onto the floor.
+
+    Returns:
+      ``(rotation f32[B 3 3], translation f32[B 3])``: ``world = R @ p + t``.
+    """
+    z = plane.normal.double()
+    r = torch.as_tensor(right, dtype=torch.float64).expand_as(z)
+    xa = r - (r * z).sum(-1, keepdim=True) * z
+    ln = torch.linalg.vector_norm(xa, dim=-1, keepdim=True)
+    if bool((ln < 1e-6).any()):
+        fail("right", "an axis not parallel to the floor normal", right)
+    xa = xa / ln
+    ya = torch.linalg.cross(z, xa)
+    rot = torch.stack([xa, ya, z], dim=1)
+    t = torch.zeros_like(z)
+    t[:, 2] = plane.height.double()
+    return rot.float(), t.float()
+
+
+def to_world(points, rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+    """Applies ``R p + t`` per sample.
+
+    Args:
+      points: f[B ... 3] camera-frame points.
+      rotation: f32[B 3 3] (or [1 3 3] / [3 3], shared by the batch).
+      translation: f32[B 3] (or [1 3] / [3]).
+
+    Returns:
+      f32[B ... 3] world-frame points.
+    """
+    x = _checks.as_tensor(points, field="points").to(torch.float32)
+    rot = rotation.reshape(-1, 3, 3).to(torch.float32)
+    tr = translation.reshape(-1, 1, 3).to(torch.float32)
+    flat = x.reshape(x.shape[0], -1, 3)
+    return (torch.matmul(flat, rot.transpose(1, 2)) + tr).reshape(x.shape)

@@ -1,0 +1,93 @@
+"""Ragged labelled clouds and packing into the padded ``[B M 4]`` world layout (SPEC §2).
+
+A :class:`Cloud` holds the points of a batch of samples concatenated
+(sample-major): ``xyz f32[P 3]``, ``label i64[P]`` (vocabulary ids),
+``sample i64[P]`` (non-decreasing sample index), ``num_samples``. Packing
+pads each sample to ``M`` rows ``(x, y, z, label)`` with pad rows
+``(0, 0, 0, vocab.pad)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from mdjax.validate import fail
+from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
+
+
+@dataclasses.dataclass(frozen=True)
+class Cloud:
+    """Labelled points of ``num_samples`` samples, concatenated sample-major.
+
+    Attributes:
+      xyz: f32[P 3] points in metres.
+      label: i64[P] vocabulary labels (never the pad label).
+      sample: i64[P] sample index of each point, non-decreasing.
+      num_samples: B.
+    """
+
+    xyz: torch.Tensor
+    label: torch.Tensor
+    sample: torch.Tensor
+    num_samples: int
+
+    def counts(self) -> torch.Tensor:
+        """``i64[B]`` points per sample."""
+        return torch.bincount(self.sample, minlength=self.num_samples)
+
+    def select(self, keep: torch.Tensor) -> "Cloud":
+        """The points where ``keep`` (bool[P]) is True (order preserved)."""
+        return Cloud(self.xyz[keep], self.label[keep], self.sample[keep], self.num_samples)
+
+    def of(self, b: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(xyz f32[P_b 3], label i64[P_b])`` of sample ``b``."""
+        sel = self.sample == b
+        return self.xyz[sel], self.label[sel]
+
+    @classmethod
+    def from_grid(cls, xyz: torch.Tensor, label: torch.Tensor, valid: torch.Tensor) -> "Cloud":
+        """From per-pixel ``xyz f32[B H W 3]``, ``label i64[B H W]``, ``valid bool[B H W]``.
+
+        Pixels that are invalid or have label -1 ("no label") are dropped.
+        """
+        b = xyz.shape[0]
+        keep = (valid & (label >= 0)).reshape(b, -1)
+        bi, pi = torch.nonzero(keep, as_tuple=True)
+        flat = xyz.reshape(b, -1, 3)
+        return cls(flat[bi, pi], label.reshape(b, -1)[bi, pi], bi, b)
+
+
+def pack(cloud: Cloud, *, num_points: int | None = None, vocab: Vocabulary = DEFAULT_VOCAB) -> torch.Tensor:
+    """Pads a ragged cloud to ``f32[B M 4]`` rows ``(x, y, z, label)``.
+
+    Args:
+      cloud: the ragged batch.
+      num_points: M; default the largest sample's size (at least 1).
+      vocab: label vocabulary (pad label and range check).
+
+    Returns:
+      f32[B M 4]; rows past a sample's size are ``(0, 0, 0, vocab.pad)``.
+
+    Raises:
+      ValueError: a sample larger than ``num_points``, labels outside the vocabulary,
+        non-finite coordinates.
+    """
+    counts = cloud.counts()
+    biggest = int(counts.max()) if cloud.num_samples else 0
+    m = max(1, biggest) if num_points is None else int(num_points)
+    if biggest > m:
+        i = int(torch.argmax(counts))
+        fail("num_points", f">= the largest sample ({biggest} points, sample {i})", m)
+    if cloud.label.numel() and (int(cloud.label.min()) < 0 or int(cloud.label.max()) >= vocab.num_labels):
+        fail("cloud.label", f"labels in [0, {vocab.num_labels - 1}]", (int(cloud.label.min()), int(cloud.label.max())))
+    if not bool(torch.isfinite(cloud.xyz).all()):
+        fail("cloud.xyz", "finite coordinates", "NaN or inf")
+    out = torch.zeros(cloud.num_samples, m, 4, dtype=torch.float32)
+    out[..., 3] = float(vocab.pad)
+    starts = torch.cumsum(counts, 0) - counts
+    row = torch.arange(cloud.sample.numel()) - starts[cloud.sample]
+    out[cloud.sample, row, :3] = cloud.xyz.to(torch.float32)
+    out[cloud.sample, row, 3] = cloud.label.to(torch.float32)
+    return out
