@@ -131,10 +131,11 @@ def _estimates(ind: np.ndarray, batched: bool, **kw):
     return out if batched else out[0]
 
 
-def _bound_kwargs(delta, method, num_hypotheses, tv) -> dict[str, Any]:
-    # Validate before any jit: a dry run of the same checks bounds.interval runs later.
+def _bound_kwargs(delta, method, num_hypotheses, tv, n: int = 2) -> dict[str, Any]:
+    # Validate before any jit: a dry run of the same checks bounds.interval runs
+    # later on the real counts (n = the number of worlds N).
     kw = dict(delta=delta, method=method, num_hypotheses=num_hypotheses, tv=tv)
-    bounds.interval(0, 2, **kw)
+    bounds.interval(0, n, **kw)
     return kw
 
 
@@ -166,8 +167,8 @@ def p_det(worlds, label, *, delta: float = 0.05, method: str = "hoeffding", num_
     Returns:
       Estimate (one task) or list of T Estimates.
     """
-    kw = _bound_kwargs(delta, method, num_hypotheses, tv)
     pts, vocab, batched = as_points(worlds)
+    kw = _bound_kwargs(delta, method, num_hypotheses, tv, n=pts.shape[1])
     labels = as_labels(label, pts.shape[0], vocab=vocab)
     ind = np.asarray(_detected_tn(pts, jnp.asarray(labels)))
     return _estimates(ind, batched, **kw)
@@ -187,8 +188,8 @@ def p_det_reg(worlds, label, region, *, delta: float = 0.05, method: str = "hoef
     Returns:
       Estimate (one task) or list of T Estimates.
     """
-    kw = _bound_kwargs(delta, method, num_hypotheses, tv)
     pts, vocab, batched = as_points(worlds)
+    kw = _bound_kwargs(delta, method, num_hypotheses, tv, n=pts.shape[1])
     t = pts.shape[0]
     labels = jnp.asarray(as_labels(label, t, vocab=vocab))
     parsed = as_region(region, t)
@@ -265,9 +266,10 @@ def empirical_prior(predicate: Callable, worlds, *args, per_task: bool = False, 
     Returns:
       Estimate (one task) or list of T Estimates.
     """
-    kw = _bound_kwargs(delta, method, num_hypotheses, tv)
-    ind = predicate_indicators(predicate, worlds, *args, per_task=per_task)
-    return _estimates(ind if ind.ndim == 2 else ind[None], ind.ndim == 2, **kw)
+    pts, vocab, batched = as_points(worlds)          # validated once; Worlds is trusted below
+    kw = _bound_kwargs(delta, method, num_hypotheses, tv, n=pts.shape[1])
+    ind = predicate_indicators(predicate, Worlds(pts if batched else pts[0], vocab), *args, per_task=per_task)
+    return _estimates(ind if batched else ind[None], batched, **kw)
 
 
 # -- first-hit coverage -----------------------------------------------------

@@ -1,5 +1,7 @@
 """Event kernels and the estimators facade against numpy loops and scipy."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -147,6 +149,10 @@ def test_facade_p_det_per_task_labels():
         assert e.lo <= e.value <= e.hi and e.delta == 0.1
     single = estimators.p_det(w[0], "bed")
     assert single.value == ests[0].value
+    json.dumps([e.to_json() for e in ests])
+    size = estimators._detected_tn._cache_size()
+    estimators.p_det(w, ["tv", "sink", "bed"])          # same shapes, other labels: no recompilation
+    assert estimators._detected_tn._cache_size() == size
 
 
 def test_facade_p_det_reg_aabb_and_volume():
@@ -214,6 +220,7 @@ def _w():
     (lambda: estimators.empirical_prior(chair_above_half_metre, _w()[None].repeat(2, 0), jnp.zeros(3),
                                         per_task=True), r"args\[0\]"),
     (lambda: estimators.empirical_prior(chair_above_half_metre, _w(), 0.5, tv=2.0), "tv"),
+    (lambda: estimators.p_det(_w()[:1], 1, method="bernstein"), "n"),
 ])
 def test_bad_input_names_the_field(call, field):
     with pytest.raises(ValueError, match=rf"^{field}"):
