@@ -6,9 +6,10 @@ Fit, per sample, on points labelled floor (ADE20K floor and rug):
    seeded subset of ``num_samples`` floor points; collinear triples are
    degenerate. Score: subset points within ``threshold`` of the plane.
 2. Local optimisation: for each of the ``refine_top`` best hypotheses, its
-   inliers among *all* floor points, a total-least-squares refit (smallest
-   eigenvector of the inlier covariance), inliers re-selected against the
-   refit plane and refit once more; the refit plane with most inliers wins.
+   inliers among ``num_refine`` sampled floor points, a total-least-squares
+   refit (smallest eigenvector of the inlier covariance), inliers
+   re-selected and refit once more; the refit plane with most inliers wins
+   and is refit the same way twice on *all* floor points.
 3. Accept iff the inlier RMSE (point-to-plane) is ``<= max_rmse`` (0.01 m,
    the paper's bound), there are at least ``min_inliers`` inliers and the
    inliers are at least ``min_inlier_ratio`` of the candidates; otherwise
@@ -61,7 +62,7 @@ class FloorPlane:
 
 def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 0.01, num_hypotheses: int = 256,
               num_samples: int = 1024, min_inliers: int = 50, min_inlier_ratio: float = 0.5,
-              refine_top: int = 4, seed: int = 0) -> FloorPlane:
+              refine_top: int = 4, num_refine: int = 8192, seed: int = 0) -> FloorPlane:
     """Fits one floor plane per sample (module docstring).
 
     Args:
@@ -75,7 +76,9 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
       min_inliers: fewest inliers accepted.
       min_inlier_ratio: smallest accepted inliers / candidates (segmented floor
         pixels are nearly all floor: the paper reports ~98.5 % on average).
-      refine_top: hypotheses refined on all candidates (locally optimised RANSAC).
+      refine_top: hypotheses refined (locally optimised RANSAC).
+      num_refine: candidates (sampled) on which they are refined; the winner
+        is then refit twice on all candidates.
       seed: RNG seed.
 
     Returns:
@@ -119,15 +122,25 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
     cand = score.topk(top, dim=1).indices  # [B T]
     n0 = nrm.gather(1, cand[..., None].expand(-1, -1, 3)).reshape(b * top, 3)
     h0 = off.gather(1, cand).reshape(b * top)
-    xr = x.repeat_interleave(top, dim=0)
-    mr = m.repeat_interleave(top, dim=0)
+    if p > num_refine:  # refine the candidates on a larger subset, the winner on all points
+        ridx = sample_valid(m, int(num_refine), gen)
+        xsub = x.gather(1, ridx[..., None].expand(-1, -1, 3))
+        msub = torch.ones(b, ridx.shape[1], dtype=torch.bool)
+    else:
+        xsub, msub = x, m
+    xr = xsub.repeat_interleave(top, dim=0)
+    mr = msub.repeat_interleave(top, dim=0)
     inl = mr & (((xr * n0[:, None]).sum(-1) + h0[:, None]).abs() < threshold)
     for _ in range(2):
         n0, h0 = _plane_lstsq(xr, inl, n0, h0)
-        d = (xr * n0[:, None]).sum(-1) + h0[:, None]
-        inl = mr & (d.abs() < threshold)
+        inl = mr & (((xr * n0[:, None]).sum(-1) + h0[:, None]).abs() < threshold)
     pick = inl.sum(1).reshape(b, top).argmax(1) + torch.arange(b) * top
-    n0, h0, d, inl = n0[pick], h0[pick], d[pick], inl[pick]
+    n0, h0 = n0[pick], h0[pick]
+    inl = m & (((x * n0[:, None]).sum(-1) + h0[:, None]).abs() < threshold)
+    for _ in range(2):
+        n0, h0 = _plane_lstsq(x, inl, n0, h0)
+        d = (x * n0[:, None]).sum(-1) + h0[:, None]
+        inl = m & (d.abs() < threshold)
     cnt = inl.sum(1)
     rmse = torch.sqrt((d.double() ** 2 * inl).sum(1) / torch.clamp(cnt, min=1)).float()
     flip = h0 < 0
