@@ -141,7 +141,7 @@ def _check_height(height: str) -> str:
 
 def _pack(clouds, *, num_samples: int = 1, num_points: int | None = None,
           vocab: Vocabulary = DEFAULT_VOCAB) -> np.ndarray:
-    """Pads clouds to ``[len(clouds)·num_samples?]``; one-hypothesis clouds are tiled."""
+    """Pads clouds to ``f32[N M 4]``; a single (one-hypothesis) cloud is tiled ``num_samples`` times."""
     num_samples = validate.as_ints([num_samples], field="num_samples", minimum=1)[0]
     if len(clouds) == 1 and num_samples > 1:
         clouds = clouds * num_samples
