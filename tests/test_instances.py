@@ -1,0 +1,167 @@
+"""Instance splitting and d against scipy.ndimage.label and brute-force loops."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+from scipy import ndimage
+
+from kernels.instances import placement, placement_batch, target_extent
+from tests.conftest import blob
+
+VOXEL = 0.1
+
+
+def reference_placement(points, label, gt_boxes, voxel=VOXEL):
+    """numpy/scipy reference: 26-connected components on a dense voxel grid."""
+    lab = np.round(points[:, 3]).astype(int)
+    x = points[lab == label, :3].astype(np.float64)
+    if len(x) == 0:
+        return np.inf, None, 0
+    v = np.floor(x.astype(np.float32) / np.float32(voxel)).astype(np.int64)
+    v -= v.min(0)
+    grid = np.zeros(v.max(0) + 1, bool)
+    grid[tuple(v.T)] = True
+    comp, n = ndimage.label(grid, np.ones((3, 3, 3)))
+    pl = comp[tuple(v.T)]
+    best = (np.inf, np.inf, None)
+    gt0c = 0.5 * (gt_boxes[0, :3] + gt_boxes[0, 3:])
+    for c in range(1, n + 1):
+        pts = x[pl == c]
+        box = np.r_[pts.min(0), pts.max(0)]
+        gaps = []
+        for g in gt_boxes:
+            gap = np.maximum(0, np.maximum(box[:3] - g[3:], g[:3] - box[3:]))
+            gaps.append(np.linalg.norm(gap))
+        d = min(gaps)
+        centre = 0.5 * (box[:3] + box[3:])
+        cd = np.linalg.norm(centre - gt0c)
+        if (d, cd) < best[:2]:
+            best = (d, cd, centre)
+    return best[0], best[2], n
+
+
+def scene(rng, m=2048, label=3):
+    parts = [blob(rng, (1, 1, 0.5), (0.3, 0.3, 0.3), 200, label),
+             blob(rng, (3, 2, 0.4), (0.4, 0.2, 0.3), 150, label),
+             blob(rng, (2, 3, 0.5), (1.5, 1.5, 0.5), 600, 0),
+             blob(rng, (3.2, 2.1, 0.4), (0.05, 0.05, 0.05), 3, label)]
+    w = np.concatenate(parts)
+    w = w[rng.permutation(len(w))]
+    out = np.zeros((m, 4), np.float32)
+    out[:, 3] = -1
+    out[: len(w)] = w
+    return out
+
+
+GT = np.array([[2.5, 1.5, 0.0, 2.8, 1.9, 1.0], [9, 9, 0, 10, 10, 1]], np.float32)
+
+
+_placement = jax.jit(placement, static_argnames=("capacity", "presorted", "grid"))
+
+
+def run(points, label=3, gt=GT, capacity=512, presorted=False, grid=(32, 32, 32)):
+    return _placement(jnp.asarray(points), jnp.int32(label), jnp.asarray(gt), jnp.ones(len(gt), bool), voxel=VOXEL,
+              capacity=capacity, presorted=presorted, grid=grid)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_placement_matches_scipy_reference(seed):
+    rng = np.random.default_rng(seed)
+    w = scene(rng)
+    out = run(w)
+    d_ref, c_ref, n_ref = reference_placement(w, 3, GT)
+    assert int(out.num_instances) == n_ref
+    np.testing.assert_allclose(float(out.d), d_ref, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(out.centre), c_ref, atol=1e-5)
+
+
+def test_random_clouds_component_count_matches_scipy():
+    rng = np.random.default_rng(7)
+    for trial in range(10):
+        n = int(rng.integers(1, 400))
+        w = np.zeros((512, 4), np.float32)
+        w[:, 3] = -1
+        w[:n, :3] = rng.uniform(0, 1.5, (n, 3))
+        w[:n, 3] = 5
+        out = run(w, label=5)
+        _, _, n_ref = reference_placement(w, 5, GT)
+        assert int(out.num_instances) == n_ref, trial
+
+
+def test_presorted_path_equals_compaction_path():
+    rng = np.random.default_rng(3)
+    w = scene(rng)
+    order = np.argsort(w[:, 3], kind="stable")
+    a, b = run(w), run(w[order], presorted=True)
+    np.testing.assert_allclose(float(a.d), float(b.d))
+    np.testing.assert_allclose(np.asarray(a.centre), np.asarray(b.centre))
+    assert int(a.num_instances) == int(b.num_instances)
+
+
+def test_no_target_points_gives_inf_and_nan_centre():
+    w = np.zeros((64, 4), np.float32)
+    w[:, 3] = -1
+    out = run(w)
+    assert np.isinf(float(out.d)) and not bool(out.detected)
+    assert np.all(np.isnan(np.asarray(out.centre)))
+
+
+def test_overlap_gives_zero_distance():
+    rng = np.random.default_rng(0)
+    w = blob(rng, (2.65, 1.7, 0.5), (0.1, 0.1, 0.1), 50, 3)
+    assert float(run(w).d) == 0.0
+
+
+def test_extent_reports_grid_overflow():
+    rng = np.random.default_rng(0)
+    w = np.concatenate([blob(rng, (0, 0, 0), (0.05,) * 3, 10, 3), blob(rng, (5, 0, 0), (0.05,) * 3, 10, 3)])
+    out = run(w)
+    assert int(out.extent[0]) > 32  # 5 m at 0.1 m: the host must enlarge the grid
+    big = run(w, grid=(64, 32, 32))
+    _, _, n_ref = reference_placement(w, 3, GT)
+    assert int(big.num_instances) == n_ref == 2
+    cnt, ext = target_extent(jnp.asarray(w), 3, VOXEL)
+    assert int(cnt) == 20 and int(ext[0]) == int(out.extent[0])
+
+
+@given(st.integers(0, 2**31 - 1), st.integers(0, 300))
+def test_padding_and_point_permutation_invariance(seed, pad):
+    rng = np.random.default_rng(seed)
+    w = scene(rng, m=1200)
+    valid = w[w[:, 3] >= 0]
+    padded = np.tile(np.array([[7, 7, 7, -1]], np.float32), (1600, 1))  # fixed shape: no recompiles
+    padded[pad: pad + len(valid)] = valid[rng.permutation(len(valid))]
+    a, b = run(w, capacity=512), run(padded, capacity=512)
+    np.testing.assert_allclose(float(a.d), float(b.d), atol=1e-6)
+    assert int(a.num_instances) == int(b.num_instances)
+
+
+def test_batch_vmap_equals_loop_and_eager():
+    rng = np.random.default_rng(11)
+    pts = np.stack([np.stack([scene(rng) for _ in range(3)]) for _ in range(2)])
+    labels = np.array([3, 0], np.int32)
+    gt = np.stack([GT, GT])
+    mask = np.ones((2, 2), bool)
+    fn = jax.jit(placement_batch, static_argnames=("capacity", "presorted", "grid"))
+    out = fn(jnp.asarray(pts), jnp.asarray(labels), jnp.asarray(gt), jnp.asarray(mask), voxel=VOXEL, capacity=512)
+    for t in range(2):
+        for i in range(3):
+            one = run(pts[t, i], label=int(labels[t]), gt=gt[t], capacity=512)
+            np.testing.assert_allclose(float(out.d[t, i]), float(one.d))
+            assert int(out.num_instances[t, i]) == int(one.num_instances)
+
+
+def test_jit_equals_eager():
+    rng = np.random.default_rng(5)
+    w = np.concatenate([blob(rng, (1, 1, 0.5), (0.1,) * 3, 12, 3), blob(rng, (3, 2, 0.5), (0.1,) * 3, 8, 3)])
+    jitted = run(w, capacity=32)
+    with jax.disable_jit():
+        eager = placement(jnp.asarray(w), jnp.int32(3), jnp.asarray(GT), jnp.ones(2, bool), voxel=VOXEL,
+                          capacity=32)
+    np.testing.assert_allclose(float(jitted.d), float(eager.d))
+    np.testing.assert_allclose(np.asarray(jitted.centre), np.asarray(eager.centre))
+    assert int(jitted.num_instances) == int(eager.num_instances) == 2
