@@ -12,6 +12,11 @@ The floor is fitted per sample (the most expensive variant) unless
 ``--scene-floor`` (one fit on the observation, reused for every sample, as
 the paper does).
 
+Reported: ``lift_ms_per_sample`` (median wall time of the timed batches /
+batch size), ``lift_cpu_ms_per_sample`` (process CPU time, same), the
+per-stage wall split, points per world and the machine load average (the
+timings are only comparable at similar load).
+
 Usage:
   python experiments/bench_perception.py [--json PATH] [--threads 1] [--repeats 3] [--scene-floor]
 """
@@ -68,15 +73,16 @@ def main(argv=None):
     settings = LiftSettings(pixel_stride=args.stride, voxel_size=args.voxel)
     k, depth, labels, pred, lab, ref = make_batch(args.batch, args.size, seed=0)
     floor = fit_scene_floor(depth, labels, k, settings=settings) if args.scene_floor else None
-    per_batch, stages, counts = [], {}, []
+    per_batch, cpu_batch, stages, counts = [], [], {}, []
     for r in range(args.repeats + 1):
         tm = {}
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = lift_samples(pred, lab, k, reference=ref, floor=floor, settings=settings, seed=r, timings=tm)
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
         if r == 0:
             continue  # warm-up (ray cache, allocator)
         per_batch.append(dt)
+        cpu_batch.append(dc)
         counts.append(float(res.counts.float().mean()))
         for name, v in tm.items():
             stages.setdefault(name, []).append(v)
@@ -84,6 +90,9 @@ def main(argv=None):
     out = {
         "lift_ms_per_sample": round(ms, 2),
         "lift_ms_per_sample_all": [round(1e3 * v / args.batch, 2) for v in per_batch],
+        # CPU time of this process (all its threads): less inflated than wall time when other
+        # jobs share the cores, but not a substitute for an idle machine
+        "lift_cpu_ms_per_sample": round(1e3 * statistics.median(cpu_batch) / args.batch, 2),
         "stage_ms_per_sample": {n: round(1e3 * statistics.median(v) / args.batch, 2) for n, v in stages.items()},
         "points_per_world": round(statistics.mean(counts)),
         "batch": args.batch, "size_px": args.size, "repeats": args.repeats,

@@ -143,3 +143,20 @@ def apply_crop(image, box, *, batched: bool = False) -> torch.Tensor:
     sl = [slice(None)] * t.ndim
     sl[ax], sl[ax + 1] = slice(b.y0, b.y1), slice(b.x0, b.x1)
     return t[tuple(sl)]
+
+
+def crop_image(image, box) -> torch.Tensor:
+    """Validates an RGB image and cuts ``box`` out of it.
+
+    Args:
+      image: u8[H W 3] / u8[B H W 3], or float in [0, 1], channels last.
+      box: ``(x0, y0, x1, y1)`` or a :class:`CropBox`.
+
+    Returns:
+      ``[B h w 3]`` view, same dtype.
+
+    Raises:
+      ValueError: wrong rank, channel count or dtype, float values outside
+        [0, 1] or non-finite, a box outside the image.
+    """
+    return apply_crop(_checks.as_image(image), box, batched=True)

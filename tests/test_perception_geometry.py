@@ -304,3 +304,25 @@ def test_lift_bad_inputs():
         lift_samples(pred, lab[None], k, reference=ref[:, :-2])
     with pytest.raises(ValueError, match="no valid pixel"):
         lift_samples(np.full_like(pred, np.nan), lab[None], k)
+
+
+@pytest.mark.parametrize("img,match", [
+    (np.zeros((20, 30), np.uint8), "RGB"),
+    (np.zeros((20, 30, 4), np.uint8), "RGB"),
+    (np.zeros((20, 30, 3), np.int32), "uint8 or float"),
+    (np.full((20, 30, 3), 2.0, np.float32), r"\[0, 1\]"),
+    (np.full((20, 30, 3), np.nan, np.float32), "finite"),
+    (np.zeros((0, 30, 3), np.uint8), "non-empty"),
+])
+def test_bad_images(img, match):
+    from perception.crop import crop_image
+
+    with pytest.raises(ValueError, match=match):
+        crop_image(img, (0, 0, 5, 5))
+
+
+def test_crop_image_ok():
+    from perception.crop import crop_image
+
+    img = np.random.default_rng(0).integers(0, 255, (20, 30, 3), dtype=np.uint8)
+    assert np.array_equal(crop_image(img, (2, 3, 12, 8))[0].numpy(), img[3:8, 2:12])
