@@ -488,7 +488,7 @@ def grid_capacity(points, gt, *, region=None, voxel=DEFAULT_VOXEL):
 
 
 def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
-                  block=DEFAULT_BLOCK, capacity=None, form="dot", max_retries=8):
+                  block=DEFAULT_BLOCK, capacity=None, form="dot"):
     """Per-sample Chamfer distances for one task or many (host entry point).
 
     Args:
@@ -502,9 +502,9 @@ def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
       block: block edge of the pairwise scan.
       capacity: voxel capacity; ``None`` sizes it from an exact count of the
         occupied voxels (one extra sort per cloud). When given and too small,
-        the overflow flag triggers a retry with twice the capacity.
+        the kernel's overflow flag triggers one retry with the counted
+        capacity (bucketed to {2^k, 1.5·2^k}, so recompiles stay bounded).
       form: ``"diff"`` or ``"dot"`` distance evaluation (see module doc).
-      max_retries: retries on overflow before giving up.
 
     Returns:
       f32[N] or f32[T N] Chamfer distances in metres; NaN when undefined.
@@ -520,15 +520,15 @@ def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
         region = jnp.asarray(region, jnp.float32)
     if mode == "exact":
         return fn(points, gt, region, voxel, mode=mode, block=block, form=form)[0]
-    limit = max(points.shape[-2], gt.shape[-2])
     if capacity is None:
         capacity = grid_capacity(points, gt, region=region, voxel=voxel)
-    for _ in range(max_retries + 1):
+    for _ in range(2):
         cd, overflow = fn(points, gt, region, voxel, mode=mode, capacity=int(capacity), block=block,
                           form=form)
         if not bool(overflow):
             return cd
-        capacity = min(2 * capacity, limit)
+        # Overflow: size the capacity from an exact count (one recompile).
+        capacity = grid_capacity(points, gt, region=region, voxel=voxel)
     raise RuntimeError(f"chamfer_batch: voxel capacity {capacity} still overflows")
 
 

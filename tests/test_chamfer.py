@@ -1,0 +1,308 @@
+"""kernels.chamfer against scipy's cKDTree, plus bounds, invariances, NaN rules, retracing.
+
+Tolerances. The reference is a float64 cKDTree on the *same* float32
+coordinates, so only our arithmetic differs. The exact kernel forms squared
+distances in the matmul form relative to a block-local origin; the float32
+rounding of ``|a|² + |b|² − 2a·b`` is ≤ γ·(|a'|² + |b'|²), γ ≈ 8·eps32, which
+moves a distance d by ≈ γ·ρ²/(2d) (ρ the block extent): for the NN distances
+of generic clouds (d ≳ 1 cm, ρ ≲ 1–3 m) that is ≲ 1e-4 m per point with
+random sign, and the means over ≥ 1000 points land at ≈ 1e-7 m (measured).
+``EXACT_ATOL = 1e-5`` m plus ``EXACT_RTOL = 1e-5`` keeps a ~100× margin and
+still catches any real bug (a wrong neighbour is off by centimetres). The one
+degenerate case — exactly coincident points, where √(rounding) appears — has
+its own worst-case tolerance in ``test_exact_far_from_origin_and_duplicates``.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial import cKDTree
+
+from kernels import chamfer as C
+
+EXACT_ATOL = 1e-5  # metres; see the module docstring
+EXACT_RTOL = 1e-5
+DATA = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data"
+HYP = settings(max_examples=12, deadline=None, derandomize=True)
+
+
+def ref_cd(a, b):
+    """Symmetric non-squared Chamfer by cKDTree in float64; NaN if a side is empty."""
+    a = np.asarray(a, np.float64)[:, :3]
+    b = np.asarray(b, np.float64)[:, :3]
+    if len(a) == 0 or len(b) == 0:
+        return float("nan")
+    return cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean()
+
+
+def cloud(rng, n, scale=3.0, label=0):
+    xyz = rng.uniform(-scale, scale, (n, 3))
+    return np.c_[xyz, np.full(n, label)].astype(np.float32)
+
+
+def pad(points, m, rng=None):
+    """Pads ``points`` to ``m`` rows with label −1 (random finite xyz if rng)."""
+    k = m - len(points)
+    xyz = np.zeros((k, 3)) if rng is None else rng.uniform(-50, 50, (k, 3))
+    rows = np.c_[xyz, -np.ones(k)].astype(np.float32)
+    return np.concatenate([points, rows])
+
+
+def room(rng, n, jitter=0.01):
+    """Points on the faces of a 4 × 3 × 2.5 m box with Gaussian jitter."""
+    size = np.array([4.0, 3.0, 2.5])
+    xyz = rng.uniform(0, 1, (n, 3)) * size
+    ax = rng.integers(0, 3, n)
+    xyz[np.arange(n), ax] = size[ax] * rng.integers(0, 2, n)
+    xyz += rng.normal(0, jitter, xyz.shape)
+    return np.c_[xyz, np.zeros(n)].astype(np.float32)
+
+
+def assert_exact(ours, ref):
+    assert abs(float(ours) - ref) <= EXACT_ATOL + EXACT_RTOL * abs(ref), (float(ours), ref)
+
+
+# ---------------------------------------------------------------------------
+# exact mode vs cKDTree
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("m,p,block", [(1, 1, 1024), (37, 500, 1024), (3000, 2000, 1024),
+                                       (3000, 2000, 256)])
+def test_exact_matches_ckdtree(m, p, block):
+    rng = np.random.default_rng(m + p + block)
+    a, b = cloud(rng, m), cloud(rng, p, scale=2.0)
+    assert_exact(C.chamfer(a, b, block=block), ref_cd(a, b))
+
+
+def test_exact_diff_form_matches_ckdtree():
+    rng = np.random.default_rng(3)
+    a, b = cloud(rng, 700), cloud(rng, 900)
+    assert_exact(C.chamfer(a, b, form="diff"), ref_cd(a, b))
+
+
+def test_exact_far_from_origin_and_duplicates():
+    # Half of B duplicates A's points exactly (NN distance 0) and the scene
+    # sits 1 km from the origin: the worst case of the matmul form. Its
+    # rounding of d² is ≤ γ·(|a'|² + |b'|²) with γ ≈ 8·eps32 and a', b'
+    # relative to the block origin (≤ the cloud's half diagonal ρ), so a zero
+    # distance can come out as ≤ √(2γ)·ρ; the directional means inherit at
+    # most that. form="diff" has no cancellation and meets EXACT_ATOL.
+    rng = np.random.default_rng(4)
+    a = cloud(rng, 2000)
+    b = np.concatenate([a[:1000], cloud(rng, 1000)])
+    a[:, :3] += 1000.0
+    b[:, :3] += 1000.0
+    ref = ref_cd(a.astype(np.float64), b.astype(np.float64))
+    rho = math.sqrt(3.0) * 3.0
+    worst = 2 * math.sqrt(2 * 8 * np.finfo(np.float32).eps) * rho
+    assert abs(float(C.chamfer(a, b)) - ref) <= worst
+    assert_exact(C.chamfer(a, b, form="diff"), ref)
+
+
+def _real_capture():
+    npz = DATA / "sunrgbd" / "lidar" / "000001.npz"
+    if npz.exists():
+        return np.load(npz)["pc"][:, :3].astype(np.float32)
+    raw = DATA / "sunrgbd_demo" / "000017.bin"
+    if raw.exists():
+        return np.fromfile(raw, np.float32).reshape(-1, 6)[:, :3]
+    pytest.skip(f"no real capture at {npz} or {raw}")
+
+
+def test_exact_on_real_capture():
+    xyz = _real_capture()
+    rng = np.random.default_rng(5)
+    idx = rng.permutation(len(xyz))
+    a = np.c_[xyz[idx[:6000]], np.zeros(6000)].astype(np.float32)
+    b = xyz[idx[6000:12000]] + rng.normal(0, 0.02, (6000, 3))
+    b = np.c_[b, np.ones(6000)].astype(np.float32)
+    assert_exact(C.chamfer(a, b), ref_cd(a, b))
+
+
+# ---------------------------------------------------------------------------
+# grid mode: bound holds, bound is not vacuous, error is small in practice
+# ---------------------------------------------------------------------------
+
+
+@HYP
+@given(seed=st.integers(0, 2**31 - 1), voxel=st.floats(0.05, 1.0), shift=st.floats(-5.0, 5.0))
+def test_grid_within_bounds(seed, voxel, shift):
+    rng = np.random.default_rng(seed)
+    a = cloud(rng, 300, scale=1.5)
+    b = cloud(rng, 200, scale=1.0)
+    a[:, :3] += shift
+    exact = ref_cd(a, b)
+    grid = float(C.chamfer(a, b, mode="grid", voxel=voxel, capacity=300))
+    data_bound = float(C.grid_error_bound(a, b, None, voxel))
+    assert abs(grid - exact) <= data_bound + 1e-5
+    assert data_bound <= C.grid_bound(voxel) + 1e-5
+
+
+def test_grid_bound_is_not_vacuous():
+    # One A point at a voxel corner; B has one point there too and K points at
+    # the opposite corner, so B's centroid sits near the far corner: the A→B
+    # term moves by ≈ √3·h = grid_bound / 3, and the data bound is ≈ tight.
+    h, eps, k = 0.5, 1e-3, 200
+    a = np.array([[eps, eps, eps, 0]], np.float32)
+    b = np.array([[eps, eps, eps, 0]] + [[h - eps] * 3 + [0]] * k, np.float32)
+    err = abs(float(C.chamfer(a, b, mode="grid", voxel=h)) - ref_cd(a, b))
+    assert err >= 0.3 * C.grid_bound(h)
+    assert err >= 0.95 * float(C.grid_error_bound(a, b, None, h))
+
+
+def test_grid_error_small_on_room_clouds():
+    rng = np.random.default_rng(6)
+    a, b = room(rng, 4000, jitter=0.03), room(rng, 3000)
+    exact = ref_cd(a, b)
+    for h in (0.1, 0.2):
+        grid = float(C.chamfer(a, b, mode="grid", voxel=h))
+        assert abs(grid - exact) <= 0.1 * h  # observed ≈ 0.02·h; bound 5.2·h
+
+
+def test_grid_voxel_is_traced_and_capacity_retry():
+    rng = np.random.default_rng(7)
+    pts = np.stack([room(rng, 1500, jitter=0.03) for _ in range(3)])
+    gt = room(rng, 1200)
+    cd_auto = C.chamfer_batch(pts, gt, mode="grid", voxel=0.2)
+    # Too small a capacity: the kernel flags it, the host wrapper retries.
+    _, overflow = C.chamfer_task(jnp.asarray(pts), jnp.asarray(gt), None, 0.2, mode="grid", capacity=8)
+    assert bool(overflow)
+    cd_retry = C.chamfer_batch(pts, gt, mode="grid", voxel=0.2, capacity=8)
+    np.testing.assert_allclose(cd_retry, cd_auto, rtol=1e-5, atol=1e-6)
+    # Without overflow, capacity does not change the value.
+    _, overflow = C.chamfer_task(jnp.asarray(pts), jnp.asarray(gt), None, 0.2, mode="grid",
+                                 capacity=1500)
+    assert not bool(overflow)
+
+
+# ---------------------------------------------------------------------------
+# invariances
+# ---------------------------------------------------------------------------
+
+
+@HYP
+@given(seed=st.integers(0, 2**31 - 1), mode=st.sampled_from(["exact", "grid"]))
+def test_padding_invariance(seed, mode):
+    rng = np.random.default_rng(seed)
+    a, b = cloud(rng, 80), cloud(rng, 60)
+    base = float(C.chamfer(a, b, mode=mode, voxel=0.3, capacity=160))
+    # Pad rows with arbitrary finite xyz, interleaved at random positions.
+    ap = pad(a, 160, rng)[rng.permutation(160)]
+    bp = pad(b, 96, rng)[rng.permutation(96)]
+    padded = float(C.chamfer(ap, bp, mode=mode, voxel=0.3, capacity=160))
+    assert abs(padded - base) <= 1e-6 + 1e-6 * abs(base)
+
+
+@HYP
+@given(seed=st.integers(0, 2**31 - 1), mode=st.sampled_from(["exact", "grid"]))
+def test_permutation_invariance(seed, mode):
+    rng = np.random.default_rng(seed)
+    a, b = cloud(rng, 120), cloud(rng, 90)
+    base = float(C.chamfer(a, b, mode=mode, voxel=0.3, capacity=160))
+    perm = float(C.chamfer(a[rng.permutation(120)], b[rng.permutation(90)], mode=mode, voxel=0.3,
+                           capacity=160))
+    assert abs(perm - base) <= 1e-6 + 1e-6 * abs(base)
+
+
+# ---------------------------------------------------------------------------
+# region restriction and undefined cases
+# ---------------------------------------------------------------------------
+
+
+def test_region_matches_numpy_filter():
+    rng = np.random.default_rng(8)
+    a, b = cloud(rng, 1500), cloud(rng, 1200)
+    region = np.array([-1.0, -2.0, -0.5, 2.0, 1.0, 3.0], np.float32)
+
+    def keep(x):
+        return np.all((x[:, :3] >= region[:3]) & (x[:, :3] <= region[3:]), axis=1)
+
+    assert_exact(C.chamfer(a, b, region=region), ref_cd(a[keep(a)], b[keep(b)]))
+    inf_box = np.array([-np.inf] * 3 + [np.inf] * 3, np.float32)
+    assert_exact(C.chamfer(a, b, region=inf_box), ref_cd(a, b))
+    grid = float(C.chamfer(a, b, region=region, mode="grid", voxel=0.2))
+    bound = float(C.grid_error_bound(a, b, region, 0.2))
+    assert abs(grid - ref_cd(a[keep(a)], b[keep(b)])) <= bound
+
+
+@pytest.mark.parametrize("mode", ["exact", "grid"])
+def test_undefined_is_nan_never_zero(mode):
+    rng = np.random.default_rng(9)
+    a, b = cloud(rng, 50), cloud(rng, 40)
+    empty = pad(a[:0], 50)
+    kw = dict(mode=mode, voxel=0.3, capacity=64)
+    assert math.isnan(float(C.chamfer(empty, b, **kw)))
+    assert math.isnan(float(C.chamfer(a, pad(b[:0], 40), **kw)))
+    far = np.array([100, 100, 100, 101, 101, 101], np.float32)
+    assert math.isnan(float(C.chamfer(a, b, region=far, **kw)))
+    # A batch: only the empty sample is undefined.
+    cd = np.asarray(C.chamfer_batch(np.stack([a, empty, a]), b, **kw))
+    assert math.isnan(cd[1]) and np.all(np.isfinite(cd[[0, 2]]))
+
+
+def test_summary_skips_undefined_samples():
+    cd = jnp.array([[1.0, jnp.nan, 3.0], [jnp.nan, jnp.nan, jnp.nan], [0.5, 0.25, 2.0]])
+    s = C.chamfer_summary(cd)
+    mean, lo = np.asarray(s.mean), np.asarray(s.min)
+    np.testing.assert_allclose(mean[[0, 2]], [2.0, 2.75 / 3], rtol=1e-6)
+    np.testing.assert_allclose(lo[[0, 2]], [1.0, 0.25])
+    assert math.isnan(float(s.mean[1])) and math.isnan(float(s.min[1]))
+    np.testing.assert_array_equal(s.num_defined, [2, 0, 3])
+
+
+# ---------------------------------------------------------------------------
+# batching, jit, retracing
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", ["exact", "grid"])
+def test_tasks_batch_equals_loop(mode):
+    rng = np.random.default_rng(10)
+    pts = np.stack([np.stack([pad(cloud(rng, int(rng.integers(1, 200))), 200) for _ in range(3)])
+                    for _ in range(2)])
+    gt = np.stack([pad(cloud(rng, int(n)), 150) for n in (150, 90)])
+    regions = np.array([[-np.inf] * 3 + [np.inf] * 3, [-2, -2, -2, 2, 2, 2]], np.float32)
+    got = np.asarray(C.chamfer_batch(pts, gt, region=regions, mode=mode, voxel=0.3))
+    assert got.shape == (2, 3)
+    for t in range(2):
+        for i in range(3):
+            one = float(C.chamfer(pts[t, i], gt[t], region=regions[t], mode=mode, voxel=0.3))
+            assert abs(got[t, i] - one) <= 1e-6 + 1e-6 * abs(one)
+            if mode == "exact":
+                keep = lambda x: (x[:, 3] != -1) & np.all(
+                    (x[:, :3] >= regions[t, :3]) & (x[:, :3] <= regions[t, 3:]), axis=1)
+                assert_exact(got[t, i], ref_cd(pts[t, i][keep(pts[t, i])], gt[t][keep(gt[t])]))
+
+
+@pytest.mark.parametrize("mode", ["exact", "grid"])
+def test_jit_equals_eager(mode):
+    rng = np.random.default_rng(11)
+    pts = jnp.asarray(np.stack([cloud(rng, 40), pad(cloud(rng, 20), 40)]))
+    gt = jnp.asarray(cloud(rng, 30))
+    kw = dict(mode=mode, capacity=40, block=16)
+    jitted, _ = C.chamfer_task(pts, gt, None, 0.3, **kw)
+    with jax.disable_jit():
+        eager, _ = C.chamfer_task(pts, gt, None, 0.3, **kw)
+    np.testing.assert_allclose(np.asarray(jitted), np.asarray(eager), rtol=1e-6, atol=1e-6)
+
+
+def test_no_recompilation_on_second_call():
+    rng = np.random.default_rng(12)
+    mk = lambda: (jnp.asarray(np.stack([cloud(rng, 64) for _ in range(2)])), jnp.asarray(cloud(rng, 48)))
+    pts, gt = mk()
+    region = jnp.array([-1.0, -1, -1, 1, 1, 1])
+    C.chamfer_task(pts, gt, region, 0.3, mode="grid", capacity=64)
+    before = C.chamfer_task._cache_size()
+    pts, gt = mk()
+    # New values, a new voxel size and a new region: all traced, no retrace.
+    C.chamfer_task(pts, gt, region + 0.5, 0.25, mode="grid", capacity=64)
+    assert C.chamfer_task._cache_size() == before
