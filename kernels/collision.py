@@ -282,5 +282,139 @@ def collision_fraction(configs, bits, origin, *, voxel, subdiv, bins, num_worlds
     return hits.astype(jnp.float32) / num_worlds
 
 
-__all__ = ["WORD", "swept_offsets", "swept_rows", "sparse_table", "dilate", "cell_of",
+# -- exact check: footprint slabs against span tables ----------------------------
+
+def footprint_slabs(length, width, voxel):
+    """Voxel slabs (x columns) a footprint can span: ``floor(2r / voxel) + 2``, r the half-diagonal."""
+    return int(math.floor(math.hypot(length, width) / voxel)) + 2
+
+
+def span_table(occ, *, spans):
+    """Runs of 1..``spans`` cells along y: one lookup answers one slab interval.
+
+    Args:
+      occ: u32[H W Wd] packed band occupancy.
+      spans: static longest run S_max.
+
+    Returns:
+      u32[S_max H W Wd]: entry ``[s − 1, I, J]`` is the OR of cells
+      ``(I, J .. J + s − 1)`` (cells past the grid count as free; the
+      caller judges footprints leaving the grid as colliding).
+    """
+    h, w, nw = occ.shape
+    grid = jnp.pad(occ, ((0, 0), (0, spans), (0, 0)))
+    out = [grid[:, :w]]
+    acc = grid
+    for k in range(1, spans):
+        acc = acc | jnp.pad(grid[:, k:], ((0, 0), (0, k), (0, 0)))
+        out.append(acc[:, :w])
+    return jnp.stack(out)
+
+
+def slab_intervals(configs, origin, *, length, width, voxel, slabs, eps=POS_EPS):
+    """Cells touched by the footprint, per x slab, as y intervals.
+
+    By symmetry the rectangle at heading θ equals the one at
+    ``φ = θ mod π/2`` with its extents swapped when ``θ mod π ≥ π/2``, so
+    with ``φ ∈ [0, π/2)`` its vertices are, in x order, left ``L``, bottom
+    ``B`` / top ``T`` and right ``R``. Over a closed slab ``X0 <= x <= X1``
+    (one voxel column, clipped to ``[xL, xR]``) the upper boundary (concave,
+    ``L → T → R``) peaks at ``T`` if ``T`` is in the slab, else at the slab end
+    nearer ``T``; the lower boundary (convex, ``L → B → R``) likewise. The
+    cells touched in that slab are exactly ``floor(ymin / v) ..
+    floor(ymax / v)``. The slab and the extent are widened by ``eps`` and
+    boundary values are clamped to their segment's end points, so float
+    rounding can only add cells (sound).
+
+    Args:
+      configs: f32[... 3] poses.
+      origin: i32[2] voxel index of grid cell (0, 0).
+      length, width: footprint (static floats).
+      voxel: static voxel edge.
+      slabs: static number of slabs S (>= :func:`footprint_slabs`).
+      eps: widening in metres.
+
+    Returns:
+      ``(i, jlo, jhi, empty)``: i32[S ...] grid row (x index) of each slab,
+      first/last touched grid column, and bool[S ...] slabs the footprint
+      misses (slab axis first, so every op is a long elementwise loop).
+    """
+    x, y, th = configs[..., 0], configs[..., 1], configs[..., 2]
+    half_pi = 0.5 * math.pi
+    t = jnp.mod(th, math.pi)
+    swap = t >= half_pi
+    phi = jnp.where(swap, t - half_pi, t)
+    a = jnp.where(swap, 0.5 * width, 0.5 * length)
+    b = jnp.where(swap, 0.5 * length, 0.5 * width)
+    c, s = jnp.cos(phi), jnp.sin(phi)
+    ac, as_, bc, bs = a * c, a * s, b * c, b * s
+    xl, yl = x - ac - bs, y - as_ + bc  # L = c − a·u + b·v
+    xt, yt = x + ac - bs, y + as_ + bc  # T = c + a·u + b·v
+    xr, yr = x + ac + bs, y + as_ - bc  # R = c + a·u − b·v
+    xb, yb = x - ac + bs, y - as_ - bc  # B = c − a·u − b·v
+    m_lt = s / jnp.maximum(c, 1e-12)  # slope of L→T and B→R (along u)
+    m_tr = c / jnp.maximum(s, 1e-12)  # |slope| of T→R and L→B (along v)
+    i0 = jnp.floor(xl / voxel).astype(jnp.int32)
+    # materialise the per-pose values once: without the barrier XLA re-fuses
+    # (recomputes) the trigonometry into every slab element of every output
+    xl, yl, xt, yt, xr, yr, xb, yb, m_lt, m_tr, i0 = jax.lax.optimization_barrier(
+        (xl, yl, xt, yt, xr, yr, xb, yb, m_lt, m_tr, i0))
+    shape = (slabs,) + (1,) * i0.ndim
+    iw = i0[None] + jnp.arange(slabs, dtype=jnp.int32).reshape(shape)
+    x0 = iw.astype(jnp.float32) * voxel - eps
+    x1 = x0 + (voxel + 2 * eps)
+    e = lambda v: v[None]
+    xl, yl, xt, yt, xr, yr, xb, yb, m_lt, m_tr = map(e, (xl, yl, xt, yt, xr, yr, xb, yb, m_lt, m_tr))
+    lo_x = jnp.maximum(x0, xl)
+    hi_x = jnp.minimum(x1, xr)
+    empty = lo_x > hi_x
+
+    def upper(q):
+        left = jnp.clip(yl + (q - xl) * m_lt, jnp.minimum(yl, yt), yt)
+        right = jnp.clip(yt - (q - xt) * m_tr, jnp.minimum(yr, yt), yt)
+        return jnp.where(q <= xt, left, right)
+
+    def lower(q):
+        left = jnp.clip(yl - (q - xl) * m_tr, yb, jnp.maximum(yl, yb))
+        right = jnp.clip(yb + (q - xb) * m_lt, yb, jnp.maximum(yr, yb))
+        return jnp.where(q <= xb, left, right)
+
+    t_in = (xt >= lo_x) & (xt <= hi_x)
+    b_in = (xb >= lo_x) & (xb <= hi_x)
+    hi_y = jnp.where(t_in, yt, jnp.maximum(upper(lo_x), upper(hi_x)))
+    lo_y = jnp.where(b_in, yb, jnp.minimum(lower(lo_x), lower(hi_x)))
+    jlo = jnp.floor((lo_y - eps) / voxel).astype(jnp.int32) - origin[1]
+    jhi = jnp.floor((hi_y + eps) / voxel).astype(jnp.int32) - origin[1]
+    return iw - origin[0], jnp.where(empty, 0, jlo), jnp.where(empty, -1, jhi), empty
+
+
+def exact_collision_words(configs, spans, origin, *, length, width, voxel, slabs):
+    """Voxel-exact packed verdicts (sound, conservative by at most 1e-4 m).
+
+    One span-table lookup per voxel slab the footprint crosses; each lookup
+    returns 32 worlds per word.
+
+    Args:
+      configs: f32[... 3] poses.
+      spans: u32[S_max H W Wd] from :func:`span_table` of the packed occupancy.
+      origin: i32[2] voxel index of grid cell (0, 0).
+      length, width, voxel, slabs: static.
+
+    Returns:
+      u32[... Wd]: bit n set when the footprint touches an occupied cell of
+      world n; all bits set when it leaves the grid or a slab interval is
+      longer than the table (never for the footprint the table was built for).
+    """
+    smax, h, w, _ = spans.shape
+    i, jlo, jhi, empty = slab_intervals(configs, origin, length=length, width=width, voxel=voxel, slabs=slabs)
+    span = jhi - jlo + 1
+    bad = (~empty) & ((i < 0) | (i >= h) | (jlo < 0) | (jhi >= w) | (span > smax))
+    sidx = jnp.clip(span - 1, 0, smax - 1)
+    words = spans[sidx, jnp.clip(i, 0, h - 1), jnp.clip(jlo, 0, w - 1)]  # [S ... Wd]
+    words = jnp.where(empty[..., None], jnp.uint32(0), words)
+    hit = jax.lax.reduce(words, jnp.uint32(0), jax.lax.bitwise_or, (0,))
+    return jnp.where(jnp.any(bad, 0)[..., None], jnp.uint32(0xFFFFFFFF), hit)
+
+
+__all__ = ["footprint_slabs", "span_table", "slab_intervals", "exact_collision_words", "WORD", "swept_offsets", "swept_rows", "sparse_table", "dilate", "cell_of",
            "collision_words", "collides", "collision_fraction"]

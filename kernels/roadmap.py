@@ -30,7 +30,6 @@ import math
 import jax
 import jax.numpy as jnp
 
-from kernels.collision import collision_words
 from kernels.occupancy import world_mask_words
 
 ROT_WEIGHT = 0.5
@@ -148,19 +147,19 @@ def edge_poses(nodes, edges, *, steps, trans_step, rot_step):
     return jax.vmap(lambda x, y, m: interpolate(x, y, m, steps=steps))(a, b, n)
 
 
-def edge_free_words(nodes, edges, edge_mask, bits, origin, *, steps, trans_step, rot_step, voxel,
-                    subdiv, bins, num_worlds, block=4096):
+def edge_free_words(nodes, edges, edge_mask, *, check, steps, trans_step, rot_step, num_worlds, block=4096):
     """Every edge × every world: packed "free along the whole edge" bits.
 
     Args:
       nodes: f32[V 3] roadmap poses.
       edges: i32[E 2] node pairs (E a multiple of ``block``).
       edge_mask: bool[E] real (True) vs pad edges.
-      bits: u32[K Hc Wc Wd] C-space obstacle bits.
-      origin: i32[2] voxel index of grid cell (0, 0).
+      check: pose checker ``f32[... 3] -> u32[... Wd]`` (bit set: may
+        collide), e.g. :func:`kernels.collision.exact_collision_words` or
+        :func:`kernels.collision.collision_words` with its arrays bound.
       steps: static poses per edge S (>= max n + 1).
       trans_step, rot_step: interpolation steps (metres, radians; traced).
-      voxel, subdiv, bins, num_worlds: static grid parameters.
+      num_worlds: static N.
       block: static edges per block (bounds the working set).
 
     Returns:
@@ -172,7 +171,7 @@ def edge_free_words(nodes, edges, edge_mask, bits, origin, *, steps, trans_step,
     def one_block(args):
         ed, m = args
         poses = edge_poses(nodes, ed, steps=steps, trans_step=trans_step, rot_step=rot_step)
-        words = collision_words(poses, bits, origin, voxel=voxel, subdiv=subdiv, bins=bins)
+        words = check(poses)
         hit = jax.lax.reduce(words, jnp.uint32(0), jax.lax.bitwise_or, (1,))
         return jnp.where(m[:, None], ~hit & valid, jnp.uint32(0))
 

@@ -44,7 +44,7 @@ GRID_BUCKET = 16
 #: Default k of the k-nearest PRM (about 5·10⁴ unique edges for 3000 nodes).
 DEFAULT_K = 30
 #: Edges per block of the all-edge kernel.
-EDGE_BLOCK = 2048
+EDGE_BLOCK = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +86,11 @@ class GridConfig:
       subdiv: C-space cells per voxel edge (centre quantisation ``voxel/subdiv``).
       angle_samples: headings sampled per bin for the swept footprint.
       goal_radius: largest goal radius the grid margin allows (m).
+      method: ``"exact"`` (default): voxel-exact footprint test per pose
+        (:func:`kernels.collision.exact_collision_words`, 2 lookups per
+        voxel slab); ``"cspace"``: one lookup per pose in the per-bin dilated
+        C-space (:func:`kernels.collision.dilate`; conservative by about
+        ``voxel/subdiv·√2 + r·π/bins``). Both are sound.
     """
 
     voxel: float = 0.05
@@ -93,8 +98,11 @@ class GridConfig:
     subdiv: int = 2
     angle_samples: int = 16
     goal_radius: float = 0.25
+    method: str = "exact"
 
     def __post_init__(self):
+        if self.method not in ("exact", "cspace"):
+            validate.fail("grid.method", "'exact' or 'cspace'", self.method)
         validate.as_positive(self.voxel, field="grid.voxel")
         validate.as_positive(self.goal_radius, field="grid.goal_radius")
         if int(self.bins) != self.bins or self.bins < 4 or self.bins % 2:
@@ -113,6 +121,9 @@ class CSpace:
     Attributes:
       bits: u32[K Hc Wc Wd] C-space obstacle bits (K = bins/2, Hc = H·subdiv);
         bit n set: a pose in that cell and bin may collide in world n.
+        None unless ``grid.method == "cspace"``.
+      runs: u32[S H W Wd] span table of ``occupied`` along y
+        (:func:`kernels.collision.span_table`) for the exact test.
       occupied: u32[H W Wd] height-band occupancy per world.
       floor: u32[H W Wd] floor cells per world.
       target: u32[H W Wd] cells holding the queried label (any height).
@@ -123,10 +134,12 @@ class CSpace:
       num_worlds: static N.
       robot: static :class:`RobotConfig`.
       grid: static :class:`GridConfig`.
-      label: static queried label (-2 when none).
+      label: i32[] queried label (-2 when none); a leaf, so tasks with
+        different labels share compiled kernels.
     """
 
-    bits: jax.Array
+    bits: jax.Array | None
+    runs: jax.Array
     occupied: jax.Array
     floor: jax.Array
     target: jax.Array
@@ -137,11 +150,24 @@ class CSpace:
     num_worlds: int = dataclasses.field(metadata=dict(static=True))
     robot: RobotConfig = dataclasses.field(default=RobotConfig(), metadata=dict(static=True))
     grid: GridConfig = dataclasses.field(default=GridConfig(), metadata=dict(static=True))
-    label: int = dataclasses.field(default=-2, metadata=dict(static=True))
+    label: jax.Array = dataclasses.field(default_factory=lambda: jnp.int32(-2))
 
     @property
     def shape(self) -> tuple[int, int]:
         return tuple(self.occupied.shape[:2])
+
+    @property
+    def slabs(self) -> int:
+        return _run_params(self.robot, self.grid)[0]
+
+    def check_words(self, poses):
+        """u32[... Wd] verdict words of ``poses: f32[... 3]`` (traceable; no validation)."""
+        g, r = self.grid, self.robot
+        if g.method == "cspace":
+            return kc.collision_words(poses, self.bits, self.origin, voxel=float(g.voxel),
+                                      subdiv=int(g.subdiv), bins=int(g.bins))
+        return kc.exact_collision_words(poses, self.runs, self.origin, length=float(r.length),
+                                        width=float(r.width), voxel=float(g.voxel), slabs=self.slabs)
 
     def occupied_mask(self) -> np.ndarray:
         """bool[N H W] unpacked band occupancy (host copy)."""
@@ -274,6 +300,12 @@ def _check_inside(configs: np.ndarray, cs: CSpace, *, field: str) -> None:
 
 # -- C-space ------------------------------------------------------------------
 
+def _run_params(robot: RobotConfig, grid: GridConfig) -> tuple[int, int]:
+    """``(slabs, spans)`` of the exact test: slabs per footprint and longest y run (cells)."""
+    n = kc.footprint_slabs(float(robot.length), float(robot.width), float(grid.voxel))
+    return n, n
+
+
 @functools.lru_cache(maxsize=32)
 def _swept_table(length, width, voxel, subdiv, bins, angle_samples):
     table, levels, ext = kc.swept_rows(length=length, width=width, voxel=voxel, subdiv=subdiv,
@@ -299,16 +331,18 @@ def _pad_polygon(poly: np.ndarray) -> np.ndarray:
     return np.concatenate([poly, np.repeat(poly[-1:], p - poly.shape[0], 0)], 0).astype(np.float32)
 
 
-@functools.partial(jax.jit, static_argnames=("shape", "voxel", "subdiv", "ext", "levels", "num_worlds"))
+@functools.partial(jax.jit, static_argnames=("shape", "voxel", "subdiv", "ext", "levels", "run_levels",
+                                             "cspace"))
 def _build_cspace_jit(points, origin, polygon, table, floor_label, target_label, z_lo, z_hi, *,
-                      shape, voxel, subdiv, ext, levels, num_worlds):
+                      shape, voxel, subdiv, ext, levels, run_levels, cspace):
     occ, flo, tgt = ko.occupancy_grids(points, origin, shape=shape, voxel=voxel, floor_label=floor_label,
                                        target_label=target_label, z_lo=z_lo, z_hi=z_hi)
     occ_w, flo_w, tgt_w = ko.pack_worlds(occ), ko.pack_worlds(flo), ko.pack_worlds(tgt)
-    bits = kc.dilate(occ_w, table, ext=ext, levels=levels, subdiv=subdiv)
+    bits = kc.dilate(occ_w, table, ext=ext, levels=levels, subdiv=subdiv) if cspace else None
+    runs = kc.span_table(occ_w, spans=run_levels)
     inside = ko.polygon_cells(polygon, origin, shape=shape, voxel=voxel)
     free_floor = jnp.any(flo, axis=0) & inside
-    return bits, occ_w, flo_w, tgt_w, free_floor
+    return bits, runs, occ_w, flo_w, tgt_w, free_floor
 
 
 def build_cspace(worlds, volume: SearchVolume | dict | None = None, *, label: int | str | None = None,
@@ -344,25 +378,28 @@ def build_cspace(worlds, volume: SearchVolume | dict | None = None, *, label: in
         if not 0 <= lab < vocab.num_labels:
             validate.fail("label", f"a label in [0, {vocab.num_labels - 1}]", label)
     origin, shape = grid_for_volume(vol, robot, grid)
-    table, levels, ext = _swept_table(float(robot.length), float(robot.width), float(grid.voxel),
-                                      int(grid.subdiv), int(grid.bins), int(grid.angle_samples))
+    if grid.method == "cspace":
+        table, levels, ext = _swept_table(float(robot.length), float(robot.width), float(grid.voxel),
+                                          int(grid.subdiv), int(grid.bins), int(grid.angle_samples))
+    else:
+        table, levels, ext = np.zeros((1, 1, 3), np.int32), 1, 0
     n = pts.shape[0]
-    bits, occ_w, flo_w, tgt_w, free_floor = _build_cspace_jit(
+    bits, runs, occ_w, flo_w, tgt_w, free_floor = _build_cspace_jit(
         jnp.asarray(pts), jnp.asarray(origin), jnp.asarray(_pad_polygon(vol.polygon)), jnp.asarray(table),
         vocab.floor, lab, float(robot.clearance), float(robot.height),
-        shape=shape, voxel=float(grid.voxel), subdiv=int(grid.subdiv), ext=ext, levels=levels, num_worlds=n)
+        shape=shape, voxel=float(grid.voxel), subdiv=int(grid.subdiv), ext=ext, levels=levels,
+        run_levels=_run_params(robot, grid)[1], cspace=grid.method == "cspace")
     if require_floor and not bool(np.asarray(free_floor).any()):
         validate.fail("worlds (C_F)", "floor-labelled points (label "
                       f"{vocab.floor}) in cells inside the search polygon", "an empty free floor")
-    return CSpace(bits=bits, occupied=occ_w, floor=flo_w, target=tgt_w, free_floor=free_floor,
+    return CSpace(bits=bits, runs=runs, occupied=occ_w, floor=flo_w, target=tgt_w, free_floor=free_floor,
                   origin=jnp.asarray(origin), polygon=jnp.asarray(_pad_polygon(vol.polygon)),
-                  z=jnp.asarray(vol.z), num_worlds=n, robot=robot, grid=grid, label=lab)
+                  z=jnp.asarray(vol.z), num_worlds=n, robot=robot, grid=grid, label=jnp.int32(lab))
 
 
-@functools.partial(jax.jit, static_argnames=("voxel", "subdiv", "bins", "num_worlds"))
-def _collision_words_jit(configs, bits, origin, *, voxel, subdiv, bins, num_worlds):
-    del num_worlds
-    return kc.collision_words(configs, bits, origin, voxel=voxel, subdiv=subdiv, bins=bins)
+@jax.jit
+def _collision_words_jit(configs, cs):
+    return cs.check_words(configs)
 
 
 def _padded(configs: np.ndarray) -> np.ndarray:
@@ -376,9 +413,7 @@ def collision_words(configs, cs: CSpace, *, field: str = "configs", check_volume
     arr = _as_configs(configs, field=field)
     if check_volume:
         _check_inside(arr, cs, field=field)
-    g = cs.grid
-    words = _collision_words_jit(jnp.asarray(_padded(arr)), cs.bits, cs.origin, voxel=float(g.voxel),
-                                 subdiv=int(g.subdiv), bins=int(g.bins), num_worlds=cs.num_worlds)
+    words = _collision_words_jit(jnp.asarray(_padded(arr)), cs)
     return words[: arr.shape[0]]
 
 
@@ -413,23 +448,19 @@ def p_coll(configs, cs: CSpace, *, delta: float = 0.05, check_volume: bool = Tru
 
 # -- roadmap --------------------------------------------------------------------
 
-@functools.partial(jax.jit, static_argnames=("num_nodes", "oversample", "voxel", "subdiv", "bins",
-                                             "num_worlds", "k"))
-def _nodes_jit(key, start, free_floor, bits, origin, rot_weight, *, num_nodes, oversample, voxel, subdiv, bins,
-               num_worlds, k):
-    cand = kr.sample_nodes(key, free_floor, origin, num=(num_nodes - 1) * oversample, voxel=voxel)
-    words = kc.collision_words(cand, bits, origin, voxel=voxel, subdiv=subdiv, bins=bins)
-    nodes = kr.select_nodes(start, cand, words, num_nodes=num_nodes, num_worlds=num_worlds)
+@functools.partial(jax.jit, static_argnames=("num_nodes", "oversample", "k"))
+def _nodes_jit(key, start, cs, rot_weight, *, num_nodes, oversample, k):
+    cand = kr.sample_nodes(key, cs.free_floor, cs.origin, num=(num_nodes - 1) * oversample, voxel=cs.grid.voxel)
+    words = cs.check_words(cand)
+    nodes = kr.select_nodes(start, cand, words, num_nodes=num_nodes, num_worlds=cs.num_worlds)
     return nodes, kr.knn(nodes, k=k, rot_weight=rot_weight)
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "voxel", "subdiv", "bins", "num_worlds", "window", "block"))
-def _edges_jit(nodes, edges, edge_mask, bits, origin, target, trans_step, rot_step, radius, *, steps, voxel,
-               subdiv, bins, num_worlds, window, block):
-    free = kr.edge_free_words(nodes, edges, edge_mask, bits, origin, steps=steps, trans_step=trans_step,
-                              rot_step=rot_step, voxel=voxel, subdiv=subdiv, bins=bins, num_worlds=num_worlds,
-                              block=block)
-    goal = kr.goal_words(nodes, target, origin, radius=radius, voxel=voxel, window=window)
+@functools.partial(jax.jit, static_argnames=("steps", "window", "block"))
+def _edges_jit(nodes, edges, edge_mask, cs, trans_step, rot_step, radius, *, steps, window, block):
+    free = kr.edge_free_words(nodes, edges, edge_mask, check=cs.check_words, steps=steps, trans_step=trans_step,
+                              rot_step=rot_step, num_worlds=cs.num_worlds, block=block)
+    goal = kr.goal_words(nodes, cs.target, cs.origin, radius=radius, voxel=cs.grid.voxel, window=window)
     return free, goal
 
 
@@ -499,9 +530,8 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
     if not (np.asarray(ko.unpack_worlds(jnp.asarray(sw), num_worlds=cs.num_worlds))[0] == 0).any():
         validate.fail("start", "a pose free in at least one world", f"{st[0].tolist()} collides in all "
                       f"{cs.num_worlds} worlds")
-    static = dict(voxel=float(g.voxel), subdiv=int(g.subdiv), bins=int(g.bins), num_worlds=cs.num_worlds)
-    nodes, nbrs = _nodes_jit(jax.random.PRNGKey(seed), jnp.asarray(st[0]), cs.free_floor, cs.bits, cs.origin,
-                             rot_weight, num_nodes=num_nodes, oversample=oversample, k=k, **static)
+    nodes, nbrs = _nodes_jit(jax.random.PRNGKey(seed), jnp.asarray(st[0]), cs, rot_weight, num_nodes=num_nodes,
+                             oversample=oversample, k=k)
     edges = undirected_edges(np.asarray(nbrs))
     e = edges.shape[0]
     ep = -(-bucket_size(e, minimum=EDGE_BLOCK) // EDGE_BLOCK) * EDGE_BLOCK
@@ -512,8 +542,8 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
     steps = int(n[:e].max()) + 1
     steps = -(-steps // 4) * 4
     window = int(math.ceil(radius / g.voxel)) + 1
-    free, goal = _edges_jit(nodes, jnp.asarray(edges_p), jnp.asarray(mask), cs.bits, cs.origin, cs.target,
-                            trans_step, rot_step, radius, steps=steps, window=window, block=EDGE_BLOCK, **static)
+    free, goal = _edges_jit(nodes, jnp.asarray(edges_p), jnp.asarray(mask), cs, trans_step, rot_step, radius,
+                            steps=steps, window=window, block=EDGE_BLOCK)
     live = lambda x: jnp.asarray(np.where(mask, x, 0).astype(x.dtype))
     return Roadmap(nodes=nodes, edges=jnp.asarray(edges_p), edge_mask=jnp.asarray(mask), edge_free=free, goal=goal,
                    length=live(length), rotation=live(rot), steps=jnp.asarray(np.where(mask, n, 1).astype(np.int32)),
@@ -536,9 +566,8 @@ def recheck_roadmap(rm: Roadmap, cs: CSpace, *, radius: float = 0.25) -> Roadmap
         validate.fail("radius", f"at most grid.goal_radius={cs.grid.goal_radius} (the grid margin)", radius)
     g = cs.grid
     window = int(math.ceil(radius / g.voxel)) + 1
-    free, goal = _edges_jit(rm.nodes, rm.edges, rm.edge_mask, cs.bits, cs.origin, cs.target, rm.trans_step,
-                            rm.rot_step, radius, steps=rm.max_steps, window=window, block=EDGE_BLOCK,
-                            voxel=float(g.voxel), subdiv=int(g.subdiv), bins=int(g.bins), num_worlds=cs.num_worlds)
+    free, goal = _edges_jit(rm.nodes, rm.edges, rm.edge_mask, cs, rm.trans_step, rm.rot_step, radius,
+                            steps=rm.max_steps, window=window, block=EDGE_BLOCK)
     return dataclasses.replace(rm, edge_free=free, goal=goal, num_worlds=cs.num_worlds)
 
 
