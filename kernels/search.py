@@ -1,0 +1,527 @@
+"""Max-success search over a roadmap with per-edge world bitsets (SPEC §5).
+
+Conventions (shared with :mod:`kernels.roadmap`):
+
+- Worlds are packed into bitsets ``u32[... W]`` with ``W = ceil(N / 32)``;
+  bit ``i`` of word ``w`` is world ``32 w + i``. Bits at or past ``N`` are 0.
+- ``edge_bits: u32[E W]``: world set in which every checked configuration of
+  the (undirected) edge is free. ``goal_bits: u32[V W]``: world set whose
+  target the node reaches. ``init_bits: u32[W]``: worlds that take part (the
+  start pose's free set, restricted to the planning worlds).
+- A path ``π = (v_0 = start, …, v_K)`` succeeds in world ``i`` iff bit ``i`` is
+  set in ``init ∧ ⋀_{e ∈ π} edge_bits[e] ∧ goal_bits[v_K]`` — the joint event
+  of eq. (pplan_main), evaluated inside each world, never a product of
+  marginals. The objective is its popcount (number of worlds).
+
+The problem is minimum-constraint-removal-like (Hauser 2014) and NP-hard in
+general. Two solvers:
+
+* :func:`greedy_search` — best-first label propagation with **one surviving
+  world set per node**, the analogue of Hauser's greedy MCR and of the paper's
+  greedy A*. Nodes are settled in lexicographic order of (surviving-world
+  count ↓, path length ↑), exactly like Dijkstra with that key: since the
+  count never increases and the length strictly increases along an edge, a
+  settled node's label is never improved later, so every node is expanded at
+  most once (``≤ V`` iterations). Two exact-preserving refinements make the
+  greedy goal-aware: the initial set is masked by the union of all goal sets
+  (a world no node reaches can never count), and ``refine`` extra passes are
+  run with the initial set masked by the goal set of one candidate terminal
+  (for a fixed terminal ``t`` the objective is ``|⋀π ∧ goal[t]|``, so masking
+  by ``goal[t]`` makes the greedy's priority equal that terminal's objective).
+  The best terminal over all passes is returned. Passes are vmapped; the loop
+  is one jitted ``lax.while_loop`` (measured faster than a host heap, see
+  :func:`greedy_search_host`, which gives identical results and is kept as
+  a reference).
+* :func:`exact_search` — label-setting with dominance pruning: a node keeps
+  every non-dominated surviving-world set (a label is dominated when a
+  superset label exists at the same node; its extensions can never do
+  better). Labels are expanded best-first by count, so the search stops as
+  soon as no open label can beat the incumbent. Exponential in the worst case:
+  ``max_labels`` bounds the work and :class:`LabelBudgetExceeded` is raised
+  when it is hit. For small instances and tests.
+
+Ties: both solvers maximise the count; the greedy prefers shorter paths among
+equal counts at each node, the exact solver returns the shortest path among
+the optimal labels it keeps (not necessarily the shortest optimal path).
+"""
+
+from __future__ import annotations
+
+import functools
+import heapq
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+WORD = 32
+
+
+class LabelBudgetExceeded(RuntimeError):
+    """The exact search created more labels than ``max_labels``."""
+
+
+class PathResult(NamedTuple):
+    """A searched path.
+
+    Attributes:
+      nodes: i32[K+1] node ids from the start to the terminal; ``i32[0]`` when
+        no path succeeds in any world ("no path").
+      edges: i32[K] edge ids along ``nodes``.
+      bits: u32[W] worlds in which the path succeeds (all 0 for no path).
+      count: number of set bits in ``bits``.
+      length: path length (sum of edge lengths), 0 for no path.
+    """
+
+    nodes: np.ndarray
+    edges: np.ndarray
+    bits: np.ndarray
+    count: int
+    length: float
+
+    @property
+    def found(self) -> bool:
+        return self.count > 0
+
+
+# -- bitsets -----------------------------------------------------------------
+
+def num_words(num_worlds: int) -> int:
+    """``W = ceil(N / 32)``."""
+    return (int(num_worlds) + WORD - 1) // WORD
+
+
+def pack_bits(mask):
+    """``bool[... N]`` -> ``u32[... W]`` (bit i of word w = world 32w+i)."""
+    mask = jnp.asarray(mask, bool)
+    n = mask.shape[-1]
+    w = num_words(n)
+    pad = jnp.zeros((*mask.shape[:-1], w * WORD - n), bool)
+    m = jnp.concatenate([mask, pad], axis=-1).reshape(*mask.shape[:-1], w, WORD)
+    shifts = jnp.arange(WORD, dtype=jnp.uint32)
+    return jnp.sum(m.astype(jnp.uint32) << shifts, axis=-1, dtype=jnp.uint32)
+
+
+def unpack_bits(bits, *, num_worlds: int):
+    """``u32[... W]`` -> ``bool[... N]``; inverse of :func:`pack_bits`."""
+    bits = jnp.asarray(bits, jnp.uint32)
+    shifts = jnp.arange(WORD, dtype=jnp.uint32)
+    m = ((bits[..., :, None] >> shifts) & jnp.uint32(1)).astype(bool)
+    return m.reshape(*bits.shape[:-1], -1)[..., :num_worlds]
+
+
+def popcount(bits):
+    """``u32[... W]`` -> ``i32[...]`` number of set bits."""
+    return jnp.sum(jax.lax.population_count(bits).astype(jnp.int32), axis=-1)
+
+
+def pack_bits_np(mask: np.ndarray) -> np.ndarray:
+    """Host twin of :func:`pack_bits`."""
+    mask = np.asarray(mask, bool)
+    n = mask.shape[-1]
+    w = num_words(n)
+    m = np.zeros((*mask.shape[:-1], w * WORD), bool)
+    m[..., :n] = mask
+    m = m.reshape(*mask.shape[:-1], w, WORD).astype(np.uint32)
+    return np.sum(m << np.arange(WORD, dtype=np.uint32), axis=-1, dtype=np.uint32)
+
+
+def unpack_bits_np(bits: np.ndarray, *, num_worlds: int) -> np.ndarray:
+    """Host twin of :func:`unpack_bits`."""
+    bits = np.asarray(bits, np.uint32)
+    m = ((bits[..., :, None] >> np.arange(WORD, dtype=np.uint32)) & 1).astype(bool)
+    return m.reshape(*bits.shape[:-1], -1)[..., :num_worlds]
+
+
+def full_bits_np(num_worlds: int) -> np.ndarray:
+    """``u32[W]`` with the first ``num_worlds`` bits set."""
+    return pack_bits_np(np.ones(num_worlds, bool))
+
+
+# -- graph helpers (host) ----------------------------------------------------
+
+def adjacency(edges: np.ndarray, *, num_nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Padded undirected adjacency of an edge list.
+
+    Args:
+      edges: i32[E 2] node pairs (undirected; no duplicates assumed).
+      num_nodes: V.
+
+    Returns:
+      ``(nbr, eid)``: i32[V D] neighbour ids and i32[V D] edge ids, ``-1``
+      padded, ``D`` = max degree (at least 1).
+    """
+    edges = np.asarray(edges, np.int64).reshape(-1, 2)
+    e = edges.shape[0]
+    src = np.concatenate([edges[:, 0], edges[:, 1]])
+    dst = np.concatenate([edges[:, 1], edges[:, 0]])
+    ids = np.concatenate([np.arange(e), np.arange(e)])
+    keep = src != dst
+    src, dst, ids = src[keep], dst[keep], ids[keep]
+    order = np.argsort(src, kind="stable")
+    src, dst, ids = src[order], dst[order], ids[order]
+    deg = np.bincount(src, minlength=num_nodes)
+    d = max(int(deg.max()) if deg.size else 0, 1)
+    start = np.concatenate([[0], np.cumsum(deg)[:-1]])
+    slot = np.arange(src.size) - start[src]
+    nbr = np.full((num_nodes, d), -1, np.int32)
+    eid = np.full((num_nodes, d), -1, np.int32)
+    nbr[src, slot] = dst
+    eid[src, slot] = ids
+    return nbr, eid
+
+
+def trace_path(parent: np.ndarray, parent_edge: np.ndarray, terminal: int) -> tuple[np.ndarray, np.ndarray]:
+    """Follows parent pointers from ``terminal`` back to the root.
+
+    Returns ``(nodes i32[K+1], edges i32[K])`` from the root to ``terminal``.
+    """
+    nodes, edges = [int(terminal)], []
+    v = int(terminal)
+    for _ in range(parent.shape[0]):
+        p = int(parent[v])
+        if p < 0:
+            break
+        edges.append(int(parent_edge[v]))
+        nodes.append(p)
+        v = p
+    return np.asarray(nodes[::-1], np.int32), np.asarray(edges[::-1], np.int32)
+
+
+def path_bits(edge_ids: np.ndarray, terminal: int, edge_bits, goal_bits, init_bits) -> np.ndarray:
+    """Success set of a given path: ``init ∧ ⋀ edge_bits[edge_ids] ∧ goal[terminal]``.
+
+    Args:
+      edge_ids: i32[K] edges along the path (may be empty).
+      terminal: the terminal node id.
+      edge_bits: u32[E W]; goal_bits: u32[V W]; init_bits: u32[W].
+
+    Returns:
+      u32[W].
+    """
+    acc = np.asarray(init_bits, np.uint32) & np.asarray(goal_bits, np.uint32)[int(terminal)]
+    eb = np.asarray(edge_bits, np.uint32)
+    for e in np.asarray(edge_ids, np.int64):
+        acc = acc & eb[e]
+    return acc
+
+
+# -- greedy (jitted kernel) --------------------------------------------------
+
+class GreedyLabels(NamedTuple):
+    """One label per node after a greedy pass.
+
+    Attributes:
+      labels: u32[V W] surviving worlds on the tree path to each node.
+      count: i32[V] popcount of ``labels``; -1 for nodes never reached.
+      dist: f32[V] path length to each node; inf when never reached.
+      parent: i32[V] predecessor node; -1 for the root and unreached nodes.
+      parent_edge: i32[V] edge to the predecessor; -1 likewise.
+    """
+
+    labels: jax.Array
+    count: jax.Array
+    dist: jax.Array
+    parent: jax.Array
+    parent_edge: jax.Array
+
+
+@jax.jit
+def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start):
+    """Best-first one-label-per-node propagation (see module docstring).
+
+    Args:
+      nbr: i32[V D] neighbour ids, -1 padded (:func:`adjacency`).
+      eid: i32[V D] edge ids matching ``nbr``.
+      edge_bits: u32[E W] free-world set per edge.
+      edge_len: f32[E] edge lengths (positive).
+      goal_bits: u32[V W] worlds whose target each node reaches.
+      init_bits: u32[W] worlds at the start.
+      start: i32[] start node.
+
+    Returns:
+      :class:`GreedyLabels`. Nodes are settled in order of
+      (count ↓, length ↑); nodes whose best count is 0 are not expanded, and
+      the loop stops once the best open count is below the best success of a
+      settled node (no open label can match it). Unsettled nodes may hold
+      tentative labels; their success never exceeds the incumbent.
+    """
+    v_count, _ = nbr.shape
+    w = edge_bits.shape[1]
+    labels = jnp.zeros((v_count, w), jnp.uint32).at[start].set(init_bits)
+    count = jnp.full((v_count,), -1, jnp.int32).at[start].set(popcount(init_bits))
+    dist = jnp.full((v_count,), jnp.inf, jnp.float32).at[start].set(0.0)
+    parent = jnp.full((v_count,), -1, jnp.int32)
+    pedge = jnp.full((v_count,), -1, jnp.int32)
+    done = jnp.zeros((v_count,), bool)
+
+    def select(count, dist, done):
+        score = jnp.where(done, -1, count)
+        best = jnp.max(score)
+        v = jnp.argmin(jnp.where(score == best, dist, jnp.inf))
+        return v, best
+
+    def cond(state):
+        # stop when no open label can reach the incumbent: a label's count
+        # bounds every success below it (strict, so length ties are kept)
+        return (state[-2] > 0) & (state[-2] >= state[-1])
+
+    def body(state):
+        labels, count, dist, parent, pedge, done, v, _, inc = state
+        done = done.at[v].set(True)
+        inc = jnp.maximum(inc, popcount(labels[v] & goal_bits[v]))
+        u, e = nbr[v], eid[v]
+        valid = u >= 0
+        ui = jnp.where(valid, u, 0)
+        ei = jnp.where(valid, e, 0)
+        new = labels[v][None, :] & edge_bits[ei]
+        c = popcount(new)
+        d = dist[v] + edge_len[ei]
+        better = valid & ~done[ui] & ((c > count[ui]) | ((c == count[ui]) & (d < dist[ui])))
+        idx = jnp.where(better, ui, v_count)
+        labels = labels.at[idx].set(new, mode="drop")
+        count = count.at[idx].set(c, mode="drop")
+        dist = dist.at[idx].set(d, mode="drop")
+        parent = parent.at[idx].set(v.astype(jnp.int32), mode="drop")
+        pedge = pedge.at[idx].set(ei, mode="drop")
+        v2, best = select(count, dist, done)
+        return labels, count, dist, parent, pedge, done, v2, best, inc
+
+    v0, best0 = select(count, dist, done)
+    state = (labels, count, dist, parent, pedge, done, v0, best0, jnp.int32(0))
+    labels, count, dist, parent, pedge, *_ = jax.lax.while_loop(cond, body, state)
+    return GreedyLabels(labels, count, dist, parent, pedge)
+
+
+@jax.jit
+def _greedy_passes(nbr, eid, edge_bits, edge_len, goal_bits, inits, start):
+    """vmaps :func:`greedy_labels` over ``inits: u32[P W]`` and scores terminals.
+
+    Returns (GreedyLabels with a leading P axis, success i32[P V]).
+    """
+    out = jax.vmap(greedy_labels, in_axes=(None, None, None, None, None, 0, None))(
+        nbr, eid, edge_bits, edge_len, goal_bits, inits, start)
+    success = popcount(out.labels & goal_bits[None])
+    success = jnp.where(out.count >= 0, success, -1)
+    return out, success
+
+
+def _candidate_inits(goal_bits: np.ndarray, init_bits: np.ndarray, refine: int) -> np.ndarray:
+    """Pass 0: init ∧ ⋁goal; passes 1..refine: init ∧ goal[t] for the
+    ``refine`` distinct goal sets of largest popcount."""
+    union = np.bitwise_or.reduce(goal_bits, axis=0) if goal_bits.shape[0] else np.zeros_like(init_bits)
+    inits = [init_bits & union]
+    if refine > 0:
+        g = goal_bits & init_bits[None]
+        cnt = np.bitwise_count(g).sum(-1)
+        seen = set()
+        for v in np.argsort(-cnt, kind="stable"):
+            if cnt[v] == 0 or len(inits) > refine:
+                break
+            key = g[v].tobytes()
+            if key in seen:
+                continue
+            seen.add(key)
+            inits.append(g[v])
+    return np.stack(inits).astype(np.uint32)
+
+
+def greedy_search(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start: int = 0,
+                  refine: int = 2) -> PathResult:
+    """Greedy max-success path (host wrapper around the jitted kernel).
+
+    Args:
+      nbr: i32[V D] neighbour ids, -1 padded (:func:`adjacency`).
+      eid: i32[V D] edge ids matching ``nbr``.
+      edge_bits: u32[E W] free-world set per edge.
+      edge_len: f32[E] edge lengths.
+      goal_bits: u32[V W] worlds whose target each node reaches.
+      init_bits: u32[W] participating worlds (e.g. start free ∧ planning split).
+      start: start node id.
+      refine: number of extra goal-masked passes (0 = plain greedy).
+
+    Returns:
+      :class:`PathResult`; ``count == 0`` and empty ``nodes`` for no path.
+    """
+    goal_bits = np.asarray(goal_bits, np.uint32)
+    init_bits = np.asarray(init_bits, np.uint32)
+    w = init_bits.shape[0]
+    inits = _candidate_inits(goal_bits, init_bits, refine)
+    # pad the pass axis to a power of two so refine values share compilations
+    p = 1 << (inits.shape[0] - 1).bit_length()
+    inits = np.concatenate([inits, np.zeros((p - inits.shape[0], w), np.uint32)])
+    out, success = _greedy_passes(jnp.asarray(nbr), jnp.asarray(eid), jnp.asarray(edge_bits, jnp.uint32),
+                                  jnp.asarray(edge_len, jnp.float32), jnp.asarray(goal_bits),
+                                  jnp.asarray(inits), jnp.int32(start))
+    success = np.asarray(success)
+    dist = np.asarray(out.dist)
+    best = success.max()
+    if best <= 0:
+        return no_path(w)
+    cand = np.argwhere(success == best)
+    k = int(np.argmin(dist[cand[:, 0], cand[:, 1]]))
+    pi, t = (int(x) for x in cand[k])
+    nodes, edges = trace_path(np.asarray(out.parent[pi]), np.asarray(out.parent_edge[pi]), t)
+    bits = np.asarray(out.labels[pi, t]) & goal_bits[t]
+    return PathResult(nodes, edges, bits, int(best), float(dist[pi, t]))
+
+
+def no_path(w: int) -> PathResult:
+    """The defined "no path" result over ``w`` words."""
+    return PathResult(np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(w, np.uint32), 0, 0.0)
+
+
+def greedy_search_host(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start: int = 0,
+                       refine: int = 2) -> PathResult:
+    """Host (numpy + heap) implementation of :func:`greedy_search`.
+
+    Same algorithm and tie-breaking; kept as a reference and for timing.
+    """
+    nbr, eid = np.asarray(nbr), np.asarray(eid)
+    edge_bits = np.asarray(edge_bits, np.uint32)
+    edge_len = np.asarray(edge_len, np.float32)
+    goal_bits = np.asarray(goal_bits, np.uint32)
+    init_bits = np.asarray(init_bits, np.uint32)
+    v_count, w = goal_bits.shape[0], init_bits.shape[0]
+    best = (0, np.inf, None)
+    for init in _candidate_inits(goal_bits, init_bits, refine):
+        labels = np.zeros((v_count, w), np.uint32)
+        count = np.full(v_count, -1, np.int64)
+        dist = np.full(v_count, np.inf, np.float32)
+        parent = np.full(v_count, -1, np.int32)
+        pedge = np.full(v_count, -1, np.int32)
+        done = np.zeros(v_count, bool)
+        labels[start], count[start], dist[start] = init, np.bitwise_count(init).sum(), 0.0
+        heap = [(-int(count[start]), 0.0, int(start))]
+        inc = 0
+        while heap:
+            negc, d0, v = heapq.heappop(heap)
+            if done[v] or -negc != count[v] or d0 != dist[v]:
+                continue
+            if count[v] <= 0 or count[v] < inc:
+                break
+            done[v] = True
+            inc = max(inc, int(np.bitwise_count(labels[v] & goal_bits[v]).sum()))
+            m = nbr[v] >= 0
+            u, e = nbr[v][m], eid[v][m]
+            new = labels[v] & edge_bits[e]
+            c = np.bitwise_count(new).sum(-1)
+            d = (dist[v] + edge_len[e]).astype(np.float32)
+            better = ~done[u] & ((c > count[u]) | ((c == count[u]) & (d < dist[u])))
+            u, e, new, c, d = u[better], e[better], new[better], c[better], d[better]
+            labels[u], count[u], dist[u], parent[u], pedge[u] = new, c, d, v, e
+            for uu, cc, dd in zip(u.tolist(), c.tolist(), d.tolist()):
+                heapq.heappush(heap, (-cc, dd, uu))
+        succ = np.where(count >= 0, np.bitwise_count(labels & goal_bits).sum(-1), -1)
+        top = succ.max()
+        if top <= 0:
+            continue
+        cand = np.flatnonzero(succ == top)
+        t = int(cand[np.argmin(dist[cand])])
+        if top > best[0] or (top == best[0] and dist[t] < best[1]):
+            nodes, edges = trace_path(parent, pedge, t)
+            best = (int(top), float(dist[t]), PathResult(nodes, edges, labels[t] & goal_bits[t], int(top),
+                                                         float(dist[t])))
+    return best[2] if best[2] is not None else no_path(w)
+
+
+# -- exact (host) ------------------------------------------------------------
+
+def _to_int(row: np.ndarray) -> int:
+    return int.from_bytes(np.ascontiguousarray(row, dtype="<u4").tobytes(), "little")
+
+
+def _from_int(x: int, w: int) -> np.ndarray:
+    return np.frombuffer(x.to_bytes(4 * w, "little"), dtype="<u4").astype(np.uint32)
+
+
+def exact_search(edges, edge_bits, edge_len, goal_bits, init_bits, *, start: int = 0,
+                 max_labels: int = 200_000) -> PathResult:
+    """Exact max-success path by label setting with dominance pruning.
+
+    Args:
+      edges: i32[E 2] undirected edges.
+      edge_bits: u32[E W]; edge_len: f32[E]; goal_bits: u32[V W];
+      init_bits: u32[W]; start: start node.
+      max_labels: label budget.
+
+    Returns:
+      :class:`PathResult` with the maximum count over all paths from
+      ``start``.
+
+    Raises:
+      LabelBudgetExceeded: more than ``max_labels`` labels were created.
+    """
+    edges = np.asarray(edges, np.int64).reshape(-1, 2)
+    goal_bits = np.asarray(goal_bits, np.uint32)
+    init_bits = np.asarray(init_bits, np.uint32)
+    edge_len = np.asarray(edge_len, np.float64)
+    v_count, w = goal_bits.shape[0], init_bits.shape[0]
+    eb = [_to_int(r) for r in np.asarray(edge_bits, np.uint32)]
+    gb = [_to_int(r) for r in goal_bits]
+    union = 0
+    for g in gb:
+        union |= g
+    adj: list[list[tuple[int, int]]] = [[] for _ in range(v_count)]
+    for k, (a, b) in enumerate(edges.tolist()):
+        if a != b:
+            adj[a].append((b, k))
+            adj[b].append((a, k))
+    init = _to_int(init_bits) & union
+    # label: (bits, length, node, parent label, edge)
+    lab_bits, lab_len, lab_node, lab_par, lab_edge = [init], [0.0], [int(start)], [-1], [-1]
+    alive = [True]
+    at_node: list[list[int]] = [[] for _ in range(v_count)]
+    at_node[start].append(0)
+    heap = [(-init.bit_count(), 0.0, 0)]
+    best_count, best_len, best_lab = 0, np.inf, -1
+    while heap:
+        negc, length, i = heapq.heappop(heap)
+        if not alive[i]:
+            continue
+        if -negc < best_count or (-negc == best_count and best_count > 0 and length >= best_len):
+            break
+        v, bits = lab_node[i], lab_bits[i]
+        s = (bits & gb[v]).bit_count()
+        if s > best_count or (s == best_count and s > 0 and length < best_len):
+            best_count, best_len, best_lab = s, length, i
+        for u, k in adj[v]:
+            nb = bits & eb[k]
+            if nb == 0:
+                continue
+            here = at_node[u]
+            if any(alive[j] and (lab_bits[j] | nb) == lab_bits[j] for j in here):
+                continue
+            keep = []
+            for j in here:
+                if alive[j] and (lab_bits[j] | nb) == nb:
+                    alive[j] = False
+                elif alive[j]:
+                    keep.append(j)
+            if len(lab_bits) >= max_labels:
+                raise LabelBudgetExceeded(
+                    f"exact_search: label budget max_labels={max_labels} exceeded "
+                    f"(V={v_count}, E={edges.shape[0]}, N≤{32 * w}); use greedy_search or raise the budget")
+            j = len(lab_bits)
+            lab_bits.append(nb)
+            lab_len.append(length + float(edge_len[k]))
+            lab_node.append(u)
+            lab_par.append(i)
+            lab_edge.append(k)
+            alive.append(True)
+            keep.append(j)
+            at_node[u] = keep
+            heapq.heappush(heap, (-nb.bit_count(), lab_len[j], j))
+    if best_count == 0:
+        return no_path(w)
+    nodes, eids = [], []
+    j = best_lab
+    while j >= 0:
+        nodes.append(lab_node[j])
+        if lab_edge[j] >= 0:
+            eids.append(lab_edge[j])
+        j = lab_par[j]
+    bits = _from_int(lab_bits[best_lab] & gb[lab_node[best_lab]], w)
+    return PathResult(np.asarray(nodes[::-1], np.int32), np.asarray(eids[::-1], np.int32), bits,
+                      best_count, float(best_len))
