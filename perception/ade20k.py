@@ -102,6 +102,42 @@ def lookup_table(vocab: Vocabulary = DEFAULT_VOCAB, *, ids: dict[int, str] = ADE
     return table
 
 
+def group_probs(probs, *, vocab: Vocabulary = DEFAULT_VOCAB, ids: dict[int, str] = ADE20K_IDS):
+    """Sums ADE20K class probabilities into group probabilities.
+
+    Args:
+      probs: f[B 150 h w] softmax probabilities (any resolution).
+
+    Returns:
+      ``(group_probs f32[B G h w], group_labels i64[G])``: groups in vocabulary
+      order (the groups named in ``ids``) and their vocabulary labels.
+      Bilinear upsampling is linear, so grouping at logit resolution and then
+      upsampling equals upsampling every class first.
+    """
+    p = probs if isinstance(probs, torch.Tensor) else torch.as_tensor(np.asarray(probs))
+    if p.ndim == 3:
+        p = p[None]
+    if p.ndim != 4 or p.shape[1] < max(ids) + 1 or min(p.shape) == 0:
+        fail("probs", f"shape [B {NUM_ADE20K} H W] (class probabilities)", f"shape {tuple(p.shape)}")
+    if not p.dtype.is_floating_point or not bool(torch.isfinite(p).all()) or float(p.min()) < 0 or float(p.max()) > 1 + 1e-5:
+        fail("probs", "finite probabilities in [0, 1]", f"dtype {p.dtype}")
+    groups = sorted(set(ids.values()), key=vocab.label_of)
+    gp = torch.stack([p[:, [i for i, g in ids.items() if g == name]].sum(1) for name in groups], 1)
+    return gp.float(), torch.tensor([vocab.label_of(g) for g in groups])
+
+
+def labels_from_group_probs(gp: torch.Tensor, group_labels: torch.Tensor, *, threshold: float = 0.25,
+                            min_area: float = 0.005, vocab: Vocabulary = DEFAULT_VOCAB) -> torch.Tensor:
+    """Binarise (``>= threshold``), drop masks under ``min_area`` of the image, resolve overlaps by
+    the most probable group; pixels in no mask are ``vocab.other``. ``gp``: f[B G H W] -> i64[B H W]."""
+    mask = gp >= threshold
+    area = mask.flatten(2).float().mean(-1)  # [B G]
+    mask &= (area >= min_area)[..., None, None]
+    score = torch.where(mask, gp, torch.full_like(gp, -1.0))
+    labels = group_labels[score.argmax(1)]
+    return torch.where(mask.any(1), labels, torch.full_like(labels, vocab.other))
+
+
 def labels_from_probs(probs, *, threshold: float = 0.25, min_area: float = 0.005,
                       vocab: Vocabulary = DEFAULT_VOCAB, ids: dict[int, str] = ADE20K_IDS) -> torch.Tensor:
     """Per-pixel vocabulary labels from ADE20K class probabilities (paper appendix F, Stage 2).
@@ -112,7 +148,7 @@ def labels_from_probs(probs, *, threshold: float = 0.25, min_area: float = 0.005
     probable group wins; pixels in no mask are ``other``.
 
     Args:
-      probs: f[B 150 H W] softmax probabilities (already upsampled to the image).
+      probs: f[B 150 H W] softmax probabilities (already at image resolution).
       threshold: binarisation threshold (0.25).
       min_area: smallest kept segment as a fraction of the image (0.005).
 
@@ -122,19 +158,5 @@ def labels_from_probs(probs, *, threshold: float = 0.25, min_area: float = 0.005
     Raises:
       ValueError: wrong shape, non-finite or out-of-range probabilities.
     """
-    p = probs if isinstance(probs, torch.Tensor) else torch.as_tensor(np.asarray(probs))
-    if p.ndim == 3:
-        p = p[None]
-    if p.ndim != 4 or p.shape[1] < max(ids) + 1 or min(p.shape) == 0:
-        fail("probs", f"shape [B {NUM_ADE20K} H W] (class probabilities)", f"shape {tuple(p.shape)}")
-    if not p.dtype.is_floating_point or not bool(torch.isfinite(p).all()) or float(p.min()) < 0 or float(p.max()) > 1 + 1e-5:
-        fail("probs", "finite probabilities in [0, 1]", f"dtype {p.dtype}")
-    groups = sorted(set(ids.values()), key=vocab.label_of)
-    gp = torch.stack([p[:, [i for i, g in ids.items() if g == name]].sum(1) for name in groups], 1)  # [B G H W]
-    mask = gp >= threshold
-    area = mask.flatten(2).float().mean(-1)  # [B G]
-    mask &= (area >= min_area)[..., None, None]
-    score = torch.where(mask, gp, torch.full_like(gp, -1.0))
-    best = score.argmax(1)
-    labels = torch.tensor([vocab.label_of(g) for g in groups])[best]
-    return torch.where(mask.any(1), labels, torch.full_like(labels, vocab.other))
+    gp, gl = group_probs(probs, vocab=vocab, ids=ids)
+    return labels_from_group_probs(gp, gl, threshold=threshold, min_area=min_area, vocab=vocab)
