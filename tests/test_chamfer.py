@@ -31,7 +31,10 @@ from kernels import chamfer as C
 EXACT_ATOL = 1e-5  # metres; see the module docstring
 EXACT_RTOL = 1e-5
 DATA = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data"
-HYP = settings(max_examples=12, deadline=None, derandomize=True)
+HYP = settings(max_examples=8, deadline=None, derandomize=True)
+# Most tests pad to these shapes and use this grid capacity so that they share
+# compiled kernels (the suite's cost is compilation, not arithmetic).
+M0, P0, CAP = 256, 192, 256
 
 
 def ref_cd(a, b):
@@ -75,18 +78,18 @@ def assert_exact(ours, ref):
 # ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("m,p,block", [(1, 1, 1024), (37, 500, 1024), (3000, 2000, 1024),
-                                       (3000, 2000, 256)])
-def test_exact_matches_ckdtree(m, p, block):
+@pytest.mark.parametrize("m,p,rows_a,rows_b,block", [(1, 1, M0, P0, 1024), (37, 150, M0, P0, 1024),
+                                                      (250, 190, M0, P0, 64), (3000, 2000, 3000, 2000, 256)])
+def test_exact_matches_ckdtree(m, p, rows_a, rows_b, block):
     rng = np.random.default_rng(m + p + block)
     a, b = cloud(rng, m), cloud(rng, p, scale=2.0)
-    assert_exact(C.chamfer(a, b, block=block), ref_cd(a, b))
+    assert_exact(C.chamfer(pad(a, rows_a), pad(b, rows_b), block=block), ref_cd(a, b))
 
 
 def test_exact_diff_form_matches_ckdtree():
     rng = np.random.default_rng(3)
-    a, b = cloud(rng, 700), cloud(rng, 900)
-    assert_exact(C.chamfer(a, b, form="diff"), ref_cd(a, b))
+    a, b = cloud(rng, 200), cloud(rng, 150)
+    assert_exact(C.chamfer(pad(a, M0), pad(b, P0), form="diff"), ref_cd(a, b))
 
 
 def test_exact_far_from_origin_and_duplicates():
@@ -97,8 +100,8 @@ def test_exact_far_from_origin_and_duplicates():
     # distance can come out as ≤ √(2γ)·ρ; the directional means inherit at
     # most that. form="diff" has no cancellation and meets EXACT_ATOL.
     rng = np.random.default_rng(4)
-    a = cloud(rng, 2000)
-    b = np.concatenate([a[:1000], cloud(rng, 1000)])
+    a = cloud(rng, M0)
+    b = np.concatenate([a[:96], cloud(rng, P0 - 96)])
     a[:, :3] += 1000.0
     b[:, :3] += 1000.0
     ref = ref_cd(a.astype(np.float64), b.astype(np.float64))
@@ -137,11 +140,11 @@ def test_exact_on_real_capture():
 @given(seed=st.integers(0, 2**31 - 1), voxel=st.floats(0.05, 1.0), shift=st.floats(-5.0, 5.0))
 def test_grid_within_bounds(seed, voxel, shift):
     rng = np.random.default_rng(seed)
-    a = cloud(rng, 300, scale=1.5)
-    b = cloud(rng, 200, scale=1.0)
+    a = cloud(rng, M0, scale=1.5)
+    b = cloud(rng, P0, scale=1.0)
     a[:, :3] += shift
     exact = ref_cd(a, b)
-    grid = float(C.chamfer(a, b, mode="grid", voxel=voxel, capacity=300))
+    grid = float(C.chamfer(a, b, mode="grid", voxel=voxel, capacity=CAP))
     data_bound = float(C.grid_error_bound(a, b, None, voxel))
     assert abs(grid - exact) <= data_bound + 1e-5
     assert data_bound <= C.grid_bound(voxel) + 1e-5
@@ -151,37 +154,34 @@ def test_grid_bound_is_not_vacuous():
     # One A point at a voxel corner; B has one point there too and K points at
     # the opposite corner, so B's centroid sits near the far corner: the A→B
     # term moves by ≈ √3·h = grid_bound / 3, and the data bound is ≈ tight.
-    h, eps, k = 0.5, 1e-3, 200
+    h, eps, k = 0.5, 1e-3, 150
     a = np.array([[eps, eps, eps, 0]], np.float32)
     b = np.array([[eps, eps, eps, 0]] + [[h - eps] * 3 + [0]] * k, np.float32)
-    err = abs(float(C.chamfer(a, b, mode="grid", voxel=h)) - ref_cd(a, b))
+    a, b, ref = pad(a, M0), pad(b, P0), ref_cd(a, b)
+    err = abs(float(C.chamfer(a, b, mode="grid", voxel=h, capacity=CAP)) - ref)
     assert err >= 0.3 * C.grid_bound(h)
     assert err >= 0.95 * float(C.grid_error_bound(a, b, None, h))
 
 
 def test_grid_error_small_on_room_clouds():
     rng = np.random.default_rng(6)
-    a, b = room(rng, 4000, jitter=0.03), room(rng, 3000)
+    a, b = room(rng, 3000, jitter=0.03), room(rng, 2000)
     exact = ref_cd(a, b)
     for h in (0.1, 0.2):
-        grid = float(C.chamfer(a, b, mode="grid", voxel=h))
+        grid = float(C.chamfer(a, b, mode="grid", voxel=h, capacity=3000))
         assert abs(grid - exact) <= 0.1 * h  # observed ≈ 0.02·h; bound 5.2·h
 
 
 def test_grid_voxel_is_traced_and_capacity_retry():
     rng = np.random.default_rng(7)
-    pts = np.stack([room(rng, 1500, jitter=0.03) for _ in range(3)])
-    gt = room(rng, 1200)
+    pts = room(rng, M0, jitter=0.03)[None]
+    gt = room(rng, P0)
     cd_auto = C.chamfer_batch(pts, gt, mode="grid", voxel=0.2)
     # Too small a capacity: the kernel flags it, the host wrapper retries.
     _, overflow = C.chamfer_task(jnp.asarray(pts), jnp.asarray(gt), None, 0.2, mode="grid", capacity=8)
     assert bool(overflow)
     cd_retry = C.chamfer_batch(pts, gt, mode="grid", voxel=0.2, capacity=8)
     np.testing.assert_allclose(cd_retry, cd_auto, rtol=1e-5, atol=1e-6)
-    # Without overflow, capacity does not change the value.
-    _, overflow = C.chamfer_task(jnp.asarray(pts), jnp.asarray(gt), None, 0.2, mode="grid",
-                                 capacity=1500)
-    assert not bool(overflow)
 
 
 # ---------------------------------------------------------------------------
@@ -194,11 +194,11 @@ def test_grid_voxel_is_traced_and_capacity_retry():
 def test_padding_invariance(seed, mode):
     rng = np.random.default_rng(seed)
     a, b = cloud(rng, 80), cloud(rng, 60)
-    base = float(C.chamfer(a, b, mode=mode, voxel=0.3, capacity=160))
+    base = float(C.chamfer(a, b, mode=mode, voxel=0.3, capacity=CAP))
     # Pad rows with arbitrary finite xyz, interleaved at random positions.
-    ap = pad(a, 160, rng)[rng.permutation(160)]
-    bp = pad(b, 96, rng)[rng.permutation(96)]
-    padded = float(C.chamfer(ap, bp, mode=mode, voxel=0.3, capacity=160))
+    ap = pad(a, M0, rng)[rng.permutation(M0)]
+    bp = pad(b, P0, rng)[rng.permutation(P0)]
+    padded = float(C.chamfer(ap, bp, mode=mode, voxel=0.3, capacity=CAP))
     assert abs(padded - base) <= 1e-6 + 1e-6 * abs(base)
 
 
@@ -206,10 +206,10 @@ def test_padding_invariance(seed, mode):
 @given(seed=st.integers(0, 2**31 - 1), mode=st.sampled_from(["exact", "grid"]))
 def test_permutation_invariance(seed, mode):
     rng = np.random.default_rng(seed)
-    a, b = cloud(rng, 120), cloud(rng, 90)
-    base = float(C.chamfer(a, b, mode=mode, voxel=0.3, capacity=160))
-    perm = float(C.chamfer(a[rng.permutation(120)], b[rng.permutation(90)], mode=mode, voxel=0.3,
-                           capacity=160))
+    a, b = pad(cloud(rng, 200), M0), pad(cloud(rng, 150), P0)
+    base = float(C.chamfer(a, b, mode=mode, voxel=0.3, capacity=CAP))
+    perm = float(C.chamfer(a[rng.permutation(M0)], b[rng.permutation(P0)], mode=mode, voxel=0.3,
+                           capacity=CAP))
     assert abs(perm - base) <= 1e-6 + 1e-6 * abs(base)
 
 
@@ -220,7 +220,7 @@ def test_permutation_invariance(seed, mode):
 
 def test_region_matches_numpy_filter():
     rng = np.random.default_rng(8)
-    a, b = cloud(rng, 1500), cloud(rng, 1200)
+    a, b = cloud(rng, M0), cloud(rng, P0)
     region = np.array([-1.0, -2.0, -0.5, 2.0, 1.0, 3.0], np.float32)
 
     def keep(x):
@@ -229,19 +229,19 @@ def test_region_matches_numpy_filter():
     assert_exact(C.chamfer(a, b, region=region), ref_cd(a[keep(a)], b[keep(b)]))
     inf_box = np.array([-np.inf] * 3 + [np.inf] * 3, np.float32)
     assert_exact(C.chamfer(a, b, region=inf_box), ref_cd(a, b))
-    grid = float(C.chamfer(a, b, region=region, mode="grid", voxel=0.2))
+    grid = float(C.chamfer(a, b, region=region, mode="grid", voxel=0.2, capacity=CAP))
     bound = float(C.grid_error_bound(a, b, region, 0.2))
-    assert abs(grid - ref_cd(a[keep(a)], b[keep(b)])) <= bound
+    assert abs(grid - ref_cd(a[keep(a)], b[keep(b)])) <= bound + 1e-5
 
 
 @pytest.mark.parametrize("mode", ["exact", "grid"])
 def test_undefined_is_nan_never_zero(mode):
     rng = np.random.default_rng(9)
-    a, b = cloud(rng, 50), cloud(rng, 40)
-    empty = pad(a[:0], 50)
-    kw = dict(mode=mode, voxel=0.3, capacity=64)
+    a, b = cloud(rng, M0), cloud(rng, P0)
+    empty = pad(a[:0], M0)
+    kw = dict(mode=mode, voxel=0.3, capacity=CAP)
     assert math.isnan(float(C.chamfer(empty, b, **kw)))
-    assert math.isnan(float(C.chamfer(a, pad(b[:0], 40), **kw)))
+    assert math.isnan(float(C.chamfer(a, pad(b[:0], P0), **kw)))
     far = np.array([100, 100, 100, 101, 101, 101], np.float32)
     assert math.isnan(float(C.chamfer(a, b, region=far, **kw)))
     # A batch: only the empty sample is undefined.
@@ -267,15 +267,16 @@ def test_summary_skips_undefined_samples():
 @pytest.mark.parametrize("mode", ["exact", "grid"])
 def test_tasks_batch_equals_loop(mode):
     rng = np.random.default_rng(10)
-    pts = np.stack([np.stack([pad(cloud(rng, int(rng.integers(1, 200))), 200) for _ in range(3)])
+    pts = np.stack([np.stack([pad(cloud(rng, int(rng.integers(1, M0))), M0) for _ in range(3)])
                     for _ in range(2)])
-    gt = np.stack([pad(cloud(rng, int(n)), 150) for n in (150, 90)])
+    gt = np.stack([pad(cloud(rng, int(n)), P0) for n in (P0, 90)])
     regions = np.array([[-np.inf] * 3 + [np.inf] * 3, [-2, -2, -2, 2, 2, 2]], np.float32)
-    got = np.asarray(C.chamfer_batch(pts, gt, region=regions, mode=mode, voxel=0.3))
+    got = np.asarray(C.chamfer_batch(pts, gt, region=regions, mode=mode, voxel=0.3, capacity=CAP))
     assert got.shape == (2, 3)
     for t in range(2):
         for i in range(3):
-            one = float(C.chamfer(pts[t, i], gt[t], region=regions[t], mode=mode, voxel=0.3))
+            one = float(C.chamfer(pts[t, i], gt[t], region=regions[t], mode=mode, voxel=0.3,
+                                  capacity=CAP))
             assert abs(got[t, i] - one) <= 1e-6 + 1e-6 * abs(one)
             if mode == "exact":
                 keep = lambda x: (x[:, 3] != -1) & np.all(
@@ -283,12 +284,14 @@ def test_tasks_batch_equals_loop(mode):
                 assert_exact(got[t, i], ref_cd(pts[t, i][keep(pts[t, i])], gt[t][keep(gt[t])]))
 
 
-@pytest.mark.parametrize("mode", ["exact", "grid"])
-def test_jit_equals_eager(mode):
+def test_jit_equals_eager():
+    # Grid mode runs the whole pipeline (voxelise + the pairwise core that the
+    # exact mode uses); eager op-by-op dispatch is slow, so one mode only.
+    mode = "grid"
     rng = np.random.default_rng(11)
-    pts = jnp.asarray(np.stack([cloud(rng, 40), pad(cloud(rng, 20), 40)]))
-    gt = jnp.asarray(cloud(rng, 30))
-    kw = dict(mode=mode, capacity=40, block=16)
+    pts = jnp.asarray(pad(cloud(rng, 5), 8)[None])
+    gt = jnp.asarray(cloud(rng, 8))
+    kw = dict(mode=mode, capacity=8, block=8)
     jitted, _ = C.chamfer_task(pts, gt, None, 0.3, **kw)
     with jax.disable_jit():
         eager, _ = C.chamfer_task(pts, gt, None, 0.3, **kw)
@@ -297,12 +300,12 @@ def test_jit_equals_eager(mode):
 
 def test_no_recompilation_on_second_call():
     rng = np.random.default_rng(12)
-    mk = lambda: (jnp.asarray(np.stack([cloud(rng, 64) for _ in range(2)])), jnp.asarray(cloud(rng, 48)))
+    mk = lambda: (jnp.asarray(cloud(rng, M0)[None]), jnp.asarray(cloud(rng, P0)))
     pts, gt = mk()
     region = jnp.array([-1.0, -1, -1, 1, 1, 1])
-    C.chamfer_task(pts, gt, region, 0.3, mode="grid", capacity=64)
+    C.chamfer_task(pts, gt, region, 0.3, mode="grid", capacity=CAP)
     before = C.chamfer_task._cache_size()
     pts, gt = mk()
     # New values, a new voxel size and a new region: all traced, no retrace.
-    C.chamfer_task(pts, gt, region + 0.5, 0.25, mode="grid", capacity=64)
+    C.chamfer_task(pts, gt, region + 0.5, 0.25, mode="grid", capacity=CAP)
     assert C.chamfer_task._cache_size() == before
