@@ -25,6 +25,13 @@ MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
 
 
+def preprocess(images: torch.Tensor, size: int) -> torch.Tensor:
+    """``[B H W 3]`` (u8, or float in [0, 1]) -> ``f32[B 3 size size]`` SegFormer pixel values."""
+    x = (images.float() / 255.0 if images.dtype == torch.uint8 else images.float()).permute(0, 3, 1, 2)
+    x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
+    return (x - torch.tensor(MEAN)[:, None, None]) / torch.tensor(STD)[:, None, None]
+
+
 class SegFormerSegmenter:
     """Runner backend ``segment``: ``outpaint.images`` u8[N H W 3] -> ``labels`` i64[N H W].
 
@@ -66,11 +73,8 @@ class SegFormerSegmenter:
         img = _checks.as_image(images)
         out = []
         for i in range(0, img.shape[0], self.batch_size):
-            x = img[i:i + self.batch_size]
-            x = (x.float() / 255.0 if x.dtype == torch.uint8 else x.float()).permute(0, 3, 1, 2)
-            h, w = x.shape[-2:]
-            x = F.interpolate(x, size=(self.size, self.size), mode="bilinear", align_corners=False, antialias=True)
-            x = (x - torch.tensor(MEAN)[:, None, None]) / torch.tensor(STD)[:, None, None]
+            h, w = img.shape[1:3]
+            x = preprocess(img[i:i + self.batch_size], self.size)
             logits = self.model(pixel_values=x).logits  # [b 150 size/4 size/4]
             gp, gl = group_probs(logits.float().softmax(1), vocab=self.vocab)
             gp = F.interpolate(gp, size=(h, w), mode="bilinear", align_corners=False)

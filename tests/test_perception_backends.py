@@ -113,3 +113,16 @@ def test_model_chain_in_the_runner(tmp_path):
         assert z["depth"].shape == (2, 48, 80)
     with np.load(tmp_path / "out" / "q0" / "segment.npz") as z:
         assert z["labels"].shape == (2, 48, 80)
+
+
+def test_segformer_preprocessing_matches_the_reference_processor():
+    from perception.segment import preprocess
+
+    proc_cls = getattr(transformers, "SegformerImageProcessorPil", None) or transformers.SegformerImageProcessor
+    yy, xx = np.mgrid[:96, :160]
+    img = (127 + 100 * np.sin(xx / 9.0)[..., None] * np.cos(yy / 7.0)[..., None] * np.array([1, 0.5, -0.7]))
+    img = img.clip(0, 255).astype(np.uint8)
+    ref = proc_cls(size={"height": 64, "width": 64})(images=img, return_tensors="pt")["pixel_values"]
+    x = preprocess(torch.tensor(img)[None], 64)
+    # PIL's bilinear filter vs torch's antialiased bilinear on a smooth image (normalised units)
+    assert float((ref - x).abs().max()) < 0.03
