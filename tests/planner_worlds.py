@@ -7,6 +7,8 @@ A room is a floor grid (label 11 at z = 0), four walls (label 0, up to
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 FLOOR = 11
@@ -77,3 +79,99 @@ def room(seed, *, size=(5.0, 4.0), num_points=20000, num_boxes=6, floor_frac=0.3
 def worlds(seed, num_worlds, **kw):
     """``f32[N M 4]``: N rooms sharing the walls and floor, boxes re-drawn per world."""
     return np.stack([room(seed * 1000 + n, **kw) for n in range(num_worlds)])
+
+
+# -- python-fcl references on the same voxels ----------------------------------------
+
+def voxels_3d(points, cs):
+    """Centres f64[Q 3] of the occupied band voxels of one world (3D kernel)."""
+    import jax.numpy as jnp
+
+    from kernels import occupancy as ko
+
+    v = cs.grid.voxel
+    lo = int(math.floor(cs.robot.clearance / v))
+    hi = int(math.floor(cs.robot.height / v))
+    shape = cs.shape + (hi - lo + 1,)
+    origin = jnp.asarray(np.r_[np.asarray(cs.origin), lo].astype(np.int32))
+    grid = ko.occupancy_3d(jnp.asarray(points), origin, shape=shape, voxel=v, floor_label=11,
+                           z_lo=cs.robot.clearance, z_hi=cs.robot.height)
+    idx = np.argwhere(np.asarray(grid)) + np.asarray(origin)[None]
+    return (idx + 0.5) * v, np.asarray(grid)
+
+
+class FclWorld:
+    """One world as FCL voxel boxes plus the robot box."""
+
+    def __init__(self, centres, cs):
+        import fcl
+
+        self.fcl = fcl
+        v = cs.grid.voxel
+        self.objs = [fcl.CollisionObject(fcl.Box(v, v, v), fcl.Transform(np.eye(3), c)) for c in centres]
+        self.manager = fcl.DynamicAABBTreeCollisionManager()
+        self.manager.registerObjects(self.objs)
+        self.manager.setup()
+        # robot spans the band's voxel layers with positive overlap, touching no other layer
+        z0 = math.floor(cs.robot.clearance / v) * v
+        z1 = (math.floor(cs.robot.height / v) + 1) * v
+        self.zc, hz = 0.5 * (z0 + z1), (z1 - z0) - 0.5 * v
+        self.robot = fcl.CollisionObject(fcl.Box(cs.robot.length, cs.robot.width, hz), fcl.Transform())
+
+    def collides(self, pose):
+        fcl = self.fcl
+        x, y, th = (float(p) for p in pose)
+        c, s = math.cos(th), math.sin(th)
+        rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+        self.robot.setTransform(fcl.Transform(rot, np.array([x, y, self.zc])))
+        data = fcl.CollisionData(request=fcl.CollisionRequest())
+        self.manager.collide(self.robot, data, fcl.defaultCollisionCallback)
+        return data.result.is_collision
+
+
+
+
+class FclColumns:
+    """The band occupancy as ONE ``fcl.BVHModel``: a closed box mesh per occupied 2D column.
+
+    Equivalent to the 3D voxels for a robot box spanning the band (each
+    column is the union of its voxels' xy square times the band, and no
+    column fits inside the robot box in z, so triangle tests see every
+    contact). The fastest python-fcl representation we found (one
+    narrow-phase call per pose, BVH traversal in C++).
+    """
+
+    FACES = ((0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1),
+             (2, 3, 7), (2, 7, 6), (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3))
+
+    def __init__(self, occupied, cs):
+        import fcl
+
+        self.fcl = fcl
+        v = cs.grid.voxel
+        idx = np.argwhere(occupied) + np.asarray(cs.origin)[None]
+        z0 = math.floor(cs.robot.clearance / v) * v
+        z1 = (math.floor(cs.robot.height / v) + 1) * v
+        self.zc = 0.5 * (z0 + z1)
+        corner = np.array([[dx, dy, dz] for dx in (0, v) for dy in (0, v) for dz in (z0, z1)])
+        lo = np.concatenate([idx * v, np.zeros((len(idx), 1))], 1)
+        verts = (lo[:, None, :] + corner[None]).reshape(-1, 3)
+        tris = (np.arange(len(idx))[:, None, None] * 8 + np.array(self.FACES)[None]).reshape(-1, 3)
+        model = fcl.BVHModel()
+        model.beginModel(len(verts), len(tris))
+        model.addSubModel(verts.astype(np.float64), tris.astype(np.int64))
+        model.endModel()
+        self.world = fcl.CollisionObject(model, fcl.Transform())
+        hz = (z1 - z0) - 0.5 * v
+        self.robot = fcl.CollisionObject(fcl.Box(cs.robot.length, cs.robot.width, hz), fcl.Transform())
+        self.empty = len(idx) == 0
+
+    def collides(self, pose):
+        if self.empty:
+            return False
+        fcl = self.fcl
+        x, y, th = (float(p) for p in pose)
+        c, s = math.cos(th), math.sin(th)
+        self.robot.setTransform(fcl.Transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]),
+                                              np.array([x, y, self.zc])))
+        return fcl.collide(self.robot, self.world, fcl.CollisionRequest(), fcl.CollisionResult()) > 0

@@ -21,6 +21,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 import planner_worlds as pw  # noqa: E402
+from planner_worlds import FclWorld, voxels_3d  # noqa: E402
 
 from kernels import collision as kc  # noqa: E402
 from kernels import occupancy as ko  # noqa: E402
@@ -38,44 +39,6 @@ FALSE_COLLISION_BOUND_CSPACE = 0.10
 
 def _volume(x0, y0, x1, y1, z=(0.0, 2.0)):
     return SearchVolume(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], np.float32), np.array(z, np.float32))
-
-
-def voxels_3d(points, cs):
-    """Centres f64[Q 3] of the occupied band voxels of one world (3D kernel)."""
-    v = cs.grid.voxel
-    lo = int(math.floor(cs.robot.clearance / v))
-    hi = int(math.floor(cs.robot.height / v))
-    shape = cs.shape + (hi - lo + 1,)
-    origin = jnp.asarray(np.r_[np.asarray(cs.origin), lo].astype(np.int32))
-    grid = ko.occupancy_3d(jnp.asarray(points), origin, shape=shape, voxel=v, floor_label=11,
-                           z_lo=cs.robot.clearance, z_hi=cs.robot.height)
-    idx = np.argwhere(np.asarray(grid)) + np.asarray(origin)[None]
-    return (idx + 0.5) * v, np.asarray(grid)
-
-
-class FclWorld:
-    """One world as FCL voxel boxes plus the robot box."""
-
-    def __init__(self, centres, cs):
-        v = cs.grid.voxel
-        self.objs = [fcl.CollisionObject(fcl.Box(v, v, v), fcl.Transform(np.eye(3), c)) for c in centres]
-        self.manager = fcl.DynamicAABBTreeCollisionManager()
-        self.manager.registerObjects(self.objs)
-        self.manager.setup()
-        # robot spans the band's voxel layers with positive overlap, touching no other layer
-        z0 = math.floor(cs.robot.clearance / v) * v
-        z1 = (math.floor(cs.robot.height / v) + 1) * v
-        self.zc, hz = 0.5 * (z0 + z1), (z1 - z0) - 0.5 * v
-        self.robot = fcl.CollisionObject(fcl.Box(cs.robot.length, cs.robot.width, hz), fcl.Transform())
-
-    def collides(self, pose):
-        x, y, th = (float(p) for p in pose)
-        c, s = math.cos(th), math.sin(th)
-        rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-        self.robot.setTransform(fcl.Transform(rot, np.array([x, y, self.zc])))
-        data = fcl.CollisionData(request=fcl.CollisionRequest())
-        self.manager.collide(self.robot, data, fcl.defaultCollisionCallback)
-        return data.result.is_collision
 
 
 def random_poses(rng, cs, count, near=None):
