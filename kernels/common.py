@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 PAD_LABEL = -1
@@ -38,7 +39,10 @@ def aabb_gap(a, b):
     """
     lo = jnp.maximum(a[..., :3] - b[..., 3:], b[..., :3] - a[..., 3:])
     gap = jnp.maximum(lo, 0.0)
-    return jnp.sqrt(jnp.sum(gap * gap, axis=-1))
+    # The barrier keeps XLA from contracting the squares into FMAs differently in
+    # differently partitioned programs, so sharded and unsharded runs agree bit for bit.
+    sq = jax.lax.optimization_barrier(gap * gap)
+    return jnp.sqrt(sq[..., 0] + sq[..., 1] + sq[..., 2])
 
 
 def aabb_centre(box):

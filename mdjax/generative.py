@@ -26,6 +26,7 @@ import functools
 import hashlib
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Sequence
 
@@ -276,6 +277,7 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
         restored = ckpt.restore(state)
         if restored is not None:
             start_chunk, state = restored
+            print(f"resuming from checkpoint {ckpt.dir}: {start_chunk} chunks done", file=sys.stderr)
     buffers = _Buffers(points_all, ctx_all.label, jnp.float32(cfg.voxel))
     chunks = list(_chunks(t_total, size))
     sharding = None
@@ -313,6 +315,7 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
             ckpt.save(ci + 1, state)
         bar.update(1)
     bar.close()
+    state["_chunks_run"] = len(chunks) - start_chunk
     if ckpt is not None:
         ckpt.close()
     return state
@@ -497,4 +500,6 @@ def evaluate_gen(tasks: Sequence[Task], worlds: Worlds, *, task_ids: Sequence[st
                                                and all(t.search_volume is None for t in tasks)))
     stats = per_sample_statistics(tasks, worlds, cfg, metrics, checkpoint_dir=checkpoint_dir, progress=progress,
                                   mesh=mesh, presorted=presorted)
-    return summarise(tasks, stats, cfg, metrics, worlds.vocab)
+    report = summarise(tasks, stats, cfg, metrics, worlds.vocab)
+    report["run"] = {"chunks_computed": stats["_chunks_run"], "task_batch": cfg.task_batch}
+    return report
