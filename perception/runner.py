@@ -225,7 +225,7 @@ def _bar(items, name, progress):
 @dataclasses.dataclass
 class LiftStage:
     """The geometry stage as a runner backend: ``depth.depth`` f32[N H W], ``segment.labels`` i[N H W],
-    optional ``depth.reference`` f32[H W] -> ``points`` f32[N M 4], ``counts``, ``scale``, ``shift``, ``floor_height``.
+    optional ``depth.reference`` or ``outpaint.reference`` f32[H W] -> ``points`` f32[N M 4], ``counts``, ``scale``, ``shift``, ``floor_height``.
 
     Query ``extra["intrinsics"]`` gives ``[fx, fy, cx, cy]`` of the depth images.
     """
@@ -254,8 +254,9 @@ class LiftStage:
         intr = query.extra.get("intrinsics")
         if intr is None or len(intr) != 4:
             fail(f"query[{query.id}].extra.intrinsics", "[fx, fy, cx, cy]", intr)
+        ref = inputs.get("depth.reference", inputs.get("outpaint.reference"))
         res = lift_samples(inputs["depth.depth"], inputs["segment.labels"], Intrinsics(*intr),
-                           reference=inputs.get("depth.reference"), settings=self.settings or LiftSettings(),
+                           reference=ref, settings=self.settings or LiftSettings(),
                            seed=query.seeds()[0])
         outd = {"points": res.points.numpy(), "counts": res.counts.numpy(),
                 "floor_height": res.floor.height.numpy(), "rotation": res.rotation.numpy(),

@@ -126,3 +126,20 @@ def test_segformer_preprocessing_matches_the_reference_processor():
     x = preprocess(torch.tensor(img)[None], 64)
     # PIL's bilinear filter vs torch's antialiased bilinear on a smooth image (normalised units)
     assert float((ref - x).abs().max()) < 0.03
+
+
+def test_perceive_with_tiny_models(tmp_path):
+    from perception.cli import perceive
+
+    tiny_segformer().save_pretrained(tmp_path / "models" / "segment")
+    tiny_depthpro().save_pretrained(tmp_path / "models" / "depth")
+    np.save(tmp_path / "a.npy", images(2))
+    qf = tmp_path / "q.json"
+    qf.write_text(__import__("json").dumps([{"id": "a", "object": "tv", "room": "office", "num_samples": 2,
+                                             "extra": {"images": "a.npy", "intrinsics": [60.0, 60.0, 39.5, 23.5]}}]))
+    # random weights give no floor: the lift stage refuses cleanly, earlier stages are kept for a resume
+    with pytest.raises(ValueError, match="floor"):
+        perceive(qf, tmp_path / "models", tmp_path / "out", progress=False)
+    for stage in ("outpaint", "segment", "depth"):
+        assert (tmp_path / "out" / "a" / f"{stage}.npz").exists()
+    assert not (tmp_path / "out" / "a" / "lift.npz").exists()

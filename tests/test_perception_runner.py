@@ -120,3 +120,21 @@ def test_lift_stage_in_the_runner(tmp_path):
         assert z["points"].shape[0] == 2 and z["points"].shape[2] == 4
         assert np.allclose(z["scale"], 1 / 0.9, atol=1e-3) and np.allclose(z["floor_height"], 1.4, atol=0.01)
     assert "lift" in m["queries"]["room"]["timings_s"]
+
+
+def test_perceive_cli_names_what_is_missing(tmp_path):
+    from typer.testing import CliRunner
+
+    from mdjax.cli import app
+
+    qf = tmp_path / "q.json"
+    qf.write_text(json.dumps([{"id": "a", "object": "tv", "room": "office", "num_samples": 1,
+                                "extra": {"images": "a.npy", "intrinsics": [50, 50, 15.5, 11.5]}}]))
+    (tmp_path / "models" / "segment").mkdir(parents=True)
+    r = CliRunner().invoke(app, ["perceive", "--queries", str(qf), "--models", str(tmp_path / "models"),
+                                 "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2
+    assert "--models/segment" in r.output and "config.json" in r.output
+    r = CliRunner().invoke(app, ["perceive", "--queries", str(tmp_path / "none.json"), "--models", str(tmp_path),
+                                 "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2 and "--queries" in r.output
