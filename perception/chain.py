@@ -72,7 +72,7 @@ class LiftSettings:
     floor_threshold: float = 0.015
     floor_max_rmse: float = 0.01
     floor_hypotheses: int = 256
-    floor_samples: int = 1024
+    floor_samples: int = 2048
     floor_min_inliers: int = 50
     floor_min_inlier_ratio: float = 0.5
     trim_height: float = 0.20

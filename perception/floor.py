@@ -61,7 +61,7 @@ class FloorPlane:
 
 
 def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 0.01, num_hypotheses: int = 256,
-              num_samples: int = 1024, min_inliers: int = 50, min_inlier_ratio: float = 0.5,
+              num_samples: int = 2048, min_inliers: int = 50, min_inlier_ratio: float = 0.5,
               refine_top: int = 4, num_refine: int = 8192, seed: int = 0) -> FloorPlane:
     """Fits one floor plane per sample (module docstring).
 

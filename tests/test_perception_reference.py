@@ -30,8 +30,8 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 RGBD = DATA / "open3d_rgbd"
 SUN = DATA / "sunrgbd"
 
-#: float32 back-projection of depths up to ~10 m: a few ulp of 10 m.
-XYZ_ATOL_F32 = 2e-5
+#: float32 back-projection vs Open3D (float64 math): measured max 1.2e-7 m on the Redwood frames.
+XYZ_ATOL_F32 = 1e-6
 
 
 def need(path: Path):
@@ -104,10 +104,10 @@ def test_floor_on_real_frames(name, decode, depth_file, height):
     x = pts.reshape(1, -1, 3)
     planes = [fit_floor(x, lower.reshape(1, -1), min_inlier_ratio=0.1, seed=seed) for seed in range(3)]
     heights = sorted(float(p.height[0]) for p in planes)
-    # real sensor floors are warped by a few cm at range: the fitted height moves by up to
-    # ~±3 cm between seeds; the median over seeds is within 3 cm of the README's value.
-    assert abs(heights[1] - height) < 0.03, (name, heights)
-    assert max(abs(h - height) for h in heights) < 0.07, (name, heights)
+    # real sensor floors are warped by a cm or two at range, so the fitted height moves
+    # by ~1 cm between seeds (measured: TUM 1.727-1.733, SUN3D 1.124-1.141, NYU 1.617-1.624)
+    assert abs(heights[1] - height) < 0.02, (name, heights)
+    assert max(abs(h - height) for h in heights) < 0.03, (name, heights)
     plane = planes[0]
     assert float(plane.rmse[0]) <= 0.01
     # Open3D's RANSAC on the same candidates finds the same plane
