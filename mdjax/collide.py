@@ -486,7 +486,8 @@ def _edge_geometry_jit(nodes, edges, trans_step, rot_step):
 
 def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_K, seed: int = 0,
                   radius: float = 0.25, trans_step: float = 0.05, rot_step: float = 0.10,
-                  oversample: int = 4, rot_weight: float = kr.ROT_WEIGHT) -> Roadmap:
+                  oversample: int = 4, rot_weight: float = kr.ROT_WEIGHT,
+                  timings: dict | None = None) -> Roadmap:
     """PRM in C_F with every-edge × every-world validity and per-node goal bits.
 
     Args:
@@ -500,10 +501,14 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
       trans_step, rot_step: interpolation steps (m, rad).
       oversample: candidates drawn per node (those free in some world are kept first).
       rot_weight: metres per radian in the SE(2) distance.
+      timings: optional dict; receives wall seconds ``roadmap_build`` (node
+        sampling, k-NN, edge list) and ``edge_checks`` (all edges × all
+        worlds and goal bits), each synchronised with ``block_until_ready``.
 
     Returns:
       :class:`Roadmap`.
     """
+    import time
     if not isinstance(cs, CSpace):
         validate.fail("cspace", "a CSpace from build_cspace", type(cs).__name__)
     st = _as_configs(start, field="start")
@@ -530,6 +535,7 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
     if not (np.asarray(ko.unpack_worlds(jnp.asarray(sw), num_worlds=cs.num_worlds))[0] == 0).any():
         validate.fail("start", "a pose free in at least one world", f"{st[0].tolist()} collides in all "
                       f"{cs.num_worlds} worlds")
+    t0 = time.perf_counter()
     nodes, nbrs = _nodes_jit(jax.random.PRNGKey(seed), jnp.asarray(st[0]), cs, rot_weight, num_nodes=num_nodes,
                              oversample=oversample, k=k)
     edges = undirected_edges(np.asarray(nbrs))
@@ -541,9 +547,14 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
     n, length, rot = (np.asarray(x) for x in _edge_geometry_jit(nodes, jnp.asarray(edges_p), trans_step, rot_step))
     steps = int(n[:e].max()) + 1
     steps = -(-steps // 4) * 4
+    t1 = time.perf_counter()
     window = int(math.ceil(radius / g.voxel)) + 1
     free, goal = _edges_jit(nodes, jnp.asarray(edges_p), jnp.asarray(mask), cs, trans_step, rot_step, radius,
                             steps=steps, window=window, block=EDGE_BLOCK)
+    if timings is not None:
+        jax.block_until_ready((free, goal))
+        timings["roadmap_build"] = t1 - t0
+        timings["edge_checks"] = time.perf_counter() - t1
     live = lambda x: jnp.asarray(np.where(mask, x, 0).astype(x.dtype))
     return Roadmap(nodes=nodes, edges=jnp.asarray(edges_p), edge_mask=jnp.asarray(mask), edge_free=free, goal=goal,
                    length=live(length), rotation=live(rot), steps=jnp.asarray(np.where(mask, n, 1).astype(np.int32)),
