@@ -20,7 +20,7 @@ Two estimators of the same quantity:
   of ``B``; each block updates the running row minima (A→B) *and* the running
   column minima (B→A), so every pair is computed once and memory is
   ``O(ba·bb + M + P)``. Squared distances use the matmul form ``|a|² + |b|² −
-  2a·b`` (clamped at 0) in coordinates relative to the A block's box centre:
+  2a·b`` (clamped at 0) in coordinates relative to the A block's mean:
   ≈ 3× faster than coordinate differences on CPU, and the local origin keeps
   the float32 cancellation error ∝ (block extent)² instead of (scene
   extent)²; against a float64 KD-tree the error is ≲ 1e-6 m on room-scale
@@ -161,17 +161,14 @@ class _Side(NamedTuple):
         block is spatially compact; padding rows at the end.
       pen: f32[nb bs] 0 for rows that take part, +inf for the others.
       w: f32[nb bs] weights (0 for rows that do not take part).
-      lo: f32[nb 3] AABB minimum of each block's participating rows (+inf if none).
-      hi: f32[nb 3] AABB maximum (−inf if none).
-      mu: f32[nb 3] centre of each block's AABB (0 if empty): the local origin
-        of the matmul form, which keeps its cancellation error ∝ block size².
+      mu: f32[nb 3] mean of each block's participating rows (0 if none): the
+        local origin of the matmul form, which keeps its cancellation error ∝
+        (distance to the block mean)² instead of (distance to the scene origin)².
     """
 
     xyz: jax.Array
     pen: jax.Array
     w: jax.Array
-    lo: jax.Array
-    hi: jax.Array
     mu: jax.Array
 
 
@@ -210,10 +207,11 @@ def _side(xyz, w, *, block):
     w = _pad_rows(w, npad).reshape(nb, bs)
     live = (w > 0)[..., None]
     pen = jnp.where(w > 0, 0.0, jnp.inf)
-    lo = jnp.min(jnp.where(live, xyz, jnp.inf), axis=1)
-    hi = jnp.max(jnp.where(live, xyz, -jnp.inf), axis=1)
-    mu = jnp.where(jnp.isfinite(lo), 0.5 * (lo + hi), 0.0)
-    return _Side(xyz, pen, w, lo, hi, mu)
+    # Local origin: the mean of the block's live rows (robust to a few far
+    # outliers sharing the block, unlike the box centre).
+    nlive = jnp.sum(live, axis=1)
+    mu = jnp.sum(jnp.where(live, xyz, 0.0), axis=1) / jnp.maximum(nlive, 1)
+    return _Side(xyz, pen, w, mu)
 
 
 def _sqdist(a, b, form):
@@ -296,6 +294,34 @@ def _voxel_keys(xyz, w, voxel):
     return jnp.where((w > 0)[:, None], key, _BIG_KEY)
 
 
+def _voxel_order(key):
+    """Sorts voxel keys ``i32[M 3]`` lexicographically (dead rows, ``_BIG_KEY``, last).
+
+    Returns ``(sorted keys i32[M 3], permutation i32[M])``. When every live key
+    lies within 1024 voxels of the cloud's minimum per axis (204 m at
+    h = 0.2 m) the three keys are packed into one int32 and a single-key sort
+    is used (≈ 5× faster on CPU); otherwise (``lax.cond``) a three-key sort.
+    Both give the same order.
+    """
+    live = key[:, 0] != _BIG_KEY
+    lo = jnp.min(jnp.where(live[:, None], key, _BIG_KEY), axis=0)
+    rel = key - lo
+    packable = jnp.all(jnp.where(live[:, None], rel < 1024, True))
+    iota = jnp.arange(key.shape[0], dtype=jnp.int32)
+
+    def packed(_):
+        r = jnp.clip(rel, 0, 1023)
+        code = (r[:, 0] << 20) | (r[:, 1] << 10) | r[:, 2]
+        code = jnp.where(live, code, _BIG_KEY)
+        return lax.sort((code, iota), num_keys=1)[1]
+
+    def lexi(_):
+        return lax.sort((key[:, 0], key[:, 1], key[:, 2], iota), num_keys=3)[3]
+
+    order = lax.cond(packable, packed, lexi, None)
+    return key[order], order
+
+
 def voxelise(xyz, w, voxel, *, capacity, rep="centroid"):
     """Quantises a weighted cloud to one representative point per occupied voxel.
 
@@ -312,10 +338,8 @@ def voxelise(xyz, w, voxel, *, capacity, rep="centroid"):
       voxel ``v`` has count ``Σ_{x ∈ v} w(x)``.
     """
     voxel = jnp.asarray(voxel, xyz.dtype)
-    key = _voxel_keys(xyz, w, voxel)
-    kx, ky, kz, ws, x, y, z = lax.sort((key[:, 0], key[:, 1], key[:, 2], w, xyz[:, 0], xyz[:, 1],
-                                        xyz[:, 2]), num_keys=3)
-    k = jnp.stack([kx, ky, kz], axis=-1)
+    k, order = _voxel_order(_voxel_keys(xyz, w, voxel))
+    ws = w[order]
     live = ws > 0
     new = jnp.concatenate([jnp.ones((1,), bool), jnp.any(k[1:] != k[:-1], axis=-1)]) & live
     seg = jnp.cumsum(new) - 1
@@ -327,7 +351,7 @@ def voxelise(xyz, w, voxel, *, capacity, rep="centroid"):
         keys = jnp.zeros((capacity + 1, 3), jnp.int32).at[first].set(k)[:capacity]
         centres = (keys.astype(xyz.dtype) + 0.5) * voxel
     else:
-        pts = jnp.stack([x, y, z], axis=-1) * ws[:, None]
+        pts = xyz[order] * ws[:, None]
         sums = jnp.zeros((capacity + 1, 3), xyz.dtype).at[seg].add(pts)[:capacity]
         centres = sums / jnp.maximum(counts, 1e-30)[:, None]
     centres = jnp.where((counts > 0)[:, None], centres, 0.0)
@@ -336,10 +360,8 @@ def voxelise(xyz, w, voxel, *, capacity, rep="centroid"):
 
 def _count_voxels(xyz, w, voxel):
     """``i32[]`` number of occupied voxels of a weighted cloud (no capacity)."""
-    key = _voxel_keys(xyz, w, jnp.asarray(voxel, xyz.dtype))
-    kx, ky, kz, ws = lax.sort((key[:, 0], key[:, 1], key[:, 2], w), num_keys=3)
-    k = jnp.stack([kx, ky, kz], axis=-1)
-    new = jnp.concatenate([jnp.ones((1,), bool), jnp.any(k[1:] != k[:-1], axis=-1)]) & (ws > 0)
+    k, order = _voxel_order(_voxel_keys(xyz, w, jnp.asarray(voxel, xyz.dtype)))
+    new = jnp.concatenate([jnp.ones((1,), bool), jnp.any(k[1:] != k[:-1], axis=-1)]) & (w[order] > 0)
     return jnp.sum(new).astype(jnp.int32)
 
 

@@ -150,6 +150,37 @@ def test_grid_within_bounds(seed, voxel, shift):
     assert data_bound <= C.grid_bound(voxel) + 1e-5
 
 
+def ref_grid_cd(a, b, h):
+    """The grid estimator in numpy: voxel centroids weighted by counts, cKDTree NN."""
+
+    def vox(x):
+        x = np.asarray(x, np.float64)[:, :3]
+        _, inv, cnt = np.unique(np.floor(x / np.float32(h)).astype(np.int64), axis=0,
+                                return_inverse=True, return_counts=True)
+        cen = np.zeros((len(cnt), 3))
+        np.add.at(cen, inv.ravel(), x)
+        return cen / cnt[:, None], cnt
+
+    (ca, wa), (cb, wb) = vox(a), vox(b)
+    da = cKDTree(cb).query(ca)[0]
+    db = cKDTree(ca).query(cb)[0]
+    return (wa * da).sum() / wa.sum() + (wb * db).sum() / wb.sum()
+
+
+@pytest.mark.parametrize("outlier", [0.0, 300.0])
+def test_grid_matches_numpy_grid_estimator(outlier):
+    # outlier = 300 m puts the cloud's extent over 1024 voxels: the
+    # three-key sort branch instead of the packed single-key one.
+    rng = np.random.default_rng(13)
+    a, b = room(rng, M0, jitter=0.03), room(rng, P0)
+    a[:3, :3] += outlier
+    ref = ref_grid_cd(a, b, 0.2)
+    assert_exact(C.chamfer(a, b, mode="grid", voxel=0.2, capacity=CAP, form="diff"), ref)
+    # The matmul form with outliers in the block: the block mean sits ≈ 3.5 m
+    # off the room, so γ·ρ² ≈ 1e-5 m² per distance; the mean moves ≤ ~1e-3 m.
+    assert abs(float(C.chamfer(a, b, mode="grid", voxel=0.2, capacity=CAP)) - ref) <= 1e-3
+
+
 def test_grid_bound_is_not_vacuous():
     # One A point at a voxel corner; B has one point there too and K points at
     # the opposite corner, so B's centroid sits near the far corner: the A→B
