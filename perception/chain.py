@@ -170,7 +170,7 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
     if bool((top < 0).any()):
         i = int(torch.nonzero(top < 0)[0])
         fail(f"labels[{i}]", "a segmentation with at least one labelled pixel", "an empty segmentation (all -1)")
-    clock.lap('check')
+    clock.lap("check")
     # Everything below works on the strided pixel grid (alignment included).
     lab = lab[:, ::s, ::s].to(torch.int64)
     fit = None
@@ -186,31 +186,31 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
         fit = ransac_affine(d, ref, msk, threshold=settings.align_threshold,
                             num_hypotheses=settings.align_hypotheses, num_samples=settings.align_samples, seed=seed)
         d = apply_affine(d, fit)
-    clock.lap('align')
+    clock.lap("align")
     rays = pixel_rays(full[1], full[2], intr, stride=s, unit=settings.depth_is_ray)
     valid = d > 0
     xyz = d[..., None] * rays
-    clock.lap('backproject')
+    clock.lap("backproject")
     if floor is None:
         floor = _fit(xyz, valid, lab, settings, vocab, seed + 1)
     elif floor.normal.shape[0] not in (1, d.shape[0]):
         fail("floor", f"1 or {d.shape[0]} planes", floor.normal.shape[0])
-    clock.lap('floor')
+    clock.lap("floor")
     rot, tr = floor_frame(floor)
     xyz = to_world(xyz, rot, tr)
-    clock.lap('transform')
+    clock.lap("transform")
     cloud = Cloud.from_grid(xyz, lab, valid)
     cloud = trim_near_floor(cloud, height=settings.trim_height, floor_label=vocab.floor)
-    clock.lap('trim')
+    clock.lap("trim")
     if settings.voxel_size > 0:
         cloud = voxel_downsample(cloud, voxel=settings.voxel_size)
-    clock.lap('voxel')
+    clock.lap("voxel")
     if settings.outlier_neighbors > 0:
         cloud = remove_statistical_outliers(cloud, neighbors=settings.outlier_neighbors,
                                             std_ratio=settings.outlier_std_ratio)
-    clock.lap('outliers')
+    clock.lap("outliers")
     points = pack(cloud, num_points=settings.num_points, vocab=vocab)
-    clock.lap('pack')
+    clock.lap("pack")
     if rot.shape[0] == 1:
         rot, tr = rot.expand(d.shape[0], 3, 3), tr.expand(d.shape[0], 3)
     return LiftResult(points, cloud.counts(), fit, floor, rot, tr)

@@ -326,3 +326,24 @@ def test_crop_image_ok():
 
     img = np.random.default_rng(0).integers(0, 255, (20, 30, 3), dtype=np.uint8)
     assert np.array_equal(crop_image(img, (2, 3, 12, 8))[0].numpy(), img[3:8, 2:12])
+
+
+def test_public_api_conventions():
+    """Every public function/class of the geometry modules has a docstring; options after the
+    array arguments are keyword-only (STYLE.md)."""
+    import importlib
+    import inspect
+
+    mods = ["align", "camera", "chain", "crop", "filter", "floor", "lift", "pack", "ade20k", "bridge", "runner"]
+    for name in mods:
+        mod = importlib.import_module(f"perception.{name}")
+        assert mod.__doc__, name
+        for attr, obj in vars(mod).items():
+            if attr.startswith("_") or getattr(obj, "__module__", None) != mod.__name__:
+                continue
+            if inspect.isfunction(obj) or inspect.isclass(obj):
+                assert obj.__doc__, f"perception.{name}.{attr} has no docstring"
+            if inspect.isfunction(obj):
+                params = list(inspect.signature(obj).parameters.values())
+                positional = [p for p in params if p.kind is p.POSITIONAL_OR_KEYWORD]
+                assert len(positional) <= 4, f"perception.{name}.{attr}: too many positional parameters"
