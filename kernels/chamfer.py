@@ -22,9 +22,11 @@ Two estimators of the same quantity:
   ``O(ba·bb + M + P)``. Squared distances use the matmul form ``|a|² + |b|² −
   2a·b`` (clamped at 0) in coordinates relative to the A block's mean:
   ≈ 3× faster than coordinate differences on CPU, and the local origin keeps
-  the float32 cancellation error ∝ (block extent)² instead of (scene
-  extent)²; against a float64 KD-tree the error is ≲ 1e-6 m on room-scale
-  clouds (``form="diff"`` removes it at 3× the cost).
+  the float32 cancellation error ∝ (distance to the block mean)² instead of
+  (distance to the scene origin)². Against a float64 KD-tree the error is
+  ≈ 1e-7 m on room-scale clouds; exactly coincident points (where √rounding
+  shows) or far outliers sharing a block raise it to ~1e-4 m (see the tests).
+  ``form="diff"`` has no cancellation (≈ 1e-9 m) at ≈ 3× the cost.
 * ``mode="grid"``: both clouds are quantised to a world-frame voxel grid
   ``floor(x / h)`` (the instance-splitting convention); each occupied voxel
   is replaced by one representative ``r(v)`` — by default the centroid of
@@ -55,15 +57,19 @@ case reaching ``√3·h`` (a third of the bound); whether the remaining factor
 can be attained is open. Centroids are nevertheless the default: a voxel's
 displacements sum to zero, so the error cancels to first order wherever the
 distance field is smooth, and on room-scale clouds the observed error is a
-few percent of ``h`` (e.g. ≈ 0.01 m at h = 0.2 m), whereas voxel centres
-collapse nearby surfaces onto each other and bias the distance low by ≈ h/3.
+few percent of ``h`` (≈ 0.004–0.011 m at h = 0.2 m in our room and capture
+tests), whereas voxel centres snap nearby surfaces onto the same centres and
+bias the distance low (by 0.04–0.09 m at h = 0.2 m in the same tests).
 
 Grid mode is fast when ``h`` is larger than the point spacing (few occupied
 voxels): its cost is ``O(U_A · U_B)`` in the voxel *capacities*. The capacity
 is static (a shape); the kernel reports an overflow flag when a cloud has more
 occupied voxels than the capacity (the jax-md neighbour-list pattern), and the
-host wrappers (:func:`chamfer`, :func:`chamfer_batch`) either size it from an
-exact count or retry with a doubled capacity.
+host wrappers (:func:`chamfer`, :func:`chamfer_batch`) size it from an exact
+count (:func:`grid_capacity`, bucketed to {2^k, 1.5·2^k} so recompiles stay
+bounded) or, when a capacity is given and overflows, recount and retry once.
+The voxel keys are grouped by one packed-int32 sort when the cloud spans
+< 1024 voxels per axis, else by a three-key sort (``lax.cond``).
 
 Per-task aggregates (:func:`chamfer_summary`): a sample's CD is defined iff it
 emits geometry (≥ 1 valid point in the region) and the GT is non-empty. The
@@ -334,7 +340,8 @@ def voxelise(xyz, w, voxel, *, capacity, rep="centroid"):
         ``"centre"`` (``h·(floor(x / h) + ½)``).
 
     Returns:
-      :class:`Voxels` with ``C`` slots (voxels in lexicographic key order);
+      :class:`Voxels` with ``C`` slots (voxels in lexicographic key order;
+      slots past ``C`` are dropped and flagged by ``overflow``);
       voxel ``v`` has count ``Σ_{x ∈ v} w(x)``.
     """
     voxel = jnp.asarray(voxel, xyz.dtype)
@@ -370,7 +377,7 @@ def _count_voxels(xyz, w, voxel):
 # ---------------------------------------------------------------------------
 
 
-def _gt_side(gt, region, *, mode, voxel, capacity, block):
+def _gt_side(gt, region, *, mode, voxel, capacity, block, rep):
     """GT-side structure, built once per task. Returns (side, centre, overflow)."""
     xyz = gt[:, :3]
     w = point_weights(gt, region)
@@ -378,33 +385,35 @@ def _gt_side(gt, region, *, mode, voxel, capacity, block):
     centre = jnp.sum(xyz * w[:, None], axis=0) / jnp.maximum(jnp.sum(w), 1.0)
     if mode == "exact":
         return _side(xyz - centre, w, block=block), centre, jnp.zeros((), bool)
-    vox = voxelise(xyz, w, voxel, capacity=capacity)
+    vox = voxelise(xyz, w, voxel, capacity=capacity, rep=rep)
     return _side(vox.centres - centre, vox.counts, block=block), centre, vox.overflow
 
 
-def _sample_cd(points, gside, centre, region, *, mode, voxel, capacity, block, form):
+def _sample_cd(points, gside, centre, region, *, mode, voxel, capacity, block, form, rep):
     xyz = points[:, :3]
     w = point_weights(points, region)
     if mode == "exact":
         side = _side(xyz - centre, w, block=block)
         overflow = jnp.zeros((), bool)
     else:
-        vox = voxelise(xyz, w, voxel, capacity=capacity)
+        vox = voxelise(xyz, w, voxel, capacity=capacity, rep=rep)
         side = _side(vox.centres - centre, vox.counts, block=block)
         overflow = vox.overflow
     return _weighted_cd(side, gside, form=form), overflow
 
 
-def _check_mode(mode, form):
+def _check_mode(mode, form, rep="centroid"):
     if mode not in ("exact", "grid"):
         raise ValueError(f"mode: expected 'exact' or 'grid', got {mode!r}")
     if form not in ("diff", "dot"):
         raise ValueError(f"form: expected 'diff' or 'dot', got {form!r}")
+    if rep not in ("centroid", "centre"):
+        raise ValueError(f"rep: expected 'centroid' or 'centre', got {rep!r}")
 
 
-@functools.partial(jax.jit, static_argnames=("mode", "capacity", "block", "form"))
+@functools.partial(jax.jit, static_argnames=("mode", "capacity", "block", "form", "rep"))
 def chamfer_task(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact", capacity=None,
-                 block=DEFAULT_BLOCK, form="dot"):
+                 block=DEFAULT_BLOCK, form="dot", rep="centroid"):
     """Chamfer distance of each of a task's N samples to the task's GT (jitted).
 
     The GT-side structure (centred, blocked; voxelised in grid mode) is built
@@ -420,35 +429,36 @@ def chamfer_task(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact", 
       capacity: static voxel capacity per cloud (grid mode); ``None`` means
         ``max(M, P)``, which can never overflow.
       block: static block edge of the pairwise scan.
-      form: ``"diff"`` (coordinate differences, default) or ``"dot"``
-        (``|a|² + |b|² − 2a·b`` clamped at 0).
+      form: ``"dot"`` (``|a|² + |b|² − 2a·b`` about the block mean, clamped
+        at 0; default) or ``"diff"`` (coordinate differences, ≈ 3× slower).
+      rep: grid representative, ``"centroid"`` (default) or ``"centre"``.
 
     Returns:
       (cd, overflow): f32[N] Chamfer distances in metres (NaN when undefined),
       bool[] true when some cloud had more occupied voxels than ``capacity``
       (the grid values are then wrong; retry with a larger capacity).
     """
-    _check_mode(mode, form)
+    _check_mode(mode, form, rep)
     if capacity is None:
         capacity = max(points.shape[-2], gt.shape[-2])
-    kw = dict(mode=mode, voxel=voxel, capacity=capacity, block=block)
+    kw = dict(mode=mode, voxel=voxel, capacity=capacity, block=block, rep=rep)
     gside, centre, g_over = _gt_side(gt, region, **kw)
     cd, s_over = lax.map(lambda p: _sample_cd(p, gside, centre, region, form=form, **kw),
                          points)
     return cd, g_over | jnp.any(s_over)
 
 
-@functools.partial(jax.jit, static_argnames=("mode", "capacity", "block", "form"))
+@functools.partial(jax.jit, static_argnames=("mode", "capacity", "block", "form", "rep"))
 def chamfer_tasks(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact", capacity=None,
-                  block=DEFAULT_BLOCK, form="dot"):
+                  block=DEFAULT_BLOCK, form="dot", rep="centroid"):
     """:func:`chamfer_task` over T tasks: ``points: f32[T N M 4]``, ``gt: f32[T P 4]``.
 
     ``region`` is ``None``, f32[6] (shared) or f32[T 6] (per task). Returns
     ``(f32[T N], bool[])``. Tasks are visited with ``lax.map`` so memory stays
     that of one task.
     """
-    _check_mode(mode, form)
-    kw = dict(mode=mode, capacity=capacity, block=block, form=form)
+    _check_mode(mode, form, rep)
+    kw = dict(mode=mode, capacity=capacity, block=block, form=form, rep=rep)
     if region is None:
         cd, over = lax.map(lambda x: chamfer_task(x[0], x[1], None, voxel, **kw), (points, gt))
     else:
@@ -510,7 +520,7 @@ def grid_capacity(points, gt, *, region=None, voxel=DEFAULT_VOXEL):
 
 
 def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
-                  block=DEFAULT_BLOCK, capacity=None, form="dot"):
+                  block=DEFAULT_BLOCK, capacity=None, form="dot", rep="centroid"):
     """Per-sample Chamfer distances for one task or many (host entry point).
 
     Args:
@@ -520,18 +530,19 @@ def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
         N samples; padding rows label −1.
       region: optional score-region AABB, f32[6] or f32[T 6].
       mode: ``"exact"`` or ``"grid"``.
-      voxel: voxel edge ``h`` (m) for grid mode; error ≤ ``2·√3·h``.
+      voxel: voxel edge ``h`` (m) for grid mode; error ≤ :func:`grid_bound`.
       block: block edge of the pairwise scan.
       capacity: voxel capacity; ``None`` sizes it from an exact count of the
         occupied voxels (one extra sort per cloud). When given and too small,
         the kernel's overflow flag triggers one retry with the counted
         capacity (bucketed to {2^k, 1.5·2^k}, so recompiles stay bounded).
-      form: ``"diff"`` or ``"dot"`` distance evaluation (see module doc).
+      form: ``"dot"`` or ``"diff"`` distance evaluation (see module doc).
+      rep: grid representative, ``"centroid"`` or ``"centre"``.
 
     Returns:
       f32[N] or f32[T N] Chamfer distances in metres; NaN when undefined.
     """
-    _check_mode(mode, form)
+    _check_mode(mode, form, rep)
     points = jnp.asarray(points, jnp.float32)
     gt = jnp.asarray(gt, jnp.float32)
     fn = {3: chamfer_task, 4: chamfer_tasks}.get(points.ndim)
@@ -541,12 +552,12 @@ def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
     if region is not None:
         region = jnp.asarray(region, jnp.float32)
     if mode == "exact":
-        return fn(points, gt, region, voxel, mode=mode, block=block, form=form)[0]
+        return fn(points, gt, region, voxel, mode=mode, block=block, form=form, rep=rep)[0]
     if capacity is None:
         capacity = grid_capacity(points, gt, region=region, voxel=voxel)
     for _ in range(2):
         cd, overflow = fn(points, gt, region, voxel, mode=mode, capacity=int(capacity), block=block,
-                          form=form)
+                          form=form, rep=rep)
         if not bool(overflow):
             return cd
         # Overflow: size the capacity from an exact count (one recompile).
@@ -555,7 +566,7 @@ def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
 
 
 def chamfer(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL, block=DEFAULT_BLOCK,
-            capacity=None, form="dot"):
+            capacity=None, form="dot", rep="centroid"):
     """Chamfer distance of one generated world to its GT (host entry point).
 
     ``CD(A, B) = mean_a min_b ‖a − b‖ + mean_b min_a ‖a − b‖`` over valid
@@ -566,17 +577,18 @@ def chamfer(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL, block
       gt: f32[P 4] GT cloud; pad label −1.
       region: optional f32[6] score-region AABB (infinite box = none).
       mode: ``"exact"`` or ``"grid"``.
-      voxel: voxel edge ``h`` (m) for grid mode; error ≤ ``2·√3·h``.
+      voxel: voxel edge ``h`` (m) for grid mode; error ≤ :func:`grid_bound`.
       block: block edge of the pairwise scan.
       capacity: voxel capacity (grid mode); see :func:`chamfer_batch`.
-      form: ``"diff"`` or ``"dot"``.
+      form: ``"dot"`` or ``"diff"``.
+      rep: grid representative, ``"centroid"`` or ``"centre"``.
 
     Returns:
       f32[] Chamfer distance in metres; NaN when either side is empty.
     """
     points = jnp.asarray(points, jnp.float32)
     return chamfer_batch(points[None], gt, region=region, mode=mode, voxel=voxel, block=block,
-                         capacity=capacity, form=form)[0]
+                         capacity=capacity, form=form, rep=rep)[0]
 
 
 @jax.jit

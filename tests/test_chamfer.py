@@ -194,6 +194,17 @@ def test_grid_bound_is_not_vacuous():
     assert err >= 0.95 * float(C.grid_error_bound(a, b, None, h))
 
 
+def test_centre_bound_is_attained():
+    # rep="centre": a and b at far corners of two voxels on a body diagonal;
+    # each NN distance shrinks by ≈ √3·h, so the error → 2·√3·h = the bound.
+    h, eps = 0.5, 1e-4
+    a = np.array([[eps, eps, eps, 0]], np.float32)
+    b = np.array([[2 * h - eps] * 3 + [0]], np.float32)
+    a, b, ref = pad(a, M0), pad(b, P0), ref_cd(a, b)
+    err = abs(float(C.chamfer(a, b, mode="grid", voxel=h, capacity=CAP, rep="centre")) - ref)
+    assert 0.99 * C.grid_bound(h, rep="centre") <= err <= C.grid_bound(h, rep="centre") + 1e-5
+
+
 def test_grid_error_small_on_room_clouds():
     rng = np.random.default_rng(6)
     a, b = room(rng, 3000, jitter=0.03), room(rng, 2000)
