@@ -170,3 +170,33 @@ def test_outlier_removal_is_open3d_per_sample():
         _, ind = pc.remove_statistical_outlier(20, 2.0)
         ref = arr.astype(np.float32)[np.asarray(ind)]
         np.testing.assert_array_equal(out.of(s)[0].numpy(), ref)
+
+
+@pytest.mark.parametrize("index", [1, 3])
+def test_lift_chain_on_sunrgbd_frames(index):
+    """The whole chain on real depth: planted affine bias, observed middle third, floor labels from
+    the dataset's own gravity (Rtilt): the lowest 5 cm band of the upright cloud."""
+    from perception.chain import lift_samples
+
+    need(SUN)
+    depth = ds.mm_depth(SUN / "depth_png_derived" / f"{index:06d}_depth_mm.png")
+    rtilt, k = ds.sunrgbd_calib(SUN / "calib" / f"{index:06d}.txt")
+    pts, valid = backproject(depth, k)
+    v = valid[0].numpy()
+    z_up = (pts[0].numpy().astype(np.float64) @ (rtilt @ ds.CAM_TO_SUNRGBD).T)[..., 2]
+    floor = v & (np.abs(z_up - np.percentile(z_up[v], 2)) < 0.05)
+    labels = np.where(floor, 11, 0)
+    labels[~v] = -1
+    pred = np.where(depth > 0, (depth - 0.2) / 1.15, 0).astype(np.float32)
+    ref = depth.copy()
+    w = depth.shape[1]
+    ref[:, : w // 3] = 0
+    ref[:, 2 * w // 3:] = 0
+    res = lift_samples(pred, labels, k, reference=ref)
+    assert abs(float(res.fit.scale[0]) - 1.15) < 1e-3 and abs(float(res.fit.shift[0]) - 0.2) < 1e-3
+    assert 1.15 < float(res.floor.height[0]) < 1.27  # README: camera heights 1.16–1.26 m
+    up_cam = (rtilt @ ds.CAM_TO_SUNRGBD).T @ np.array([0.0, 0.0, 1.0])
+    assert np.degrees(np.arccos(min(float(np.dot(up_cam, res.floor.normal[0].numpy())), 1.0))) < 3.0
+    p = res.points[0, : int(res.counts[0])]
+    z, lab = p[:, 2], p[:, 3]
+    assert float(z[lab != 11].min()) >= 0.2 - 1e-6 and float(z[lab == 11].abs().max()) <= 0.2 + 1e-6
