@@ -16,7 +16,10 @@ For one world and a queried label:
    own voxel, so any aliasing (target points spanning more voxels than the
    grid along an axis) is detected and reported, never silently merged.
    Components come from min-label propagation over the 26 neighbour cells
-   with pointer jumping, until a fixed point.
+   with hooking (each node also pushes the smallest label it sees to its
+   current root, as in Shiloach–Vishkin) and pointer jumping, until a fixed
+   point; hooking makes the number of rounds grow like log(component size)
+   in practice instead of its diameter.
 3. One AABB per component. ``d`` is the smallest AABB-to-AABB Euclidean gap
    (0 when overlapping) from any component to any GT box; ``d = inf`` when the
    world has no target point. The component attaining ``d`` (ties broken by
@@ -40,6 +43,8 @@ from kernels.common import aabb_centre, aabb_gap, labels
 
 _OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
                      if (dx, dy, dz) != (0, 0, 0)], np.int32)
+_OFFSET_KEYS = (_OFFSETS[:, 0] << 20) + (_OFFSETS[:, 1] << 10) + _OFFSETS[:, 2]
+_MAX_EXTENT = 1021  # rel + 1 ± 1 must stay inside 10 bits
 DEFAULT_GRID = (32, 32, 32)
 
 
@@ -52,7 +57,9 @@ class Placement(NamedTuple):
       detected: bool[] the world has at least one target point.
       num_instances: i32[] number of components.
       count: i32[] number of target points (overflow when > capacity).
-      extent: i32[3] voxel extent of the target points (overflow when > grid).
+      extent: i32[3] voxel extent of the target points.
+      aliased: bool[] two occupied voxels shared a hash cell (the result is
+        then invalid and the host re-runs with a larger ``grid``).
     """
 
     d: jax.Array
@@ -61,6 +68,7 @@ class Placement(NamedTuple):
     num_instances: jax.Array
     count: jax.Array
     extent: jax.Array
+    aliased: jax.Array
 
 
 def _prefix_sum(x):
@@ -106,12 +114,14 @@ def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAU
       xyz: f32[P 3] points in metres.
       live: bool[P] which slots hold points.
       voxel: f32[] voxel edge in metres (traced).
-      grid: static local hash-grid shape.
+      grid: static local hash-grid shape, powers of two.
 
     Returns:
-      ``(comp i32[P], extent i32[3])``: for live slots ``comp[p]`` is the
-      smallest slot index of p's component (valid when ``extent <= grid``);
-      ``extent`` is the number of voxels spanned per axis.
+      ``(comp i32[P], extent i32[3], aliased bool[])``: for live slots
+      ``comp[p]`` is the smallest slot index of p's component, valid unless
+      ``aliased`` (two occupied voxels fell in one hash cell, which needs an
+      extent larger than ``grid`` along every axis at once); ``extent`` is
+      the number of voxels spanned per axis.
     """
     p = xyz.shape[0]
     ar = jnp.arange(p, dtype=jnp.int32)
@@ -119,35 +129,34 @@ def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAU
     vmin = jnp.min(jnp.where(live[:, None], v, jnp.iinfo(jnp.int32).max), axis=0)
     rel = jnp.where(live[:, None], v - vmin, 0)
     extent = jnp.max(rel, axis=0) + 1
-    g = jnp.asarray(grid, jnp.int32)
-    ncell = grid[0] * grid[1] * grid[2]
+    # packed key of (rel + 1) with 10 bits per axis; +1 keeps the -1 neighbours borrow-free
+    r1 = (rel + 1) & 1023
+    key = (r1[:, 0] << 20) | (r1[:, 1] << 10) | r1[:, 2]
+    gx, gy, gz = grid
+    ncell = gx * gy * gz
 
-    def cell(r):
-        m = r % g
-        return (m[..., 0] * grid[1] + m[..., 1]) * grid[2] + m[..., 2]
+    def cell(k):  # hash cell of packed keys: the low bits of each axis (mod the grid)
+        return ((((k >> 20) & (gx - 1)) * gy + ((k >> 10) & (gy - 1))) * gz) + (k & (gz - 1))
 
-    def key(r):  # exact voxel identity, 10 bits per axis (wraps only past 1024 voxels)
-        r = r & 1023
-        return (r[..., 0] << 20) | (r[..., 1] << 10) | r[..., 2]
-
-    own = jnp.where(live, cell(rel), ncell)
+    own = jnp.where(live, cell(key), ncell)
     table = jnp.full((ncell,), -1, jnp.int32).at[own].max(ar, mode="drop")
     rep = jnp.where(live, table[jnp.minimum(own, ncell - 1)], ar)
-    vkey = key(rel)
-    nrel = rel[:, None, :] + jnp.asarray(_OFFSETS)[None]
-    nrep = table[cell(nrel)]  # [P 26]
-    hit = (nrep >= 0) & live[:, None] & (vkey[jnp.maximum(nrep, 0)] == key(nrel))
+    aliased = jnp.any(live & (key[rep] != key)) | jnp.any(extent > _MAX_EXTENT)
+    nkey = key[:, None] + jnp.asarray(_OFFSET_KEYS)[None, :]  # [P 26]
+    nrep = table[cell(nkey)]
+    hit = (nrep >= 0) & live[:, None] & (key[jnp.maximum(nrep, 0)] == nkey)
     nbr = jnp.where(hit, nrep, rep[:, None])
 
     def step(state):
         lab, _ = state
-        new = jnp.minimum(lab, jnp.min(lab[nbr], axis=1))
-        new = new[new]
+        best = jnp.minimum(lab, jnp.min(lab[nbr], axis=1))  # smallest label among self and neighbours
+        new = jnp.minimum(lab.at[lab].min(best), best)  # hook: push it to the current root too
+        new = new[new]  # shortcut (pointer jumping)
         new = new[new]
         return new, jnp.any(new != lab)
 
     lab, _ = jax.lax.while_loop(lambda s: s[1], step, (rep, jnp.array(True)))
-    return lab, extent
+    return lab, extent, aliased
 
 
 def target_extent(points, label, voxel):
@@ -182,7 +191,7 @@ def placement(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presort
     """
     idx, live, count = target_slots(points, label, capacity=capacity, presorted=presorted)
     xyz = points[idx, :3]
-    comp, extent = connected_components(xyz, live, voxel, grid=grid)
+    comp, extent, aliased = connected_components(xyz, live, voxel, grid=grid)
     seg = jnp.where(live, comp, capacity)  # dead slots go to an extra segment
     big = jnp.float32(jnp.inf)
     lo = jax.ops.segment_min(jnp.where(live[:, None], xyz, big), seg, num_segments=capacity + 1)[:capacity]
@@ -198,7 +207,7 @@ def placement(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presort
     best = jnp.argmin(jnp.where(root & (dcomp == d), cdist, jnp.inf))
     detected = count > 0
     centre = jnp.where(detected, centres[best], jnp.nan)
-    return Placement(d, centre, detected, jnp.sum(root).astype(jnp.int32), count, extent)
+    return Placement(d, centre, detected, jnp.sum(root).astype(jnp.int32), count, extent, aliased)
 
 
 def placement_batch(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presorted: bool = False,

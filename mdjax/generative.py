@@ -170,36 +170,31 @@ def _extents(points, label, voxel):
 
 
 class _Buffers:
-    """Host-side buffer sizes: fitted to the data by one cheap pass, grown on
-    overflow (never expected after the pass) and kept for later chunks."""
+    """Host-side buffer sizes: the capacity fitted to the data by one cheap
+    pass, the hash grid grown only when a chunk reports aliasing; both kept
+    for later chunks (so recompiles stay bounded)."""
 
     def __init__(self, points, label, voxel):
-        count, extent = _extents(points, label, voxel)
+        count, _ = _extents(points, label, voxel)
         self.capacity = bucket_size(max(int(count), 1), minimum=64)
-        self.grid = self._grid_for(np.asarray(extent))
-
-    @staticmethod
-    def _grid_for(extent) -> tuple[int, int, int]:
-        need = np.maximum(np.asarray(DEFAULT_GRID) // 4, extent)
-        if int(np.max(need)) > 1021:
-            validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
-                          f"{int(np.max(need))} voxels")
-        return tuple(int(1 << int(math.ceil(math.log2(max(int(v), 1))))) for v in need)
+        self.grid = DEFAULT_GRID
 
     def placement(self, points, ctx, voxel, presorted):
         while True:
             out = _placement(points, ctx, voxel, capacity=self.capacity, grid=self.grid, presorted=presorted)
             count = int(jnp.max(out.count))
-            extent = np.asarray(jnp.max(out.extent.reshape(-1, 3), axis=0))
-            grow = False
             if count > self.capacity:
                 self.capacity = bucket_size(count)
-                grow = True
-            if np.any(extent > np.asarray(self.grid)):
-                self.grid = self._grid_for(np.maximum(np.asarray(self.grid), extent))
-                grow = True
-            if not grow:
-                return out
+                continue
+            if bool(jnp.any(out.aliased)):
+                extent = np.asarray(jnp.max(out.extent.reshape(-1, 3), axis=0))
+                if int(np.max(extent)) > 1021:
+                    validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
+                                  f"{int(np.max(extent))} voxels")
+                self.grid = tuple(min(2 * g, 1 << int(math.ceil(math.log2(max(int(e), 1)))))
+                                  if e > g else g for g, e in zip(self.grid, extent))
+                continue
+            return out
 
 
 def _chunks(num: int, size: int):

@@ -116,14 +116,18 @@ def test_overlap_gives_zero_distance():
     assert float(run(w).d) == 0.0
 
 
-def test_extent_reports_grid_overflow():
+def test_aliasing_is_detected_and_a_larger_grid_fixes_it():
     rng = np.random.default_rng(0)
-    w = np.concatenate([blob(rng, (0, 0, 0), (0.05,) * 3, 10, 3), blob(rng, (5, 0, 0), (0.05,) * 3, 10, 3)])
+    # two blobs exactly 32 voxels apart on every axis share hash cells in a 32^3 grid
+    w = np.concatenate([blob(rng, (0.05, 0.05, 0.05), (0.04,) * 3, 10, 3),
+                        blob(rng, (3.25, 3.25, 3.25), (0.04,) * 3, 10, 3)])
     out = run(w)
-    assert int(out.extent[0]) > 32  # 5 m at 0.1 m: the host must enlarge the grid
-    big = run(w, grid=(64, 32, 32))
+    assert bool(out.aliased) and int(out.extent[0]) > 32
+    big = run(w, grid=(64, 64, 64))
     _, _, n_ref = reference_placement(w, 3, GT)
-    assert int(big.num_instances) == n_ref == 2
+    assert not bool(big.aliased) and int(big.num_instances) == n_ref == 2
+    far = np.concatenate([blob(rng, (0, 0, 0), (0.05,) * 3, 10, 3), blob(rng, (5, 0, 0), (0.05,) * 3, 10, 3)])
+    assert not bool(run(far).aliased) and int(run(far).num_instances) == 2  # extent > grid alone is fine
     cnt, ext = target_extent(jnp.asarray(w), 3, VOXEL)
     assert int(cnt) == 20 and int(ext[0]) == int(out.extent[0])
 
