@@ -57,12 +57,19 @@ def voxel_downsample(cloud: Cloud, *, voxel: float) -> Cloud:
     q = q - q.min(0).values
     ext = q.max(0).values + 1
     nl = int(cloud.label.max()) + 1
-    key = (((cloud.sample * nl + cloud.label) * ext[0] + q[:, 0]) * ext[1] + q[:, 1]) * ext[2] + q[:, 2]
-    uniq, inv = torch.unique(key, sorted=True, return_inverse=True)
-    cnt = torch.bincount(inv, minlength=uniq.numel()).to(torch.float32)
-    xyz = torch.zeros(uniq.numel(), 3, dtype=torch.float32).index_add_(0, inv, cloud.xyz) / cnt[:, None]
-    rest = uniq // (ext[0] * ext[1] * ext[2])
-    return Cloud(xyz, rest % nl, rest // nl, cloud.num_samples)
+    span = float(cloud.num_samples) * nl * float(ext[0]) * float(ext[1]) * float(ext[2])
+    if span < 2.0 ** 62:  # one int64 key per point (fast path)
+        key = (((cloud.sample * nl + cloud.label) * ext[0] + q[:, 0]) * ext[1] + q[:, 1]) * ext[2] + q[:, 2]
+        uniq, inv = torch.unique(key, sorted=True, return_inverse=True)
+        rest = uniq // (ext[0] * ext[1] * ext[2])
+        sample, label = rest // nl, rest % nl
+    else:  # clouds spanning ~1e5 voxels per axis: unique rows instead of packed keys
+        rows = torch.cat([cloud.sample[:, None], cloud.label[:, None], q], dim=1)
+        uniq, inv = torch.unique(rows, dim=0, sorted=True, return_inverse=True)
+        sample, label = uniq[:, 0], uniq[:, 1]
+    cnt = torch.bincount(inv, minlength=uniq.shape[0]).to(torch.float32)
+    xyz = torch.zeros(uniq.shape[0], 3, dtype=torch.float32).index_add_(0, inv, cloud.xyz) / cnt[:, None]
+    return Cloud(xyz, label, sample, cloud.num_samples)
 
 
 def remove_statistical_outliers(cloud: Cloud, *, neighbors: int = 20, std_ratio: float = 2.0) -> Cloud:

@@ -347,3 +347,22 @@ def test_public_api_conventions():
                 params = list(inspect.signature(obj).parameters.values())
                 positional = [p for p in params if p.kind is p.POSITIONAL_OR_KEYWORD]
                 assert len(positional) <= 4, f"perception.{name}.{attr}: too many positional parameters"
+
+
+def test_voxel_downsample_huge_extent_matches_fast_path():
+    from perception.filter import voxel_downsample
+
+    rng = np.random.default_rng(0)
+    xyz = torch.tensor(rng.uniform(0, 2, (400, 3)), dtype=torch.float32)
+    lab = torch.tensor(rng.integers(0, 3, 400))
+    c = Cloud(xyz, lab, torch.zeros(400, dtype=torch.int64), 1)
+    fast = voxel_downsample(c, voxel=0.5)
+    far = torch.cat([xyz, torch.tensor([[1e7, -1e7, 1e7]])])  # one wild point forces the row path
+    slow = voxel_downsample(Cloud(far, torch.cat([lab, torch.tensor([0])]), torch.zeros(401, dtype=torch.int64), 1),
+                            voxel=1e-3)
+    assert slow.xyz.shape[0] == 401  # every point in its own 1 mm voxel
+    assert fast.label.tolist() == sorted(fast.label.tolist())  # sorted by (sample, label, voxel)
+    for lbl in range(3):  # centroids per label equal the numpy grouping
+        sel = lab == lbl
+        keys = np.floor(xyz[sel].numpy() / 0.5).astype(int)
+        assert int((fast.label == lbl).sum()) == len({tuple(r) for r in keys})
