@@ -1,0 +1,40 @@
+"""The ``mdjax eval gen`` / ``mdjax example`` command line."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from mdjax.cli import app
+from mdjax.example import write_example
+
+runner = CliRunner()
+
+
+def test_example_then_eval_gen_writes_the_contract(tmp_path):
+    res = runner.invoke(app, ["example", str(tmp_path / "ex"), "--tasks", "2", "--worlds", "4"])
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "r.json"
+    res = runner.invoke(app, ["eval", "gen", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--worlds",
+                              str(tmp_path / "ex" / "worlds.npz"), "--K", "1,2,4", "--tau", "0.5,1",
+                              "--out", str(out), "--no-progress", "--chamfer", "grid"])
+    assert res.exit_code == 0, res.output
+    assert "mOPR@0.5" in res.output and "p_det" in res.output
+    r = json.loads(out.read_text())
+    assert r["K"] == [1, 2, 4] and r["tau"] == [0.5, 1.0]
+    assert len(r["aggregate"]["mOPR"]) == 3 and len(r["aggregate"]["mOPR"][0]) == 2
+    assert r["aggregate"]["chamfer_mode"] == "grid" and r["aggregate"]["chamfer_error_bound"] > 0
+
+
+def test_bad_input_exits_2_with_a_named_field(tmp_path):
+    write_example(tmp_path / "ex", num_tasks=1, num_worlds=3, density=15.0)
+    base = ["eval", "gen", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--worlds",
+            str(tmp_path / "ex" / "worlds.npz"), "--out", str(tmp_path / "r.json"), "--no-progress"]
+    res = runner.invoke(app, base + ["--K", "1,8"])
+    assert res.exit_code == 2 and "K" in res.output and "N = 3" in res.output
+    res = runner.invoke(app, base + ["--K", "1", "--delta", "2"])
+    assert res.exit_code == 2 and "delta" in res.output
+    res = runner.invoke(app, base[:4] + [str(tmp_path / "missing.npz")] + base[5:] + ["--K", "1"])
+    assert res.exit_code == 2 and "worlds" in res.output
+    assert not (tmp_path / "r.json").exists()
