@@ -154,9 +154,10 @@ def ref_grid_cd(a, b, h):
     """The grid estimator in numpy: voxel centroids weighted by counts, cKDTree NN."""
 
     def vox(x):
-        x = np.asarray(x, np.float64)[:, :3]
-        _, inv, cnt = np.unique(np.floor(x / np.float32(h)).astype(np.int64), axis=0,
-                                return_inverse=True, return_counts=True)
+        x32 = np.asarray(x, np.float32)[:, :3]
+        key = np.floor(x32 / np.float32(h)).astype(np.int64)  # float32, as the kernel
+        x = x32.astype(np.float64)
+        _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
         cen = np.zeros((len(cnt), 3))
         np.add.at(cen, inv.ravel(), x)
         return cen / cnt[:, None], cnt
