@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 
 from mdjax import report
@@ -69,6 +70,43 @@ def example(
     typer.echo(json.dumps(info))
 
 
+BASELINES = ("no_generation", "uniform_random", "centroid_box", "frontier_box", "object_everywhere",
+             "everything_everywhere", "gt_oracle")
+
+
+def baseline(
+    name: str = typer.Argument(..., help=f"One of: {', '.join(BASELINES)}."),
+    tasks: Path = typer.Option(..., "--tasks", help="Tasks JSON Lines file."),
+    out: Path = typer.Option(..., "--out", help="Worlds .npz to write (points [T,N,M,4], task_ids)."),
+    samples: int = typer.Option(100, help="Samples per task (uniform_random draws; others tile copies)."),
+    seed: int = typer.Option(0, help="Seed (uniform_random)."),
+):
+    """Writes a SPEC §4 baseline as a worlds file, to evaluate with ``mdjax eval gen``."""
+    from mdjax import baselines
+    from mdjax.io import save_worlds
+    from mdjax.tasks import read_tasks
+    from mdjax.worlds import pad_clouds
+
+    if name not in BASELINES:
+        typer.echo(f"error: baseline: expected one of {BASELINES}, got {name!r}", err=True)
+        raise typer.Exit(2)
+    try:
+        task_list = read_tasks(tasks)
+        fn = getattr(baselines, name)
+        kw = {"num_samples": samples}
+        if name == "uniform_random":
+            kw["seed"] = seed
+        worlds = [fn(t, **kw) for t in task_list]
+    except ValueError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2)
+    m = max(w.shape[1] for w in worlds)
+    points = np.stack([pad_clouds(list(w), m) for w in worlds])
+    save_worlds(out, points, task_ids=[t.task_id for t in task_list])
+    typer.echo(f"wrote {out}: points {list(points.shape)}")
+
+
 def register(app: typer.Typer, eval_app: typer.Typer) -> None:
     eval_app.command("gen")(eval_gen)
     app.command("example")(example)
+    app.command("baseline")(baseline)

@@ -38,3 +38,18 @@ def test_bad_input_exits_2_with_a_named_field(tmp_path):
     res = runner.invoke(app, base[:4] + [str(tmp_path / "missing.npz")] + base[5:] + ["--K", "1"])
     assert res.exit_code == 2 and "worlds" in res.output
     assert not (tmp_path / "r.json").exists()
+
+
+def test_baseline_cli_writes_worlds_that_evaluate(tmp_path):
+    write_example(tmp_path / "ex", num_tasks=2, num_worlds=3, density=15.0)
+    w = tmp_path / "uni.npz"
+    res = runner.invoke(app, ["baseline", "uniform_random", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"),
+                              "--out", str(w), "--samples", "8"])
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "r.json"
+    res = runner.invoke(app, ["eval", "gen", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--worlds", str(w),
+                              "--K", "1,8", "--out", str(out), "--no-progress", "--chamfer", "none"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(out.read_text())["aggregate"]["p_det"] == 1.0  # every uniform box is the target class
+    res = runner.invoke(app, ["baseline", "nope", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--out", str(w)])
+    assert res.exit_code == 2

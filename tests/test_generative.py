@@ -155,3 +155,15 @@ def test_registered_metric_appears_with_interval_and_sweep(example):
         assert "interval" in r["tasks"][tid]["metrics"]["target_high"]
     with pytest.raises(ValueError, match="already registered"):
         registry.register("target_high")(target_high)
+
+
+def test_second_evaluation_with_the_same_shapes_does_not_recompile(example):
+    from mdjax import generative
+
+    tasks, points, ids = example
+    evaluate_gen(tasks, Worlds.from_numpy(points), task_ids=ids, config=CFG, progress=False)
+    sizes = (generative._placement._cache_size(), generative._summaries._cache_size())
+    shifted = points.copy()
+    shifted[..., :2] += np.where(shifted[..., 3:4] >= 0, 0.01, 0.0)[..., 0:1]
+    evaluate_gen(tasks, Worlds.from_numpy(shifted), task_ids=ids, config=CFG, progress=False)
+    assert (generative._placement._cache_size(), generative._summaries._cache_size()) == sizes
