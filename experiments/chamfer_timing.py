@@ -4,8 +4,10 @@ One task: N generated room-like worlds of M points against one GT room of P
 points (synthetic, fixed seed; see :func:`room_cloud`). Our kernels build the
 GT-side structure once per task; so does the cKDTree baseline (one GT tree
 per task, then per sample: build the sample's tree and query both
-directions). Compile time is measured separately from run time (first call vs
-the best of ``repeats`` later calls).
+directions). Our figures are the host entry point ``chamfer_batch`` end to
+end, so grid mode includes its voxel-count pass that sizes the capacity.
+Compile time is measured separately from run time (first call minus the best
+of ``repeats`` later calls). The CPU is shared: compare figures from one run.
 
     python experiments/chamfer_timing.py --samples 4 --m 20000 --p 20000 [--json out.json]
 
@@ -109,7 +111,8 @@ def measure(num_samples=4, m=20000, p=20000, seed=0, *, voxel=C.DEFAULT_VOXEL, r
       ``ckdtree_ms`` (workers=-1), ``ckdtree_1thread_ms``,
       ``chamfer_ratio_vs_ckdtree`` {mode: ckdtree_ms / {mode}_ms},
       ``chamfer_ratio_vs_ckdtree_1thread``, ``{mode}_max_abs_err_m`` vs
-      cKDTree, ``grid_bound_m``, and the sizes.
+      cKDTree, ``grid_bound_m`` (a priori), ``grid_capacity`` (voxel slots
+      used), and the sizes.
     """
     rng = np.random.default_rng(seed)
     gt = room_cloud(rng, p)
@@ -118,7 +121,9 @@ def measure(num_samples=4, m=20000, p=20000, seed=0, *, voxel=C.DEFAULT_VOXEL, r
     ck1_ms, _ = _ckdtree_ms(samples, gt, 1, 1)
     res = dict(num_samples=num_samples, m=m, p=p, seed=seed, voxel=voxel,
                device=str(jax.devices()[0]), ckdtree_ms=ck_ms, ckdtree_1thread_ms=ck1_ms,
-               grid_bound_m=C.grid_bound(voxel), chamfer_ratio_vs_ckdtree={},
+               grid_bound_m=C.grid_bound(voxel),
+               grid_capacity=C.grid_capacity(jnp.asarray(samples), jnp.asarray(gt), voxel=voxel),
+               chamfer_ratio_vs_ckdtree={},
                chamfer_ratio_vs_ckdtree_1thread={})
     pts, g = jnp.asarray(samples), jnp.asarray(gt)
     for mode in modes:
