@@ -1,0 +1,482 @@
+"""Room shells and furniture layouts as axis-aligned boxes (no meshes, no I/O).
+
+Frame (every SynthDoor quantity): metres, z up, floor at z = 0; the target
+room's interior is ``[0, W] × [0, D] × [0, H]``; the doorway is in the wall at
+y = 0 (the wall occupies ``y ∈ [−t, 0]``), the camera stands outside at y < −t
+looking +y. A part is a box ``f[6] (xmin, ymin, zmin, xmax, ymax, zmax)``.
+
+Where the numbers come from (``P`` = ../shared/data/procthor_house
+``procthor_train_1_compact.json``, ProcTHOR-10k house 1 with its asset
+bounding boxes; ``R`` = ../shared/data/rent3dpp_plan2scene
+``sample_scene_stripped.json``, a real Rent3D++ apartment; ``N`` = Neufert,
+*Architects' Data*, 4th ed., typical furniture and room sizes; ``B`` =
+ANSI/BIFMA X5.1 office seating, seat height 0.41–0.52 m):
+
+* wall thickness 0.10 m (R: every wall ``depth`` 0.1); wall height
+  2.5–2.8 m (P: 2.61 m; R: 2.8 m);
+* doorway 0.8–1.0 m wide (issue 4; P single doorways 1.04 m, R 0.60–0.73 m),
+  2.05–2.20 m high (P holes 2.07–2.13 m, R 2.10–2.21 m);
+* room interiors (:data:`ROOM_SIZES`): P bathrooms 3.5 × 3.5 and 5.3 × 1.75 m
+  (9–12 m²), bedrooms 27.7 m², living rooms 18–40 m², kitchen 34 m²; R rooms
+  3.4 × 4.7 m and 2.8 × 1.1 m; ranges narrowed towards N's single-room sizes
+  (bathroom 4–10 m², bedroom 10–20 m², kitchen 8–20 m², living room
+  15–30 m², office 8–16 m²) so one doorway view covers a useful part;
+* furniture sizes (:data:`SIZES`): see the comment on each entry.
+
+Placement: classes that stand against a wall (bed headboard, cabinet,
+refrigerator, shelf, sink, tv, toilet, sofa) touch one of the three walls
+without the doorway or the door wall beside the opening (P: beds, fridges,
+dressers, sinks, TV stands all sit at a wall); tables, chairs, plants and
+most clutter stand free (chairs preferably around a table, as in P's dining
+groups). Footprints never overlap (clearance :data:`CLEARANCE`), nothing
+stands in the door's swing zone, a microwave stands on a cabinet (or on an
+"other" counter when the room has no cabinet), a tv on an "other" stand or on
+the wall (P: televisions on TV stands or at 1.35–1.58 m on a wall).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from mdjax.vocab import DEFAULT_VOCAB
+
+WALL_THICKNESS = 0.10          # R: wall depth 0.1 m
+WALL_HEIGHT = (2.5, 2.8)       # P: 2.61 m, R: 2.8 m
+DOOR_WIDTH = (0.8, 1.0)        # issue 4
+DOOR_HEIGHT = (2.05, 2.20)     # P: 2.07–2.13 m, R: 2.10–2.21 m
+DOOR_MARGIN = (0.25, 0.9)      # door jamb to the side wall on the non-hidden side (R: 0.18 m; P: 0.24–0.36 m)
+CLEARANCE = 0.05               # minimal gap between footprints (m)
+DOOR_ZONE_DEPTH = 1.0          # keep-out in front of the doorway (door leaf swing, N: ≥ door width)
+
+#: (width range, depth range) of the room interior in metres (module docstring).
+ROOM_SIZES = {
+    "bathroom": ((2.2, 3.4), (2.0, 3.2)),
+    "bedroom": ((3.2, 4.8), (3.0, 4.4)),
+    "kitchen": ((3.0, 4.8), (2.6, 4.2)),
+    "living_room": ((3.8, 6.0), (3.4, 5.2)),
+    "office": ((2.8, 4.4), (2.6, 3.8)),
+}
+
+#: Class sizes: (width along the wall, depth from the wall, height) ranges, metres.
+SIZES = {
+    "bed": ((0.9, 1.8), (1.9, 2.1), (0.45, 0.60)),          # P Bed_13 1.33×2.07, Bed_9 2.07×2.41; N 0.9/1.4/1.8 × 2.0
+    "cabinet": ((0.6, 1.6), (0.40, 0.60), (0.70, 1.20)),    # P dressers 0.75–1.67 × 0.27–0.70 × 0.67–1.15
+    "chair": ((0.42, 0.60), (0.45, 0.60), (0.80, 1.05)),    # P chairs 0.39–0.63 × 0.46–0.87 × 0.80–1.07; B seat 0.41–0.52
+    "microwave": ((0.45, 0.55), (0.35, 0.42), (0.26, 0.32)),  # N / manufacturer 0.45–0.55 × 0.35–0.42 × 0.26–0.32
+    "plant": ((0.30, 0.55), (0.30, 0.55), (0.60, 1.40)),    # P houseplants 0.23–0.31 wide, 0.72–0.85 high
+    "refrigerator": ((0.60, 0.90), (0.65, 0.75), (1.60, 1.90)),  # P Fridge_5 0.85×0.71×1.69
+    "shelf": ((0.60, 1.20), (0.28, 0.40), (1.00, 2.00)),    # N bookcases 0.3–0.4 deep, up to 2.0 high
+    "sink": ((0.50, 0.90), (0.45, 0.60), (0.80, 0.92)),     # P Sink_26 0.83×0.64×0.99, Sink_20 0.72×0.56×0.98
+    "table": ((0.80, 1.80), (0.60, 1.00), (0.70, 0.78)),    # P dining tables 1.20×0.77×0.74, 1.77×1.00×0.78
+    "tv": ((0.80, 1.30), (0.06, 0.12), (0.50, 0.80)),       # P televisions 1.08–1.31 × 0.07–0.37 × 0.65–0.80
+}
+
+#: Clutter of class "other" per room: (name, size ranges, against a wall).
+CLUTTER = {
+    "bathroom": (("toilet", ((0.40, 0.55), (0.65, 0.86), (0.75, 0.95)), True),    # P Toilet_2 0.54×0.86×0.95
+                 ("bin", ((0.25, 0.40), (0.25, 0.40), (0.30, 0.60)), False)),    # P bins 0.37–0.54 × 0.58–0.66
+    "bedroom": (("nightstand", ((0.40, 0.55), (0.35, 0.45), (0.45, 0.60)), True),
+                ("lamp", ((0.30, 0.55), (0.30, 0.55), (1.50, 1.90)), False)),     # P floor lamps 0.52–0.57 × 1.86–1.94
+    "kitchen": (("bin", ((0.30, 0.45), (0.30, 0.45), (0.55, 0.70)), False),
+                ("stool", ((0.35, 0.45), (0.35, 0.45), (0.60, 0.75)), False)),
+    "living_room": (("sofa", ((1.60, 2.20), (0.70, 0.95), (0.80, 0.95)), True),   # P Sofa_221_1 1.68×0.68×0.90
+                    ("lamp", ((0.30, 0.55), (0.30, 0.55), (1.50, 1.90)), False)),
+    "office": (("bin", ((0.25, 0.40), (0.25, 0.40), (0.30, 0.60)), False),
+               ("lamp", ((0.30, 0.55), (0.30, 0.55), (1.50, 1.90)), False)),
+}
+
+#: Classes placed against a wall (module docstring).
+WALL_CLASSES = frozenset({"bed", "cabinet", "refrigerator", "shelf", "sink", "tv"})
+#: Placement order: large wall-standing objects first.
+ORDER = ("bed", "refrigerator", "sink", "cabinet", "shelf", "tv", "table", "microwave", "chair", "plant")
+
+WALLS = ("south", "north", "west", "east")  # south: the door wall (y = 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Shell:
+    """The target room's shell.
+
+    Attributes:
+      width: W, interior extent along x (m).
+      depth: D, interior extent along y (m).
+      height: H, wall height (m).
+      thickness: t, wall thickness (m).
+      door: f[3] ``(x0, x1, height)`` of the doorway opening in the wall y = 0.
+    """
+
+    width: float
+    depth: float
+    height: float
+    thickness: float
+    door: tuple
+
+
+@dataclasses.dataclass(frozen=True)
+class Instance:
+    """One object instance.
+
+    Attributes:
+      name: class name (a vocabulary class, or the clutter name for label 0).
+      label: vocabulary label.
+      parts: f64[K 6] world boxes of the parts (m).
+      wall: the wall it stands against, or None.
+    """
+
+    name: str
+    label: int
+    parts: np.ndarray
+    wall: str | None = None
+
+    @property
+    def box(self) -> np.ndarray:
+        """f64[6] the AABB of all parts."""
+        return np.r_[self.parts[:, :3].min(0), self.parts[:, 3:].max(0)]
+
+
+def sample_shell(room: str, side: str, rng: np.random.Generator) -> Shell:
+    """Draws a room shell; the doorway sits near the wall opposite ``side``.
+
+    Args:
+      room: one of :data:`ROOM_SIZES`.
+      side: ``"left"`` or ``"right"``: the completion side, where most of the
+        room lies beyond the doorway (hidden from the camera).
+      rng: numpy Generator.
+    """
+    if room not in ROOM_SIZES:
+        raise ValueError(f"room: expected one of {tuple(ROOM_SIZES)}, got {room!r}")
+    if side not in ("left", "right"):
+        raise ValueError(f"side: expected 'left' or 'right', got {side!r}")
+    (w0, w1), (d0, d1) = ROOM_SIZES[room]
+    w, d = rng.uniform(w0, w1), rng.uniform(d0, d1)
+    h = rng.uniform(*WALL_HEIGHT)
+    dw = rng.uniform(*DOOR_WIDTH)
+    dh = rng.uniform(*DOOR_HEIGHT)
+    margin = rng.uniform(*DOOR_MARGIN)
+    x0 = margin if side == "right" else w - margin - dw
+    return Shell(float(w), float(d), float(h), WALL_THICKNESS, (float(x0), float(x0 + dw), float(dh)))
+
+
+def shell_boxes(shell: Shell, *, corridor: bool = True) -> list[tuple[np.ndarray, int, str]]:
+    """Boxes of the shell: ``(box f64[6], label, role)``; role ``room`` or ``outside``.
+
+    The floor slab (label floor) is z ∈ [−0.05, 0], the ceiling slab
+    z ∈ [H, H + 0.05]; the door wall extends 4 m past the room on both sides
+    and a corridor floor and ceiling lie outside (``corridor``) so that the
+    camera's whole view hits something.
+    """
+    w, d, h, t = shell.width, shell.depth, shell.height, shell.thickness
+    x0, x1, dh = shell.door
+    fl, other = DEFAULT_VOCAB.floor, DEFAULT_VOCAB.other
+    ext = 4.0 if corridor else t
+    boxes = [
+        (np.array([-t, -t, -0.05, w + t, d + t, 0.0]), fl, "room"),
+        (np.array([-t, -t, h, w + t, d + t, h + 0.05]), other, "room"),
+        (np.array([-t, -t, 0.0, 0.0, d + t, h]), other, "room"),          # west
+        (np.array([w, -t, 0.0, w + t, d + t, h]), other, "room"),         # east
+        (np.array([-t, d, 0.0, w + t, d + t, h]), other, "room"),         # north
+        (np.array([-ext, -t, 0.0, x0, 0.0, h]), other, "room"),           # south, left of the door
+        (np.array([x1, -t, 0.0, w + ext, 0.0, h]), other, "room"),        # south, right of the door
+        (np.array([x0, -t, dh, x1, 0.0, h]), other, "room"),              # lintel
+    ]
+    if corridor:
+        boxes += [(np.array([-ext, -t - 6.0, -0.05, w + ext, -t, 0.0]), fl, "outside"),
+                  (np.array([-ext, -t - 6.0, h, w + ext, -t, h + 0.05]), other, "outside")]
+    return boxes
+
+
+# -- object templates (local frame: x along the wall, y away from it, z up) -----
+def _u(rng, lo_hi):
+    return float(rng.uniform(*lo_hi))
+
+
+def template(name: str, rng: np.random.Generator, *, size=None) -> np.ndarray:
+    """Parts of one object in its local frame.
+
+    Local frame: x ∈ [−w/2, w/2] along the wall, y ∈ [0, d] away from the
+    wall (back at y = 0), z ∈ [0, h]. Multi-box shapes: bed (base +
+    headboard), chair (seat, back, 4 legs), table (top, 4 legs), shelf (2
+    sides, back, boards), sink (vanity + basin rim), plant (pot + foliage);
+    other classes one box.
+
+    Returns:
+      f64[K 6] part boxes.
+    """
+    if size is None:
+        rng_sizes = SIZES[name]
+        w, d, h = (_u(rng, r) for r in rng_sizes)
+    else:
+        w, d, h = size
+    hw = w / 2
+    B = lambda x0, y0, z0, x1, y1, z1: [x0, y0, z0, x1, y1, z1]  # noqa: E731
+    if name == "bed":
+        head = min(h + 0.45, 1.15)
+        parts = [B(-hw, 0.06, 0.0, hw, d, h), B(-hw, 0.0, 0.0, hw, 0.06, head)]
+    elif name == "chair":
+        seat = min(0.47, h - 0.3)   # B: seat height 0.41–0.52 m
+        leg = 0.04
+        parts = [B(-hw, 0.0, seat - 0.05, hw, d, seat), B(-hw, 0.0, seat, hw, 0.05, h)]
+        for lx in (-hw, hw - leg):
+            for ly in (0.0, d - leg):
+                parts.append(B(lx, ly, 0.0, lx + leg, ly + leg, seat - 0.05))
+    elif name == "table":
+        top, leg = 0.04, 0.06
+        parts = [B(-hw, 0.0, h - top, hw, d, h)]
+        for lx in (-hw + 0.03, hw - 0.03 - leg):
+            for ly in (0.03, d - 0.03 - leg):
+                parts.append(B(lx, ly, 0.0, lx + leg, ly + leg, h - top))
+    elif name == "shelf":
+        s = 0.03
+        parts = [B(-hw, 0.0, 0.0, -hw + s, d, h), B(hw - s, 0.0, 0.0, hw, d, h), B(-hw + s, 0.0, 0.0, hw - s, 0.02, h)]
+        n = max(2, int(h / 0.38))
+        for k in range(n + 1):
+            z = k * (h - s) / n
+            parts.append(B(-hw + s, 0.02, z, hw - s, d, z + s))
+    elif name == "sink":
+        parts = [B(-hw, 0.0, 0.0, hw, d, h - 0.05), B(-hw, 0.0, h - 0.05, hw, d, h)]
+    elif name == "plant":
+        pot_w, pot_h = 0.55 * w, min(0.35, 0.3 * h)
+        parts = [B(-pot_w / 2, (d - pot_w) / 2, 0.0, pot_w / 2, (d + pot_w) / 2, pot_h), B(-hw, 0.0, pot_h, hw, d, h)]
+    else:
+        parts = [B(-hw, 0.0, 0.0, hw, d, h)]
+    return np.array(parts, np.float64)
+
+
+def to_world(parts: np.ndarray, wall: str | None, along: float, shell_w: float, shell_d: float, *,
+             rot: int = 0, anchor=(0.0, 0.0), gap: float = 0.02, z0: float = 0.0) -> np.ndarray:
+    """Maps local parts to world boxes: against ``wall`` at coordinate ``along``, or
+    free-standing at ``anchor`` rotated by ``rot`` quarter turns (``wall=None``).
+
+    Returns:
+      f64[K 6] world boxes.
+    """
+    lx0, ly0, lx1, ly1 = parts[:, 0], parts[:, 1], parts[:, 3], parts[:, 4]
+    if wall is not None:
+        rot = {"south": 0, "north": 2, "west": 3, "east": 1}[wall]
+        anchor = {"south": (along, gap), "north": (along, shell_d - gap), "west": (gap, along),
+                  "east": (shell_w - gap, along)}[wall]
+    # rotations by quarter turns: local (x, y) -> world
+    if rot % 4 == 0:
+        xs, ys = (lx0, lx1), (ly0, ly1)
+    elif rot % 4 == 2:
+        xs, ys = (-lx1, -lx0), (-ly1, -ly0)
+    elif rot % 4 == 3:  # local +y -> world +x, local +x -> world -y
+        xs, ys = (ly0, ly1), (-lx1, -lx0)
+    else:               # local +y -> world -x, local +x -> world +y
+        xs, ys = (-ly1, -ly0), (lx0, lx1)
+    out = np.empty_like(parts)
+    out[:, 0], out[:, 3] = xs[0] + anchor[0], xs[1] + anchor[0]
+    out[:, 1], out[:, 4] = ys[0] + anchor[1], ys[1] + anchor[1]
+    out[:, 2], out[:, 5] = parts[:, 2] + z0, parts[:, 5] + z0
+    return out
+
+
+def footprint(parts: np.ndarray) -> np.ndarray:
+    """f64[4] ``(xmin, ymin, xmax, ymax)`` of all parts."""
+    return np.r_[parts[:, 0].min(), parts[:, 1].min(), parts[:, 3].max(), parts[:, 4].max()]
+
+
+def _free(fps: np.ndarray, taken: np.ndarray, clearance: float) -> np.ndarray:
+    """bool[C]: candidate footprints ``[C 4]`` clear of every ``taken [P 4]``."""
+    if len(taken) == 0:
+        return np.ones(len(fps), bool)
+    a, b = fps[:, None, :], taken[None, :, :]
+    sep = ((a[..., 0] >= b[..., 2] + clearance) | (b[..., 0] >= a[..., 2] + clearance)
+           | (a[..., 1] >= b[..., 3] + clearance) | (b[..., 1] >= a[..., 3] + clearance))
+    return sep.all(1)
+
+
+def _inside(fps: np.ndarray, region) -> np.ndarray:
+    """bool[C]: footprints inside a convex CCW polygon ``region [P 2]`` (all 4 corners)."""
+    if region is None:
+        return np.ones(len(fps), bool)
+    poly = np.asarray(region, np.float64)
+    corners = np.stack([fps[:, [0, 1]], fps[:, [2, 1]], fps[:, [2, 3]], fps[:, [0, 3]]], 1)  # [C 4 2]
+    e0, e1 = poly, np.roll(poly, -1, 0)
+    ed = e1 - e0
+    rel = corners[:, :, None, :] - e0[None, None]
+    cross = ed[None, None, :, 0] * rel[..., 1] - ed[None, None, :, 1] * rel[..., 0]
+    return (cross >= -1e-9).all((1, 2))
+
+
+class Placer:
+    """Rejection placement of footprints in a room (vectorised over candidates).
+
+    Args:
+      shell: the room shell.
+      rng: numpy Generator.
+      candidates: candidates drawn per attempt.
+    """
+
+    def __init__(self, shell: Shell, rng: np.random.Generator, *, candidates: int = 64, attempts: int = 4):
+        self.shell, self.rng, self.candidates, self.attempts = shell, rng, candidates, attempts
+        x0, x1, _ = shell.door
+        self.taken = [np.array([x0 - 0.15, -1.0, x1 + 0.15, DOOR_ZONE_DEPTH])]  # door swing zone
+        self.instances: list[Instance] = []
+
+    def _walls(self):
+        return ("north", "west", "east", "south")
+
+    def place(self, name: str, label: int, parts_local: np.ndarray, *, wall_class: bool, region=None,
+              near=None) -> Instance | None:
+        """Places one object; returns the instance or None when no free spot was found.
+
+        Args:
+          region: optional convex CCW polygon ``[P 2]`` the footprint must lie in.
+          near: optional footprint ``f[4]``: free-standing candidates are drawn in
+            a 0.6 m ring around it (chairs around a table).
+        """
+        w, d = self.shell.width, self.shell.depth
+        taken = np.array(self.taken)
+        rng = self.rng
+        for _ in range(self.attempts):
+            c = self.candidates
+            if wall_class:
+                walls = rng.choice(self._walls(), size=c, p=(0.3, 0.3, 0.3, 0.1))
+                cand = []
+                for wl in walls:
+                    length = w if wl in ("south", "north") else d
+                    half = (parts_local[:, 3].max() - parts_local[:, 0].min()) / 2
+                    if length - 2 * half - 0.04 <= 0:
+                        cand.append(None)
+                        continue
+                    along = rng.uniform(half + 0.02, length - half - 0.02)
+                    cand.append(to_world(parts_local, str(wl), along, w, d))
+            else:
+                rots = rng.integers(0, 4, size=c)
+                cand = []
+                for r in rots:
+                    base = to_world(parts_local, None, 0.0, w, d, rot=int(r))
+                    fp = footprint(base)
+                    sx, sy = fp[2] - fp[0], fp[3] - fp[1]
+                    if near is not None:
+                        lo = np.maximum([0.02, 0.02], near[:2] - 0.6 - [sx, sy])
+                        hi = np.minimum([w - 0.02 - sx, d - 0.02 - sy], near[2:] + 0.6)
+                    else:
+                        lo, hi = np.array([0.02, 0.02]), np.array([w - 0.02 - sx, d - 0.02 - sy])
+                    if np.any(hi <= lo):
+                        cand.append(None)
+                        continue
+                    pos = rng.uniform(lo, hi)
+                    shift = pos - fp[:2]
+                    cand.append(base + np.r_[shift, 0.0, shift, 0.0])
+            ok_idx = [i for i, p in enumerate(cand) if p is not None]
+            if not ok_idx:
+                continue
+            fps = np.stack([footprint(cand[i]) for i in ok_idx])
+            inroom = (fps[:, 0] >= -1e-9) & (fps[:, 1] >= -1e-9) & (fps[:, 2] <= w + 1e-9) & (fps[:, 3] <= d + 1e-9)
+            good = inroom & _free(fps, taken, CLEARANCE) & _inside(fps, region)
+            if good.any():
+                k = ok_idx[int(np.argmax(good))]
+                wall = str(walls[k]) if wall_class else None
+                inst = Instance(name, label, cand[k], wall)
+                self.taken.append(footprint(cand[k]))
+                self.instances.append(inst)
+                return inst
+        return None
+
+    def stack(self, name: str, label: int, parts_local: np.ndarray, support: Instance) -> Instance | None:
+        """Places an object on top of ``support`` (same wall orientation, back at the wall)."""
+        top = support.box
+        fp = footprint(support.parts)
+        base = to_world(parts_local, support.wall, 0.0, self.shell.width, self.shell.depth, z0=top[5])
+        bfp = footprint(base)
+        sx, sy = bfp[2] - bfp[0], bfp[3] - bfp[1]
+        if sx > fp[2] - fp[0] or sy > fp[3] - fp[1]:
+            return None
+        lo, hi = fp[:2], fp[2:] - [sx, sy]
+        pos = self.rng.uniform(lo, hi)
+        # keep the back against the wall the support stands at
+        if support.wall == "south":
+            pos[1] = lo[1]
+        elif support.wall == "north":
+            pos[1] = hi[1]
+        elif support.wall == "west":
+            pos[0] = lo[0]
+        elif support.wall == "east":
+            pos[0] = hi[0]
+        shift = pos - bfp[:2]
+        inst = Instance(name, label, base + np.r_[shift, 0.0, shift, 0.0], support.wall)
+        self.instances.append(inst)
+        return inst
+
+
+def sample_layout(shell: Shell, room: str, rng: np.random.Generator, *, prior: np.ndarray, force=None,
+                  force_region=None, region=None, clutter: tuple = (1, 3)) -> list[Instance]:
+    """Draws a furniture layout for a room of type ``room`` from the room–object prior.
+
+    Each class is present with probability π(o | r) (:mod:`.prior`); chairs
+    come in 1–4 (2–4 around a present table), other classes once; then 1–3
+    (``clutter``) items of class "other".
+
+    Args:
+      shell: the room shell.
+      room: the room type (a column of ``prior``).
+      rng: numpy Generator.
+      prior: f[10 5] π(o | r).
+      force: optional class name that is always present (target-conditioned sampling).
+      force_region: optional convex CCW polygon ``[P 2]`` the forced object's footprint must lie in.
+      region: optional convex polygon all *other* objects must lie in.
+      clutter: inclusive range of the number of clutter items.
+
+    Returns:
+      the placed instances (a class whose placement failed is absent).
+    """
+    from mdjax.tasks import ROOMS
+    from mdjax.vocab import DEFAULT_CLASSES
+
+    col = ROOMS.index(room)
+    present = rng.uniform(size=len(DEFAULT_CLASSES)) < prior[:, col]
+    if force is not None:
+        present[DEFAULT_CLASSES.index(force)] = True
+    placer = Placer(shell, rng)
+    vocab = DEFAULT_VOCAB
+    by_name: dict[str, Instance] = {}
+    for name in ORDER:
+        if not present[DEFAULT_CLASSES.index(name)]:
+            continue
+        label = vocab.label_of(name)
+        reg = force_region if name == force else region
+        if name == "microwave":
+            sup = by_name.get("cabinet")
+            parts = template(name, rng)
+            inst = placer.stack(name, label, parts, sup) if sup is not None and reg is None else None
+            if inst is None:  # an "other" counter carries it
+                counter = placer.place("counter", vocab.other, template("counter", rng, size=(0.6, 0.6, 0.9)),
+                                       wall_class=True, region=reg)
+                inst = placer.stack(name, label, parts, counter) if counter is not None else None
+        elif name == "tv":
+            if rng.uniform() < 0.5:  # on a stand (P: TV_Stand 0.45–0.79 m high)
+                stand = placer.place("tv_stand", vocab.other,
+                                     template("tv_stand", rng, size=(_u(rng, (1.0, 1.5)), _u(rng, (0.35, 0.5)),
+                                                                     _u(rng, (0.45, 0.75)))),
+                                     wall_class=True, region=reg)
+                inst = placer.stack(name, label, template(name, rng), stand) if stand is not None else None
+            else:  # on the wall, bottom at 0.95–1.25 m (P: wall TVs centred at 1.35–1.58 m)
+                parts = template(name, rng)
+                parts[:, [2, 5]] += _u(rng, (0.95, 1.25))
+                inst = placer.place(name, label, parts, wall_class=True, region=reg)
+        elif name == "chair":
+            table = by_name.get("table")
+            n = int(rng.integers(2, 5)) if table is not None else int(rng.integers(1, 3))
+            inst = None
+            for k in range(n):
+                near = footprint(table.parts) if table is not None else None
+                got = placer.place(name, label, template(name, rng), wall_class=False, region=reg, near=near)
+                if got is None and near is not None:
+                    got = placer.place(name, label, template(name, rng), wall_class=False, region=reg)
+                inst = inst or got
+                if force == name:
+                    reg = region  # only the first forced chair must be in the forced region
+        else:
+            inst = placer.place(name, label, template(name, rng), wall_class=name in WALL_CLASSES, region=reg)
+        if inst is not None:
+            by_name[name] = inst
+    kinds = CLUTTER[room]
+    for _ in range(int(rng.integers(clutter[0], clutter[1] + 1))):
+        cname, sizes, at_wall = kinds[int(rng.integers(len(kinds)))]
+        size = tuple(_u(rng, r) for r in sizes)
+        placer.place(cname, vocab.other, template(cname, rng, size=size), wall_class=at_wall, region=region)
+    return placer.instances

@@ -1,0 +1,263 @@
+"""Camera, scene meshes and ray-cast rendering (RGB, metric depth, labels).
+
+Camera convention: OpenCV (x right, y down, z forward); ``cam_to_world`` is
+a 4×4 matrix taking camera coordinates to the world frame of
+:mod:`.layout`. Pixel (u, v) (column, row, 0-based, pixel centres at
+integer + 0.5) sees the ray ``K⁻¹ (u + 0.5, v + 0.5, 1)``. Depth is z-depth
+along the optical axis in metres (Matterport3D's convention), 0 where the ray
+hits nothing. Labels are vocabulary ids, −1 where nothing is hit.
+
+Intrinsics: Matterport3D's undistorted colour cameras are 1280 × 1024 with
+fx ≈ fy ≈ 1075 px and the principal point near the centre (horizontal FOV
+≈ 61.6°); :func:`matterport_intrinsics` scales that to the render size.
+
+Ray casting: trimesh's embree intersector (``embreex``) when installed;
+otherwise an exact numpy slab-method caster over the scene's axis-aligned
+boxes (every SynthDoor surface is an AABB face), which gives the same first
+hits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mdjax.vocab import DEFAULT_VOCAB
+
+MATTERPORT_SIZE = (1280, 1024)
+MATTERPORT_F = 1075.0
+
+#: Base RGB per label (0 other .. 11 floor), 0–1.
+COLOURS = np.array([
+    [0.82, 0.80, 0.76],  # other (walls, clutter)
+    [0.55, 0.35, 0.60],  # bed
+    [0.60, 0.42, 0.25],  # cabinet
+    [0.85, 0.55, 0.20],  # chair
+    [0.25, 0.25, 0.30],  # microwave
+    [0.20, 0.60, 0.25],  # plant
+    [0.88, 0.90, 0.92],  # refrigerator
+    [0.45, 0.30, 0.18],  # shelf
+    [0.70, 0.85, 0.90],  # sink
+    [0.70, 0.50, 0.30],  # table
+    [0.08, 0.08, 0.10],  # tv
+    [0.62, 0.55, 0.45],  # floor
+])
+LIGHT = np.array([0.35, -0.45, 0.82]) / np.linalg.norm([0.35, -0.45, 0.82])
+
+
+def matterport_intrinsics(width: int, height: int) -> np.ndarray:
+    """f64[3 3] pinhole K: Matterport3D focal length scaled to ``width`` (module docstring)."""
+    if width < 8 or height < 8:
+        raise ValueError(f"width/height: expected >= 8 pixels, got {width}x{height}")
+    f = MATTERPORT_F * width / MATTERPORT_SIZE[0]
+    return np.array([[f, 0.0, width / 2], [0.0, f, height / 2], [0.0, 0.0, 1.0]])
+
+
+def look_pose(centre, yaw: float, pitch: float) -> np.ndarray:
+    """f64[4 4] camera-to-world for a camera at ``centre`` (m) looking along
+    heading ``yaw`` (rad, 0 = +y, positive towards +x) tilted by ``pitch``
+    (rad, negative = down), roll 0."""
+    f = np.array([np.cos(pitch) * np.sin(yaw), np.cos(pitch) * np.cos(yaw), np.sin(pitch)])
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    d = np.cross(f, r)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = r, d, f, centre
+    return m
+
+
+def project(points, K: np.ndarray, cam_to_world: np.ndarray):
+    """Projects world points into the image.
+
+    Args:
+      points: f[P 3] world points (m).
+
+    Returns:
+      ``(uv f64[P 2], z f64[P])``: pixel coordinates (continuous, pixel
+      centres at +0.5) and camera z-depth (m; ≤ 0 behind the camera).
+    """
+    p = np.asarray(points, np.float64)
+    w2c = np.linalg.inv(cam_to_world)
+    pc = p @ w2c[:3, :3].T + w2c[:3, 3]
+    z = pc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (pc[:, :2] / z[:, None]) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    return uv, z
+
+
+def pixel_rays(K: np.ndarray, cam_to_world: np.ndarray, width: int, height: int):
+    """World rays through every pixel centre.
+
+    Returns:
+      ``(origins f64[H*W 3], dirs f64[H*W 3] unit, zscale f64[H*W])`` with
+      ``depth = distance · zscale``; rows in row-major pixel order.
+    """
+    u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
+    n = np.linalg.norm(d, axis=1)
+    dirs = (d / n[:, None]) @ cam_to_world[:3, :3].T
+    return np.broadcast_to(cam_to_world[:3, 3], dirs.shape).copy(), dirs, 1.0 / n
+
+
+def boxes_mesh(boxes, labels):
+    """One trimesh mesh of many boxes with per-face labels and box ids.
+
+    Args:
+      boxes: f[B 6] AABBs (m).
+      labels: int[B].
+
+    Returns:
+      ``(mesh, face_label int[F], face_box int[F])``.
+    """
+    import trimesh
+
+    boxes = np.asarray(boxes, np.float64)
+    # 8 vertices and 12 triangles per box, outward winding (trimesh.creation.box layout)
+    unit = trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]])
+    uv, uf = np.asarray(unit.vertices), np.asarray(unit.faces)
+    lo, size = boxes[:, None, :3], (boxes[:, 3:] - boxes[:, :3])[:, None, :]
+    verts = (lo + uv[None] * size).reshape(-1, 3)
+    faces = (uf[None] + 8 * np.arange(len(boxes))[:, None, None]).reshape(-1, 3)
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    face_box = np.repeat(np.arange(len(boxes)), len(uf))
+    return mesh, np.asarray(labels, np.int64)[face_box], face_box
+
+
+def has_embree() -> bool:
+    try:
+        import trimesh
+
+        return bool(trimesh.ray.has_embree)
+    except Exception:  # pragma: no cover
+        return False
+
+
+def cast_boxes(origins, dirs, boxes, *, chunk: int = 8192):
+    """Exact first hit of rays on axis-aligned boxes (slab method, numpy).
+
+    Args:
+      origins: f[R 3]; dirs: f[R 3] unit directions; boxes: f[B 6].
+
+    Returns:
+      ``(t f64[R] distance or inf, box int[R] or −1, normal f64[R 3])``.
+    """
+    boxes = np.asarray(boxes, np.float64)
+    R = len(origins)
+    t_out = np.full(R, np.inf)
+    b_out = np.full(R, -1, np.int64)
+    n_out = np.zeros((R, 3))
+    lo, hi = boxes[None, :, :3], boxes[None, :, 3:]
+    for s in range(0, R, chunk):
+        o, d = origins[s:s + chunk, None, :], dirs[s:s + chunk, None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / d
+            t0, t1 = (lo - o) * inv, (hi - o) * inv
+        t0 = np.where(np.isnan(t0), -np.inf, t0)
+        t1 = np.where(np.isnan(t1), np.inf, t1)
+        tmin, tmax = np.minimum(t0, t1), np.maximum(t0, t1)
+        near = tmin.max(-1)
+        far = tmax.min(-1)
+        hit = (far >= near) & (far > 1e-9) & (near > 1e-9)
+        tt = np.where(hit, near, np.inf)
+        k = tt.argmin(1)
+        tk = tt[np.arange(len(k)), k]
+        axis = tmin[np.arange(len(k)), k].argmax(-1)
+        sign = -np.sign(d[:, 0][np.arange(len(k)), axis])
+        nrm = np.zeros((len(k), 3))
+        nrm[np.arange(len(k)), axis] = sign
+        ok = np.isfinite(tk)
+        t_out[s:s + chunk] = tk
+        b_out[s:s + chunk] = np.where(ok, k, -1)
+        n_out[s:s + chunk] = nrm
+    return t_out, b_out, n_out
+
+
+def cast(origins, dirs, boxes, *, engine: str = "auto"):
+    """First hits of rays on the scene boxes.
+
+    Args:
+      engine: ``"embree"`` (trimesh + embreex), ``"numpy"`` (:func:`cast_boxes`)
+        or ``"auto"`` (embree when installed).
+
+    Returns:
+      ``(t f64[R] or inf, box int[R] or −1, normal f64[R 3])``.
+    """
+    if engine not in ("auto", "embree", "numpy"):
+        raise ValueError(f"engine: expected auto | embree | numpy, got {engine!r}")
+    if engine == "numpy" or (engine == "auto" and not has_embree()):
+        return cast_boxes(origins, dirs, boxes)
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    mesh, _, face_box = boxes_mesh(boxes, np.zeros(len(boxes), np.int64))
+    loc, ray, tri = RayMeshIntersector(mesh).intersects_location(origins, dirs, multiple_hits=False)
+    t = np.full(len(origins), np.inf)
+    b = np.full(len(origins), -1, np.int64)
+    nrm = np.zeros((len(origins), 3))
+    t[ray] = np.einsum("ij,ij->i", loc - origins[ray], dirs[ray])
+    b[ray] = face_box[tri]
+    nrm[ray] = mesh.face_normals[tri]
+    return t, b, nrm
+
+
+def render(boxes, labels, K, cam_to_world, width: int, height: int, *, rng: np.random.Generator,
+           tints=None, engine: str = "auto"):
+    """Renders RGB, z-depth and label images of a box scene.
+
+    Args:
+      boxes: f[B 6] scene boxes (m); labels: int[B] vocabulary labels.
+      K: f[3 3]; cam_to_world: f[4 4] (module docstring).
+      rng: numpy Generator for the texture noise.
+      tints: optional f[B 3] multiplicative colour per box (instance variation).
+
+    Returns:
+      ``(rgb u8[H W 3], depth f32[H W] m (0 = no hit), label i8[H W] (−1 = no hit),
+      hit f32[H W 3] world hit points (0 where none))``.
+    """
+    o, d, zs = pixel_rays(K, cam_to_world, width, height)
+    t, b, nrm = cast(o, d, boxes, engine=engine)
+    ok = b >= 0
+    lab = np.where(ok, np.asarray(labels)[np.maximum(b, 0)], -1)
+    depth = np.where(ok, t * zs, 0.0)
+    hit = np.where(ok[:, None], o + d * np.where(ok, t, 0.0)[:, None], 0.0)
+    base = COLOURS[np.maximum(lab, 0)]
+    if tints is not None:
+        base = base * np.asarray(tints)[np.maximum(b, 0)]
+    shade = 0.45 + 0.55 * np.abs(nrm @ LIGHT)
+    texture = 1.0 + 0.06 * np.sin(23.0 * hit[:, 0]) * np.sin(23.0 * hit[:, 1]) * np.sin(23.0 * hit[:, 2])
+    noise = rng.normal(0.0, 0.025, size=base.shape)
+    rgb = np.clip(base * (shade * texture)[:, None] + noise, 0, 1)
+    rgb = np.where(ok[:, None], rgb, 0.0)
+    shape = (height, width)
+    return ((rgb * 255).round().astype(np.uint8).reshape(*shape, 3), depth.astype(np.float32).reshape(shape),
+            lab.astype(np.int8).reshape(shape), hit.astype(np.float32).reshape(*shape, 3))
+
+
+def polygon_hits_rect(poly2d, rect) -> bool:
+    """Whether the convex hull of 2D points intersects an axis-aligned rectangle
+    ``(u0, v0, u1, v1)`` (separating-axis test, touching counts)."""
+    from scipy.spatial import ConvexHull
+
+    p = np.asarray(poly2d, np.float64)
+    u0, v0, u1, v1 = rect
+    if p[:, 0].max() < u0 or p[:, 0].min() > u1 or p[:, 1].max() < v0 or p[:, 1].min() > v1:
+        return False
+    try:
+        hull = p[ConvexHull(p).vertices]
+    except Exception:  # degenerate (collinear) hull: the AABB test above is exact enough
+        return True
+    corners = np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]])
+    for a, b in zip(hull, np.roll(hull, -1, 0)):
+        n = np.array([b[1] - a[1], a[0] - b[0]])
+        if (corners @ n).min() > (hull @ n).max() + 1e-9 or (corners @ n).max() < (hull @ n).min() - 1e-9:
+            return False
+    return True
+
+
+def box_corners(box) -> np.ndarray:
+    """f64[8 3] corners of an AABB ``f[6]``."""
+    b = np.asarray(box, np.float64)
+    return np.array([[b[i], b[j], b[k]] for i in (0, 3) for j in (1, 4) for k in (2, 5)])
+
+
+__all__ = ["matterport_intrinsics", "look_pose", "project", "pixel_rays", "boxes_mesh", "cast", "cast_boxes",
+           "render", "polygon_hits_rect", "box_corners", "COLOURS", "has_embree"]
+_ = DEFAULT_VOCAB
