@@ -138,15 +138,15 @@ def _fcl_sample(worlds, cs, rm, *, checks, rng, voxel_checks):
 def _edges_only(rm, cs, edges, repeats):
     """Seconds of the all-edge kernel for an arbitrary edge list of the roadmap's nodes."""
     e = edges.shape[0]
-    ep = -(-e // C.EDGE_BLOCK) * C.EDGE_BLOCK
+    ep = -(-e // C.EDGE_BUCKET) * C.EDGE_BUCKET
     edges_p = np.concatenate([edges, np.zeros((ep - e, 2), np.int32)], 0)
     mask = np.arange(ep) < e
-    args = (rm.nodes, jnp.asarray(edges_p), jnp.asarray(mask), cs, rm.trans_step, rm.rot_step, 0.25)
-    fn = lambda: C._edges_jit(*args, steps=rm.max_steps, window=6, block=C.EDGE_BLOCK)[0]
-    first, med, _ = _timed(fn, repeats)
-    n, _, _ = (np.asarray(x) for x in C._edge_geometry_jit(rm.nodes, jnp.asarray(edges), rm.trans_step,
+    n, _, _ = (np.asarray(x) for x in C._edge_geometry_jit(rm.nodes, jnp.asarray(edges_p), rm.trans_step,
                                                            rm.rot_step))
-    return first, med, int((n + 1).sum())
+    n = np.where(mask, n, 1)
+    fn = lambda: C.check_edges(rm.nodes, edges_p, mask, n, cs, trans_step=rm.trans_step, rot_step=rm.rot_step)[0]
+    first, med, _ = _timed(fn, repeats)
+    return first, med, int((n[:e] + 1).sum())
 
 
 def run(args) -> dict:
@@ -185,7 +185,7 @@ def run(args) -> dict:
         ours = edge_s / checks
         row = {"cspace_s": cs_s, "cspace_first_call_s": first_cs, "roadmap_build_s": build_s,
                "edge_checks_s": edge_s, "search_s": search_s, "search_worlds_succeeding": search_found,
-               "num_edges": rm.num_edges, "checked_poses": poses, "padded_poses": int(rm.edges.shape[0] * rm.max_steps),
+               "num_edges": rm.num_edges, "checked_poses": poses, "padded_poses": int(C.CHUNK * np.ceil((steps + 1) / C.CHUNK).sum()),
                "pose_world_checks": checks, "ours_s_per_check": ours,
                "edge_free_fraction": float(rm.edge_free_mask().mean()),
                "task_seconds": cs_s + build_s + edge_s + (search_s or 0.0)}

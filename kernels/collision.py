@@ -5,9 +5,21 @@ across) centred at ``(x, y)`` with heading ``θ``, extruded over the height
 band of :mod:`kernels.occupancy`. A pose collides with a world iff the
 footprint intersects (closed sets: touching counts) the square of a
 band-occupied cell. This is what python-fcl reports for a box per occupied
-voxel against a box robot spanning the band.
+voxel against a box robot spanning the band. Occupancy is packed 32 worlds
+per ``uint32`` word, so every lookup returns the verdicts of 32 worlds.
+Two checkers, both sound (never "free" for a pose that touches a voxel):
 
-Discretisation (the C-space, issue 3 §2):
+**Exact (default)** — :func:`exact_collision_words`. Per pose, the
+footprint is cut into the voxel columns (x slabs) it crosses (at most
+``floor(2r/voxel) + 2``, ``r`` the half-diagonal; 11 for Stretch at 5 cm).
+In each slab the touched cells form one y interval, computed in closed form
+(:func:`slab_intervals`), and one lookup in a span table (the OR of 1..S
+consecutive cells along y, :func:`span_table`) gives that slab's verdict for
+32 worlds. Slabs and intervals are widened by ``POS_EPS`` = 1e-4 m against
+float rounding; that is the only conservatism (false collisions only for
+poses within 1e-4 m of a voxel; measured against python-fcl).
+
+**C-space** — :func:`dilate` + :func:`collision_words`, one lookup per pose:
 
 * Orientation: ``bins`` bins over the full turn, bin ``k`` centred at
   ``k·2π/bins`` and covering ``±π/bins``. The footprint is symmetric under
@@ -18,27 +30,23 @@ Discretisation (the C-space, issue 3 §2):
   centre in the (closed) cell with *every* heading in the (closed) bin is
   free.
 * The swept footprint of a bin is the union of the footprint over the
-  bin, computed on the host (:func:`swept_rows`) from ``angle_samples + 1``
+  bin, computed on the host (:func:`swept_offsets`) from ``angle_samples + 1``
   headings spread over the bin (widened by 1e-4 rad) each inflated by
-  ``2·r·sin(δ/4)`` (``r`` the half-diagonal, ``δ`` the sample spacing: no
-  point of the footprint moves further between samples) plus 1e-4 m for
-  float rounding of the cell lookup. A voxel offset is hit iff its square,
-  Minkowski-grown by the C-space cell, is within that distance of a sampled
-  footprint (exact rectangle–box distance). Each row of the offset mask is
-  then filled between its first and last hit (a superset again).
+  ``2·r·sin(δ/4)`` (``δ`` the sample spacing: no point of the footprint
+  moves further between samples) plus 1e-4 m for float rounding of the
+  cell lookup. A voxel offset is hit iff its square, Minkowski-grown by the
+  C-space cell, is within that distance of a sampled footprint (exact
+  rectangle–box distance). Each row of the offset mask is then filled
+  between its first and last hit (a superset again).
 * Dilation: C_obs(bin, cell) = OR over mask rows of an interval-OR of the
   occupancy row, each interval-OR two lookups in a sparse table of
   power-of-two runs (``O(rows)`` word operations per cell instead of
-  ``O(rows·cols)``). Occupancy is packed 32 worlds per ``uint32`` word, so
-  every word operation serves 32 worlds and one C-space lookup returns the
-  verdicts of 32 worlds.
+  ``O(rows·cols)``).
+* Price: false collisions within about ``c·√2 + r·π/bins`` of an obstacle
+  (measured 5–7 % of FCL-free random poses at subdiv 2, 64 bins); about
+  8× cheaper per pose than the exact checker once the C-space is built.
 
-Soundness: the mask is a superset of every voxel offset the footprint can
-touch from any pose of the cell × bin, so a pose judged free is free
-against the voxels (tested against python-fcl). The price is the false
-collisions within about ``c·√2 + r·π/bins`` of an obstacle.
-
-Poses outside the grid are judged colliding in every world.
+Poses whose footprint leaves the grid are judged colliding in every world.
 """
 
 from __future__ import annotations
@@ -285,21 +293,23 @@ def collision_fraction(configs, bits, origin, *, voxel, subdiv, bins, num_worlds
 # -- exact check: footprint slabs against span tables ----------------------------
 
 def footprint_slabs(length, width, voxel):
-    """Voxel slabs (x columns) a footprint can span: ``floor(2r / voxel) + 2``, r the half-diagonal."""
-    return int(math.floor(math.hypot(length, width) / voxel)) + 2
+    """Voxel slabs (x columns) a footprint can span: ``floor((2r + 2·eps) / voxel) + 2``, r the half-diagonal."""
+    return int(math.floor((math.hypot(length, width) + 2 * POS_EPS) / voxel)) + 2
 
 
 def span_table(occ, *, spans):
-    """Runs of 1..``spans`` cells along y: one lookup answers one slab interval.
+    """Runs of 1..``spans`` cells along y, flattened: one lookup answers one slab interval.
 
     Args:
       occ: u32[H W Wd] packed band occupancy.
       spans: static longest run S_max.
 
     Returns:
-      u32[S_max H W Wd]: entry ``[s − 1, I, J]`` is the OR of cells
-      ``(I, J .. J + s − 1)`` (cells past the grid count as free; the
-      caller judges footprints leaving the grid as colliding).
+      u32[S_max·H·W + 2, Wd]: row ``((s − 1)·H + I)·W + J`` is the OR of cells
+      ``(I, J .. J + s − 1)`` (cells past the grid count as free; the caller
+      judges footprints leaving the grid as colliding); row ``S_max·H·W`` is
+      all zero (slabs the footprint misses read it) and the last row is all
+      ones (slabs outside the grid read it).
     """
     h, w, nw = occ.shape
     grid = jnp.pad(occ, ((0, 0), (0, spans), (0, 0)))
@@ -308,36 +318,20 @@ def span_table(occ, *, spans):
     for k in range(1, spans):
         acc = acc | jnp.pad(grid[:, k:], ((0, 0), (0, k), (0, 0)))
         out.append(acc[:, :w])
-    return jnp.stack(out)
+    flat = jnp.stack(out).reshape(spans * h * w, nw)
+    return jnp.concatenate([flat, jnp.zeros((1, nw), occ.dtype), jnp.full((1, nw), 0xFFFFFFFF, occ.dtype)], 0)
 
 
-def slab_intervals(configs, origin, *, length, width, voxel, slabs, eps=POS_EPS):
-    """Cells touched by the footprint, per x slab, as y intervals.
-
-    By symmetry the rectangle at heading θ equals the one at
-    ``φ = θ mod π/2`` with its extents swapped when ``θ mod π ≥ π/2``, so
-    with ``φ ∈ [0, π/2)`` its vertices are, in x order, left ``L``, bottom
-    ``B`` / top ``T`` and right ``R``. Over a closed slab ``X0 <= x <= X1``
-    (one voxel column, clipped to ``[xL, xR]``) the upper boundary (concave,
-    ``L → T → R``) peaks at ``T`` if ``T`` is in the slab, else at the slab end
-    nearer ``T``; the lower boundary (convex, ``L → B → R``) likewise. The
-    cells touched in that slab are exactly ``floor(ymin / v) ..
-    floor(ymax / v)``. The slab and the extent are widened by ``eps`` and
-    boundary values are clamped to their segment's end points, so float
-    rounding can only add cells (sound).
+def footprint_vertices(configs, *, length, width):
+    """Per-pose footprint geometry in the canonical frame of :func:`slab_intervals`.
 
     Args:
       configs: f32[... 3] poses.
-      origin: i32[2] voxel index of grid cell (0, 0).
       length, width: footprint (static floats).
-      voxel: static voxel edge.
-      slabs: static number of slabs S (>= :func:`footprint_slabs`).
-      eps: widening in metres.
 
     Returns:
-      ``(i, jlo, jhi, empty)``: i32[S ...] grid row (x index) of each slab,
-      first/last touched grid column, and bool[S ...] slabs the footprint
-      misses (slab axis first, so every op is a long elementwise loop).
+      tuple of f32[...]: ``(xl, yl, xt, yt, xr, yr, xb, yb, m_u, m_v)`` —
+      the left, top, right and bottom vertices and the two slopes.
     """
     x, y, th = configs[..., 0], configs[..., 1], configs[..., 2]
     half_pi = 0.5 * math.pi
@@ -348,73 +342,117 @@ def slab_intervals(configs, origin, *, length, width, voxel, slabs, eps=POS_EPS)
     b = jnp.where(swap, 0.5 * length, 0.5 * width)
     c, s = jnp.cos(phi), jnp.sin(phi)
     ac, as_, bc, bs = a * c, a * s, b * c, b * s
-    xl, yl = x - ac - bs, y - as_ + bc  # L = c − a·u + b·v
-    xt, yt = x + ac - bs, y + as_ + bc  # T = c + a·u + b·v
-    xr, yr = x + ac + bs, y + as_ - bc  # R = c + a·u − b·v
-    xb, yb = x - ac + bs, y - as_ - bc  # B = c − a·u − b·v
-    m_lt = s / jnp.maximum(c, 1e-12)  # slope of L→T and B→R (along u)
-    m_tr = c / jnp.maximum(s, 1e-12)  # |slope| of T→R and L→B (along v)
-    i0 = jnp.floor(xl / voxel).astype(jnp.int32)
-    # materialise the per-pose values once: without the barrier XLA re-fuses
-    # (recomputes) the trigonometry into every slab element of every output
-    xl, yl, xt, yt, xr, yr, xb, yb, m_lt, m_tr, i0 = jax.lax.optimization_barrier(
-        (xl, yl, xt, yt, xr, yr, xb, yb, m_lt, m_tr, i0))
-    shape = (slabs,) + (1,) * i0.ndim
-    iw = i0[None] + jnp.arange(slabs, dtype=jnp.int32).reshape(shape)
-    x0 = iw.astype(jnp.float32) * voxel - eps
-    x1 = x0 + (voxel + 2 * eps)
-    e = lambda v: v[None]
-    xl, yl, xt, yt, xr, yr, xb, yb, m_lt, m_tr = map(e, (xl, yl, xt, yt, xr, yr, xb, yb, m_lt, m_tr))
-    lo_x = jnp.maximum(x0, xl)
-    hi_x = jnp.minimum(x1, xr)
-    empty = lo_x > hi_x
-
-    def upper(q):
-        left = jnp.clip(yl + (q - xl) * m_lt, jnp.minimum(yl, yt), yt)
-        right = jnp.clip(yt - (q - xt) * m_tr, jnp.minimum(yr, yt), yt)
-        return jnp.where(q <= xt, left, right)
-
-    def lower(q):
-        left = jnp.clip(yl - (q - xl) * m_tr, yb, jnp.maximum(yl, yb))
-        right = jnp.clip(yb + (q - xb) * m_lt, yb, jnp.maximum(yr, yb))
-        return jnp.where(q <= xb, left, right)
-
-    t_in = (xt >= lo_x) & (xt <= hi_x)
-    b_in = (xb >= lo_x) & (xb <= hi_x)
-    hi_y = jnp.where(t_in, yt, jnp.maximum(upper(lo_x), upper(hi_x)))
-    lo_y = jnp.where(b_in, yb, jnp.minimum(lower(lo_x), lower(hi_x)))
-    jlo = jnp.floor((lo_y - eps) / voxel).astype(jnp.int32) - origin[1]
-    jhi = jnp.floor((hi_y + eps) / voxel).astype(jnp.int32) - origin[1]
-    return iw - origin[0], jnp.where(empty, 0, jlo), jnp.where(empty, -1, jhi), empty
+    return (x - ac - bs, y - as_ + bc,  # L = c − a·u + b·v
+            x + ac - bs, y + as_ + bc,  # T = c + a·u + b·v
+            x + ac + bs, y + as_ - bc,  # R = c + a·u − b·v
+            x - ac + bs, y - as_ - bc,  # B = c − a·u − b·v
+            s / jnp.maximum(c, 1e-12),  # slope of L→T and B→R (along u)
+            c / jnp.maximum(s, 1e-12))  # |slope| of T→R and L→B (along v)
 
 
-def exact_collision_words(configs, spans, origin, *, length, width, voxel, slabs):
-    """Voxel-exact packed verdicts (sound, conservative by at most 1e-4 m).
+def slab_row(geom, k, origin, *, voxel, eps=POS_EPS):
+    """The y interval of slab ``k`` (counted from the footprint's first column).
 
-    One span-table lookup per voxel slab the footprint crosses; each lookup
-    returns 32 worlds per word.
+    Args:
+      geom: :func:`footprint_vertices` output (f32[...] each).
+      k: i32 slab number (traced).
+      origin: i32[2] voxel index of grid cell (0, 0).
+      voxel: static voxel edge.
+      eps: widening in metres.
+
+    Returns:
+      ``(i, jlo, jhi, empty)``: i32[...] grid row (x index), first / last
+      touched grid column, bool[...] slab missed by the footprint.
+    """
+    xl, yl, xt, yt, xr, yr, xb, yb, m_u, m_v = geom
+    iw = jnp.floor((xl - eps) / voxel).astype(jnp.int32) + k
+    lo_x = jnp.maximum(iw.astype(jnp.float32) * voxel - eps, xl)
+    hi_x = jnp.minimum((iw + 1).astype(jnp.float32) * voxel + eps, xr)
+    big = jnp.float32(1e6)
+    qt = jnp.minimum(jnp.maximum(xt, lo_x), hi_x)
+    top = jnp.minimum(jnp.minimum(yl + (qt - xl) * m_u, yt - (qt - xt) * m_v), yt)
+    top = jnp.maximum(top, yt - big * jnp.maximum(jnp.abs(qt - xt) - eps, 0.0))
+    qb = jnp.minimum(jnp.maximum(xb, lo_x), hi_x)
+    bot = jnp.maximum(jnp.maximum(yl - (qb - xl) * m_v, yb + (qb - xb) * m_u), yb)
+    bot = jnp.minimum(bot, yb + big * jnp.maximum(jnp.abs(qb - xb) - eps, 0.0))
+    jlo = jnp.floor((bot - eps) / voxel).astype(jnp.int32) - origin[1]
+    jhi = jnp.floor((top + eps) / voxel).astype(jnp.int32) - origin[1]
+    return iw - origin[0], jlo, jhi, lo_x > hi_x
+
+
+def slab_intervals(configs, origin, *, length, width, voxel, slabs, eps=POS_EPS):
+    """Cells touched by the footprint, per x slab, as y intervals (branch-free).
+
+    By symmetry the rectangle at heading θ equals the one at
+    ``φ = θ mod π/2`` with its extents swapped when ``θ mod π ≥ π/2``, so
+    with ``φ ∈ [0, π/2)`` its vertices are, in x order, left ``L``, bottom
+    ``B`` / top ``T`` and right ``R``. Its upper boundary ``L → T → R`` is
+    concave: ``min`` of the two lines through ``L, T`` and ``T, R``; its max
+    over an x interval ``[a, b]`` is its value at ``clip(x_T, a, b)``. The
+    lower boundary likewise (convex, ``max`` of two lines, min at
+    ``clip(x_B, a, b)``). For the slab of voxel column ``i`` the interval is
+    ``[i·v − eps, (i+1)·v + eps] ∩ [x_L, x_R]``; the touched cells are
+    ``floor((ymin − eps) / v) .. floor((ymax + eps) / v)``, the first slab
+    is ``floor((x_L − eps) / v)``. Evaluations within ``eps`` of ``T``
+    (``B``) return ``y_T`` (``y_B``), so steep lines never lose the vertex to
+    rounding. Every widening only adds cells: sound, conservative by at most
+    ``eps`` (tested against python-fcl). No ``where`` over slabs: XLA:CPU
+    vectorises min / max but not broadcast selects.
 
     Args:
       configs: f32[... 3] poses.
-      spans: u32[S_max H W Wd] from :func:`span_table` of the packed occupancy.
       origin: i32[2] voxel index of grid cell (0, 0).
+      length, width: footprint (static floats).
+      voxel: static voxel edge.
+      slabs: static number of slabs S (>= :func:`footprint_slabs`).
+      eps: widening in metres.
+
+    Returns:
+      ``(i, jlo, jhi, empty)``: i32[S ...] and bool[S ...] (see :func:`slab_row`).
+    """
+    geom = footprint_vertices(configs, length=length, width=width)
+    rows = [slab_row(geom, k, origin, voxel=voxel, eps=eps) for k in range(slabs)]
+    return tuple(jnp.stack(r) for r in zip(*rows))
+
+
+def exact_collision_words(configs, spans, origin, *, grid_shape, length, width, voxel, slabs):
+    """Voxel-exact packed verdicts (sound, conservative by at most 1e-4 m).
+
+    One span-table lookup per voxel slab the footprint crosses; each lookup
+    returns 32 worlds per word. The per-pose geometry is computed once and
+    the slabs run in a loop: fused into the lookups, XLA:CPU would
+    recompute the trigonometry for every slab and output word.
+
+    Args:
+      configs: f32[B 3] poses.
+      spans: u32[S_max·H·W + 2, Wd] from :func:`span_table` (``S_max == slabs``).
+      origin: i32[2] voxel index of grid cell (0, 0).
+      grid_shape: static ``(H, W)``.
       length, width, voxel, slabs: static.
 
     Returns:
-      u32[... Wd]: bit n set when the footprint touches an occupied cell of
-      world n; all bits set when it leaves the grid or a slab interval is
-      longer than the table (never for the footprint the table was built for).
+      u32[B Wd]: bit n set when the footprint touches an occupied cell of
+      world n; all bits set when it leaves the grid (never for poses inside
+      a search volume the grid was sized for).
     """
-    smax, h, w, _ = spans.shape
-    i, jlo, jhi, empty = slab_intervals(configs, origin, length=length, width=width, voxel=voxel, slabs=slabs)
-    span = jhi - jlo + 1
-    bad = (~empty) & ((i < 0) | (i >= h) | (jlo < 0) | (jhi >= w) | (span > smax))
-    sidx = jnp.clip(span - 1, 0, smax - 1)
-    words = spans[sidx, jnp.clip(i, 0, h - 1), jnp.clip(jlo, 0, w - 1)]  # [S ... Wd]
-    words = jnp.where(empty[..., None], jnp.uint32(0), words)
-    hit = jax.lax.reduce(words, jnp.uint32(0), jax.lax.bitwise_or, (0,))
-    return jnp.where(jnp.any(bad, 0)[..., None], jnp.uint32(0xFFFFFFFF), hit)
+    h, w = grid_shape
+    smax = slabs
+    zero = smax * h * w
+    geom = footprint_vertices(configs, length=length, width=width)
+
+    def body(k, acc):
+        i, jlo, jhi, empty = slab_row(geom, k, origin, voxel=voxel)
+        span = jhi - jlo + 1
+        clamp = lambda v, lo, hi: jnp.minimum(jnp.maximum(v, lo), hi)  # (jnp.clip lowers to a slow clamp)
+        flat = ((clamp(span, 1, smax) - 1) * h + clamp(i, 0, h - 1)) * w + clamp(jlo, 0, w - 1)
+        em = empty.astype(jnp.int32)
+        bad = ((~empty) & ((i < 0) | (i >= h) | (jlo < 0) | (jhi >= w) | (span > smax))).astype(jnp.int32)
+        flat = flat * (1 - em) + zero * em
+        flat = flat * (1 - bad) + (zero + 1) * bad
+        return acc | jnp.take(spans, flat, axis=0, mode="clip")
+
+    return jax.lax.fori_loop(0, slabs, body, jnp.zeros((configs.shape[0], spans.shape[-1]), jnp.uint32))
 
 
-__all__ = ["footprint_slabs", "span_table", "slab_intervals", "exact_collision_words", "WORD", "swept_offsets", "swept_rows", "sparse_table", "dilate", "cell_of",
+__all__ = ["footprint_slabs", "span_table", "footprint_vertices", "slab_row", "slab_intervals", "exact_collision_words", "WORD", "swept_offsets", "swept_rows", "sparse_table", "dilate", "cell_of",
            "collision_words", "collides", "collision_fraction"]

@@ -122,18 +122,19 @@ def edge_steps(a, b, *, trans_step, rot_step):
     return jnp.maximum(n, 1).astype(jnp.int32)
 
 
-def interpolate(a, b, n, *, steps):
+def interpolate(a, b, n, *, steps, offset=0):
     """Interpolated poses of one edge.
 
     Args:
       a, b: f32[3] end poses.
-      n: i32 number of intervals (``<= steps − 1``).
+      n: i32 number of intervals.
       steps: static number of returned poses S.
+      offset: i32 index of the first returned pose (traced; chunks of an edge).
 
     Returns:
-      f32[S 3]: pose i at ``t = min(i, n)/n``; headings wrapped.
+      f32[S 3]: pose ``i`` at ``t = min(offset + i, n)/n``; headings wrapped.
     """
-    t = jnp.minimum(jnp.arange(steps), n).astype(jnp.float32) / n.astype(jnp.float32)
+    t = jnp.minimum(offset + jnp.arange(steps), n).astype(jnp.float32) / n.astype(jnp.float32)
     dth = wrap_angle(b[2] - a[2])
     xy = a[None, :2] + t[:, None] * (b[None, :2] - a[None, :2])
     th = wrap_angle(a[2] + t * dth)
@@ -147,36 +148,81 @@ def edge_poses(nodes, edges, *, steps, trans_step, rot_step):
     return jax.vmap(lambda x, y, m: interpolate(x, y, m, steps=steps))(a, b, n)
 
 
-def edge_free_words(nodes, edges, edge_mask, *, check, steps, trans_step, rot_step, num_worlds, block=4096):
+def edge_free_words(nodes, edges, edge_mask, chunk_edge, chunk_start, edge_chunks, *, check, chunk, trans_step,
+                    rot_step, num_worlds, block=256):
     """Every edge × every world: packed "free along the whole edge" bits.
+
+    An edge's ``n + 1`` poses are checked in chunks of ``chunk`` consecutive
+    poses (the last chunk repeats the end pose), so short and long edges pay
+    for their own poses only, not for the longest edge's.
 
     Args:
       nodes: f32[V 3] roadmap poses.
-      edges: i32[E 2] node pairs (E a multiple of ``block``).
+      edges: i32[E 2] node pairs.
       edge_mask: bool[E] real (True) vs pad edges.
+      chunk_edge: i32[C] edge of each chunk (C a multiple of ``block``).
+      chunk_start: i32[C] index of the chunk's first pose on its edge.
+      edge_chunks: i32[E M] chunk ids of each edge, padded with C (a
+        chunk that is free everywhere).
       check: pose checker ``f32[... 3] -> u32[... Wd]`` (bit set: may
         collide), e.g. :func:`kernels.collision.exact_collision_words` or
         :func:`kernels.collision.collision_words` with its arrays bound.
-      steps: static poses per edge S (>= max n + 1).
+      chunk: static poses per chunk.
       trans_step, rot_step: interpolation steps (metres, radians; traced).
       num_worlds: static N.
-      block: static edges per block (bounds the working set).
+      block: static chunks per block (bounds the working set).
 
     Returns:
       u32[E Wd]: bit set when the world is free at every checked pose.
     """
-    e = edges.shape[0]
+    c = chunk_edge.shape[0]
     valid = world_mask_words(num_worlds=num_worlds)
 
     def one_block(args):
-        ed, m = args
-        poses = edge_poses(nodes, ed, steps=steps, trans_step=trans_step, rot_step=rot_step)
+        ce, cs = args
+        ed = edges[ce]
+        a, b = nodes[ed[:, 0]], nodes[ed[:, 1]]
+        n = edge_steps(a, b, trans_step=trans_step, rot_step=rot_step)
+        poses = jax.vmap(lambda x, y, m, o: interpolate(x, y, m, steps=chunk, offset=o))(a, b, n, cs)
         words = check(poses)
-        hit = jax.lax.reduce(words, jnp.uint32(0), jax.lax.bitwise_or, (1,))
-        return jnp.where(m[:, None], ~hit & valid, jnp.uint32(0))
+        return jax.lax.reduce(words, jnp.uint32(0), jax.lax.bitwise_or, (1,))
 
-    blocks = (edges.reshape(e // block, block, 2), edge_mask.reshape(e // block, block))
-    return jax.lax.map(one_block, blocks).reshape(e, -1)
+    blocks = (chunk_edge.reshape(c // block, block), chunk_start.reshape(c // block, block))
+    hit = jax.lax.map(one_block, blocks).reshape(c, -1)
+    hit = jnp.concatenate([hit, jnp.zeros((1, hit.shape[1]), hit.dtype)], 0)
+    per_edge = jax.lax.reduce(hit[edge_chunks], jnp.uint32(0), jax.lax.bitwise_or, (1,))
+    return jnp.where(edge_mask[:, None], ~per_edge & valid, jnp.uint32(0))
+
+
+def chunk_table(steps, mask, *, chunk, block):
+    """Host-side (numpy) chunk layout for :func:`edge_free_words`.
+
+    Args:
+      steps: i[E] interpolation intervals n per edge.
+      mask: bool[E] real edges (pad edges get no chunk).
+      chunk: poses per chunk.
+      block: chunk count is padded to a multiple of this (pad chunks repeat chunk 0).
+
+    Returns:
+      ``(chunk_edge i32[C], chunk_start i32[C], edge_chunks i32[E M])``.
+    """
+    import numpy as np
+
+    steps = np.asarray(steps, np.int64)
+    per = np.where(mask, -(-(steps + 1) // chunk), 0)
+    total = int(per.sum())
+    c = max(block, -(-total // block) * block)
+    edge_of = np.repeat(np.arange(len(steps)), per)
+    first = np.concatenate([[0], np.cumsum(per)[:-1]])
+    start = (np.arange(total) - first[edge_of]) * chunk
+    m = max(int(per.max()) if per.size else 1, 1)
+    table = np.full((len(steps), m), c, np.int64)
+    slot = np.arange(total) - first[edge_of]
+    table[edge_of, slot] = np.arange(total)
+    pad = c - total
+    chunk_edge = np.concatenate([edge_of, np.zeros(pad, np.int64)]).astype(np.int32)
+    chunk_start = np.concatenate([start, np.zeros(pad, np.int64)]).astype(np.int32)
+    return chunk_edge, chunk_start, table.astype(np.int32)
 
 
 def goal_words(nodes, target, origin, *, radius, voxel, window):

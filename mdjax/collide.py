@@ -43,8 +43,12 @@ from mdjax.worlds import Worlds, bucket_size
 GRID_BUCKET = 16
 #: Default k of the k-nearest PRM (about 5·10⁴ unique edges for 3000 nodes).
 DEFAULT_K = 30
-#: Edges per block of the all-edge kernel.
-EDGE_BLOCK = 256
+#: Poses per chunk of the all-edge kernel (an edge is checked in ceil((n+1)/CHUNK) chunks).
+CHUNK = 8
+#: Chunks per block of the all-edge kernel (CHUNK·CHUNK_BLOCK poses stay cache-resident).
+CHUNK_BLOCK = 512
+#: Edge and chunk counts are padded to multiples of this (bounded recompiles).
+EDGE_BUCKET = 8192
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,7 +126,7 @@ class CSpace:
       bits: u32[K Hc Wc Wd] C-space obstacle bits (K = bins/2, Hc = H·subdiv);
         bit n set: a pose in that cell and bin may collide in world n.
         None unless ``grid.method == "cspace"``.
-      runs: u32[S H W Wd] span table of ``occupied`` along y
+      runs: u32[S·H·W + 2, Wd] flat span table of ``occupied`` along y
         (:func:`kernels.collision.span_table`) for the exact test.
       occupied: u32[H W Wd] height-band occupancy per world.
       floor: u32[H W Wd] floor cells per world.
@@ -166,8 +170,11 @@ class CSpace:
         if g.method == "cspace":
             return kc.collision_words(poses, self.bits, self.origin, voxel=float(g.voxel),
                                       subdiv=int(g.subdiv), bins=int(g.bins))
-        return kc.exact_collision_words(poses, self.runs, self.origin, length=float(r.length),
-                                        width=float(r.width), voxel=float(g.voxel), slabs=self.slabs)
+        flat = poses.reshape(-1, 3)
+        words = kc.exact_collision_words(flat, self.runs, self.origin, grid_shape=self.shape,
+                                         length=float(r.length), width=float(r.width), voxel=float(g.voxel),
+                                         slabs=self.slabs)
+        return words.reshape(poses.shape[:-1] + (words.shape[-1],))
 
     def occupied_mask(self) -> np.ndarray:
         """bool[N H W] unpacked band occupancy (host copy)."""
@@ -456,12 +463,32 @@ def _nodes_jit(key, start, cs, rot_weight, *, num_nodes, oversample, k):
     return nodes, kr.knn(nodes, k=k, rot_weight=rot_weight)
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "window", "block"))
-def _edges_jit(nodes, edges, edge_mask, cs, trans_step, rot_step, radius, *, steps, window, block):
-    free = kr.edge_free_words(nodes, edges, edge_mask, check=cs.check_words, steps=steps, trans_step=trans_step,
-                              rot_step=rot_step, num_worlds=cs.num_worlds, block=block)
+@functools.partial(jax.jit, static_argnames=("window", "chunk", "block"))
+def _edges_jit(nodes, edges, edge_mask, chunk_edge, chunk_start, edge_chunks, cs, trans_step, rot_step, radius, *,
+               window, chunk, block):
+    free = kr.edge_free_words(nodes, edges, edge_mask, chunk_edge, chunk_start, edge_chunks, check=cs.check_words,
+                              chunk=chunk, trans_step=trans_step, rot_step=rot_step, num_worlds=cs.num_worlds,
+                              block=block)
     goal = kr.goal_words(nodes, cs.target, cs.origin, radius=radius, voxel=cs.grid.voxel, window=window)
     return free, goal
+
+
+def check_edges(nodes, edges, edge_mask, steps, cs: "CSpace", *, trans_step: float, rot_step: float,
+                radius: float = 0.25):
+    """Edge and goal bits of an edge list (no validation; used by the roadmap builders).
+
+    Args:
+      nodes: f32[V 3]; edges: i32[E 2] (E a multiple of EDGE_BUCKET); edge_mask: bool[E];
+      steps: i[E] interpolation intervals per edge (host array); cs: the CSpace.
+
+    Returns:
+      ``(edge_free u32[E Wd], goal u32[V Wd])``.
+    """
+    ce, cst, table = kr.chunk_table(np.asarray(steps), np.asarray(edge_mask), chunk=CHUNK, block=EDGE_BUCKET)
+    window = int(math.ceil(radius / cs.grid.voxel)) + 1
+    return _edges_jit(jnp.asarray(nodes), jnp.asarray(edges), jnp.asarray(edge_mask), jnp.asarray(ce),
+                      jnp.asarray(cst), jnp.asarray(table), cs, trans_step, rot_step, radius, window=window,
+                      chunk=CHUNK, block=CHUNK_BLOCK)
 
 
 def undirected_edges(nbrs: np.ndarray) -> np.ndarray:
@@ -540,7 +567,7 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
                              oversample=oversample, k=k)
     edges = undirected_edges(np.asarray(nbrs))
     e = edges.shape[0]
-    ep = -(-bucket_size(e, minimum=EDGE_BLOCK) // EDGE_BLOCK) * EDGE_BLOCK
+    ep = max(EDGE_BUCKET, -(-e // EDGE_BUCKET) * EDGE_BUCKET)
     pad = ep - e
     edges_p = np.concatenate([edges, np.zeros((pad, 2), np.int32)], 0)
     mask = np.concatenate([np.ones(e, bool), np.zeros(pad, bool)])
@@ -548,9 +575,8 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
     steps = int(n[:e].max()) + 1
     steps = -(-steps // 4) * 4
     t1 = time.perf_counter()
-    window = int(math.ceil(radius / g.voxel)) + 1
-    free, goal = _edges_jit(nodes, jnp.asarray(edges_p), jnp.asarray(mask), cs, trans_step, rot_step, radius,
-                            steps=steps, window=window, block=EDGE_BLOCK)
+    free, goal = check_edges(nodes, edges_p, mask, np.where(mask, n, 1), cs, trans_step=trans_step,
+                             rot_step=rot_step, radius=radius)
     if timings is not None:
         jax.block_until_ready((free, goal))
         timings["roadmap_build"] = t1 - t0
@@ -575,10 +601,8 @@ def recheck_roadmap(rm: Roadmap, cs: CSpace, *, radius: float = 0.25) -> Roadmap
     radius = validate.as_positive(radius, field="radius")
     if radius > cs.grid.goal_radius + 1e-9:
         validate.fail("radius", f"at most grid.goal_radius={cs.grid.goal_radius} (the grid margin)", radius)
-    g = cs.grid
-    window = int(math.ceil(radius / g.voxel)) + 1
-    free, goal = _edges_jit(rm.nodes, rm.edges, rm.edge_mask, cs, rm.trans_step, rm.rot_step, radius,
-                            steps=rm.max_steps, window=window, block=EDGE_BLOCK)
+    free, goal = check_edges(rm.nodes, rm.edges, rm.edge_mask, np.asarray(rm.steps), cs, trans_step=rm.trans_step,
+                             rot_step=rm.rot_step, radius=radius)
     return dataclasses.replace(rm, edge_free=free, goal=goal, num_worlds=cs.num_worlds)
 
 
