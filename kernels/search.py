@@ -108,7 +108,7 @@ def unpack_bits(bits, *, num_worlds: int):
     bits = jnp.asarray(bits, jnp.uint32)
     shifts = jnp.arange(WORD, dtype=jnp.uint32)
     m = ((bits[..., :, None] >> shifts) & jnp.uint32(1)).astype(bool)
-    return m.reshape(*bits.shape[:-1], -1)[..., :num_worlds]
+    return m.reshape(*bits.shape[:-1], bits.shape[-1] * WORD)[..., :num_worlds]
 
 
 def popcount(bits):
@@ -131,7 +131,7 @@ def unpack_bits_np(bits: np.ndarray, *, num_worlds: int) -> np.ndarray:
     """Host twin of :func:`unpack_bits`."""
     bits = np.asarray(bits, np.uint32)
     m = ((bits[..., :, None] >> np.arange(WORD, dtype=np.uint32)) & 1).astype(bool)
-    return m.reshape(*bits.shape[:-1], -1)[..., :num_worlds]
+    return m.reshape(*bits.shape[:-1], bits.shape[-1] * WORD)[..., :num_worlds]
 
 
 def full_bits_np(num_worlds: int) -> np.ndarray:
@@ -314,7 +314,7 @@ def _candidate_inits(goal_bits: np.ndarray, init_bits: np.ndarray, refine: int) 
     inits = [init_bits & union]
     if refine > 0:
         g = goal_bits & init_bits[None]
-        cnt = np.bitwise_count(g).sum(-1)
+        cnt = np.bitwise_count(g).sum(-1).astype(np.int64)
         seen = set()
         for v in np.argsort(-cnt, kind="stable"):
             if cnt[v] == 0 or len(inits) > refine:
@@ -346,16 +346,20 @@ def greedy_search(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start:
     """
     goal_bits = np.asarray(goal_bits, np.uint32)
     init_bits = np.asarray(init_bits, np.uint32)
-    w = init_bits.shape[0]
+    v_count, w = goal_bits.shape[0], init_bits.shape[0]
     inits = _candidate_inits(goal_bits, init_bits, refine)
-    # pad the pass axis to a power of two so refine values share compilations
-    p = 1 << (inits.shape[0] - 1).bit_length()
-    inits = np.concatenate([inits, np.zeros((p - inits.shape[0], w), np.uint32)])
-    out, success = _greedy_passes(jnp.asarray(nbr), jnp.asarray(eid), jnp.asarray(edge_bits, jnp.uint32),
-                                  jnp.asarray(edge_len, jnp.float32), jnp.asarray(goal_bits),
-                                  jnp.asarray(inits), jnp.int32(start))
-    success = np.asarray(success)
-    dist = np.asarray(out.dist)
+    # Pad every axis to a power of two (pad nodes unreachable, pad edges and
+    # words empty) so that graphs of similar size share one compilation.
+    nbr, eid = np.asarray(nbr, np.int32), np.asarray(eid, np.int32)
+    ebits = np.asarray(edge_bits, np.uint32).reshape(-1, w)
+    elen = np.asarray(edge_len, np.float32).reshape(-1)
+    vp, dp, ep, wp, pp = (_bucket(x) for x in (v_count, nbr.shape[1], ebits.shape[0], w, inits.shape[0]))
+    out, success = _greedy_passes(
+        jnp.asarray(_pad(nbr, (vp, dp), -1)), jnp.asarray(_pad(eid, (vp, dp), -1)),
+        jnp.asarray(_pad(ebits, (ep, wp), 0)), jnp.asarray(_pad(elen, (ep,), 1.0)),
+        jnp.asarray(_pad(goal_bits, (vp, wp), 0)), jnp.asarray(_pad(inits, (pp, wp), 0)), jnp.int32(start))
+    success = np.asarray(success)[:, :v_count]
+    dist = np.asarray(out.dist)[:, :v_count]
     best = success.max()
     if best <= 0:
         return no_path(w)
@@ -363,8 +367,18 @@ def greedy_search(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start:
     k = int(np.argmin(dist[cand[:, 0], cand[:, 1]]))
     pi, t = (int(x) for x in cand[k])
     nodes, edges = trace_path(np.asarray(out.parent[pi]), np.asarray(out.parent_edge[pi]), t)
-    bits = np.asarray(out.labels[pi, t]) & goal_bits[t]
+    bits = np.asarray(out.labels[pi, t])[:w] & goal_bits[t]
     return PathResult(nodes, edges, bits, int(best), float(dist[pi, t]))
+
+
+def _bucket(n: int, minimum: int = 4) -> int:
+    return max(minimum, 1 << max(int(n) - 1, 0).bit_length())
+
+
+def _pad(a: np.ndarray, shape: tuple[int, ...], value) -> np.ndarray:
+    out = np.full(shape, value, a.dtype)
+    out[tuple(slice(0, k) for k in a.shape)] = a
+    return out
 
 
 def no_path(w: int) -> PathResult:
@@ -406,14 +420,14 @@ def greedy_search_host(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, s
             m = nbr[v] >= 0
             u, e = nbr[v][m], eid[v][m]
             new = labels[v] & edge_bits[e]
-            c = np.bitwise_count(new).sum(-1)
+            c = np.bitwise_count(new).sum(-1).astype(np.int64)
             d = (dist[v] + edge_len[e]).astype(np.float32)
             better = ~done[u] & ((c > count[u]) | ((c == count[u]) & (d < dist[u])))
             u, e, new, c, d = u[better], e[better], new[better], c[better], d[better]
             labels[u], count[u], dist[u], parent[u], pedge[u] = new, c, d, v, e
             for uu, cc, dd in zip(u.tolist(), c.tolist(), d.tolist()):
                 heapq.heappush(heap, (-cc, dd, uu))
-        succ = np.where(count >= 0, np.bitwise_count(labels & goal_bits).sum(-1), -1)
+        succ = np.where(count >= 0, np.bitwise_count(labels & goal_bits).sum(-1).astype(np.int64), -1)
         top = succ.max()
         if top <= 0:
             continue
