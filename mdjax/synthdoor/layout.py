@@ -331,48 +331,49 @@ class Placer:
         w, d = self.shell.width, self.shell.depth
         taken = np.array(self.taken)
         rng = self.rng
+        base = [to_world(parts_local, None, 0.0, w, d, rot=r) for r in range(4)]
+        bfp = np.array([footprint(b) for b in base])                      # [4 4] at anchor (0, 0)
+        wall_rot = {"south": 0, "north": 2, "west": 3, "east": 1}
+        g = 0.02
         for _ in range(self.attempts):
             c = self.candidates
             if wall_class:
-                walls = rng.choice(self._walls(), size=c, p=(0.3, 0.3, 0.3, 0.1))
-                cand = []
-                for wl in walls:
-                    length = w if wl in ("south", "north") else d
-                    half = (parts_local[:, 3].max() - parts_local[:, 0].min()) / 2
-                    if length - 2 * half - 0.04 <= 0:
-                        cand.append(None)
-                        continue
-                    along = rng.uniform(half + 0.02, length - half - 0.02)
-                    cand.append(to_world(parts_local, str(wl), along, w, d))
+                names = np.array(self._walls())
+                widx = rng.choice(4, size=c, p=(0.3, 0.3, 0.3, 0.1))
+                walls = names[widx]
+                rot = np.array([wall_rot[str(n)] for n in walls])
+                fp = bfp[rot]
+                horiz = np.isin(walls, ("south", "north"))
+                a0 = np.where(horiz, fp[:, 0], fp[:, 1])
+                a1 = np.where(horiz, fp[:, 2], fp[:, 3])
+                length = np.where(horiz, w, d)
+                lo, hi = g - a0, length - g - a1
+                ok = hi > lo
+                along = lo + rng.uniform(size=c) * np.maximum(hi - lo, 0)
+                fixed = np.select([walls == "south", walls == "north", walls == "west"], [g, d - g, g], w - g)
+                ax = np.where(horiz, along, fixed)
+                ay = np.where(horiz, fixed, along)
             else:
-                rots = rng.integers(0, 4, size=c)
-                cand = []
-                for r in rots:
-                    base = to_world(parts_local, None, 0.0, w, d, rot=int(r))
-                    fp = footprint(base)
-                    sx, sy = fp[2] - fp[0], fp[3] - fp[1]
-                    if near is not None:
-                        lo = np.maximum([0.02, 0.02], near[:2] - 0.6 - [sx, sy])
-                        hi = np.minimum([w - 0.02 - sx, d - 0.02 - sy], near[2:] + 0.6)
-                    else:
-                        lo, hi = np.array([0.02, 0.02]), np.array([w - 0.02 - sx, d - 0.02 - sy])
-                    if np.any(hi <= lo):
-                        cand.append(None)
-                        continue
-                    pos = rng.uniform(lo, hi)
-                    shift = pos - fp[:2]
-                    cand.append(base + np.r_[shift, 0.0, shift, 0.0])
-            ok_idx = [i for i, p in enumerate(cand) if p is not None]
-            if not ok_idx:
-                continue
-            fps = np.stack([footprint(cand[i]) for i in ok_idx])
+                rot = rng.integers(0, 4, size=c)
+                walls = None
+                fp = bfp[rot]
+                sx, sy = fp[:, 2] - fp[:, 0], fp[:, 3] - fp[:, 1]
+                if near is not None:
+                    lo = np.maximum(np.c_[np.full(c, g), np.full(c, g)], near[None, :2] - 0.6 - np.c_[sx, sy])
+                    hi = np.minimum(np.c_[w - g - sx, d - g - sy], near[None, 2:] + 0.6)
+                else:
+                    lo, hi = np.full((c, 2), g), np.c_[w - g - sx, d - g - sy]
+                ok = (hi > lo).all(1)
+                pos = lo + rng.uniform(size=(c, 2)) * np.maximum(hi - lo, 0)
+                ax, ay = pos[:, 0] - fp[:, 0], pos[:, 1] - fp[:, 1]
+            fps = fp + np.c_[ax, ay, ax, ay]
             inroom = (fps[:, 0] >= -1e-9) & (fps[:, 1] >= -1e-9) & (fps[:, 2] <= w + 1e-9) & (fps[:, 3] <= d + 1e-9)
-            good = inroom & _free(fps, taken, CLEARANCE) & _inside(fps, region)
+            good = ok & inroom & _free(fps, taken, CLEARANCE) & _inside(fps, region)
             if good.any():
-                k = ok_idx[int(np.argmax(good))]
-                wall = str(walls[k]) if wall_class else None
-                inst = Instance(name, label, cand[k], wall)
-                self.taken.append(footprint(cand[k]))
+                k = int(np.argmax(good))
+                parts = base[rot[k]] + np.array([ax[k], ay[k], 0.0, ax[k], ay[k], 0.0])
+                inst = Instance(name, label, parts, None if walls is None else str(walls[k]))
+                self.taken.append(footprint(parts))
                 self.instances.append(inst)
                 return inst
         return None
