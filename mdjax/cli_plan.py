@@ -1,0 +1,138 @@
+"""``mdjax eval plan``: sampled-belief planning and GT replay over many tasks.
+
+``mdjax eval plan --tasks F --worlds F --gt F --out F``
+
+Inputs:
+
+- ``--tasks``: tasks JSON Lines (:mod:`mdjax.tasks`); every task needs
+  ``search_volume``, ``start`` and ``gt_boxes``.
+- ``--worlds``: worlds ``.npz`` (:mod:`mdjax.io`): ``points`` f32[T N M 4]
+  with ``task_ids`` [T] (or one task ``[N M 4]``); an optional ``visible``
+  f32[V 4] observed cloud is fused into every world (``--fuse-visible``,
+  default on) and is the Uniform prior's scene.
+- ``--gt``: GT worlds ``.npz`` in the same format with **one world per
+  task**: ``points`` f32[T 1 M 4] (or [1 M 4] for one task) and
+  ``task_ids`` [T] matching the tasks (pad rows label -1). Optional: without
+  it each task's ``gt_points`` (tasks file) is used; a task with neither is
+  an error.
+
+Output (``--out``, JSON, written atomically; undefined values are null)::
+
+    {"config": {...}, "gt_format": "...",
+     "tasks": [{"task_id", "num_worlds", "p_det", "roadmap": {num_nodes, num_edges},
+                "runtime_s": {"roadmap_build", <method>: {occupancy_cspace, edge_checks, search}},
+                "methods": {<method>: {"found", "path", "poses", "count", "p_plan",
+                                       "p_plan_holdout", "metrics", ...}}}, ...],
+     "summary": {"means", "paired": {"ours_vs_uniform": {"bootstrap", "counts", "transitions"}, ...}}}
+
+Methods: ``uniform``, ``one_sample``, ``ours``, ``gt_oracle`` (see
+:mod:`mdjax.planning`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+
+GT_FORMAT = "worlds npz: points f32[T 1 M 4] (one GT world per task), task_ids [T]"
+
+
+def _match(ids, task_id: str, t: int, field: str, num_tasks: int) -> int:
+    if ids is None:
+        if t == 1 and num_tasks == 1:
+            return 0
+        raise ValueError(f"{field}: a file with task_ids is needed for {num_tasks} tasks")
+    if task_id not in ids:
+        raise ValueError(f"{field}: no entry for task {task_id!r} (task_ids {ids[:5]}...)")
+    return ids.index(task_id)
+
+
+def eval_plan(
+    tasks: Path = typer.Option(..., "--tasks", help="Tasks JSON Lines file (search_volume, start, gt_boxes)."),
+    worlds: Path = typer.Option(..., "--worlds", help="Sampled worlds .npz (points [T,N,M,4], task_ids [T])."),
+    out: Path = typer.Option(..., "--out", help="Write the JSON results here (atomically)."),
+    gt: Optional[Path] = typer.Option(None, "--gt", help="GT worlds .npz (points [T,1,M,4], task_ids [T]); "
+                                                        "default: the tasks' gt_points."),
+    num_nodes: int = typer.Option(3000, help="PRM nodes (including the start)."),
+    k: int = typer.Option(30, help="PRM neighbours per node."),
+    seed: int = typer.Option(0, help="Roadmap / split / uniform-target seed."),
+    goal_radius: float = typer.Option(0.25, help="Planning reach radius (m)."),
+    threshold: float = typer.Option(1.0, help="GT replay success distance (m)."),
+    delta: float = typer.Option(0.05, help="Hoeffding interval miss probability."),
+    holdout: float = typer.Option(0.5, help="Fraction of worlds held out for p_plan_holdout (0: off)."),
+    search: str = typer.Option("greedy", help="greedy | exact (small instances only)."),
+    refine: int = typer.Option(2, help="Greedy goal-masked refinement passes."),
+    length: float = typer.Option(0.34, help="Footprint length (m)."),
+    width: float = typer.Option(0.33, help="Footprint width (m)."),
+    height: float = typer.Option(1.4, help="Robot height = top of the height band (m)."),
+    clearance: float = typer.Option(0.20, help="Bottom of the height band (m)."),
+    voxel: float = typer.Option(0.05, help="Voxel edge (m)."),
+    fuse_visible: bool = typer.Option(True, help="Fuse the worlds file's visible cloud into every world."),
+    resamples: int = typer.Option(10_000, help="Bootstrap resamples."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+):
+    """Plans every task with Uniform, 1-sample, Ours and GT oracle; replays against GT."""
+    from tqdm import tqdm
+
+    from mdjax import collide as C
+    from mdjax import planning as P
+    from mdjax.io import load_worlds, write_json
+    from mdjax.tasks import read_tasks
+
+    try:
+        robot = C.RobotConfig(length=length, width=width, height=height, clearance=clearance)
+        cfg = P.PlanConfig(robot=robot, grid=C.GridConfig(voxel=voxel, goal_radius=max(goal_radius, 0.25)),
+                           num_nodes=num_nodes, k=k, seed=seed, goal_radius=goal_radius,
+                           success_threshold=threshold, delta=delta, holdout=holdout, search=search, refine=refine)
+        if resamples < 1:
+            raise ValueError(f"--resamples: expected a positive integer, got {resamples}")
+        task_list = read_tasks(tasks)
+        w, ids, visible = load_worlds(worlds, fuse_visible=fuse_visible)
+        gt_pts, gt_ids = None, None
+        if gt is not None:
+            g, gt_ids, _ = load_worlds(gt)
+            gt_pts = np.asarray(g.points)
+            if gt_pts.shape[1] != 1:
+                raise ValueError(f"--gt: expected one GT world per task (points [T, 1, M, 4]), "
+                                 f"got shape {gt_pts.shape}")
+        results = []
+        for i, task in enumerate(tqdm(task_list, desc="plan", unit="task", disable=not progress)):
+            wi = _match(ids, task.task_id, w.points.shape[0], "--worlds", len(task_list))
+            if gt_pts is not None:
+                gi = _match(gt_ids, task.task_id, gt_pts.shape[0], "--gt", len(task_list))
+                gt_world = gt_pts[gi, 0]
+            elif task.gt_points is not None:
+                gt_world = task.gt_points
+            else:
+                raise ValueError(f"task {task.task_id!r}: no GT world (give --gt or gt_points in the tasks file)")
+            try:
+                results.append(P.plan_task(task, w[wi], gt_world, visible=visible, config=cfg, task_index=i,
+                                           vocab=w.vocab))
+            except ValueError as e:
+                raise ValueError(f"task {task.task_id!r}: {e}") from None
+        summary = P.summarize(results, num_resamples=resamples)
+    except ValueError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2)
+    write_json(out, {"config": _config_json(cfg), "gt_format": GT_FORMAT, "tasks": results, "summary": summary})
+    for m, row in summary["means"].items():
+        def fmt(x):
+            return "n/a" if x is None else f"{x:.3f}"
+        typer.echo(f"{m:11s} p_tgt {fmt(row['p_tgt'])}  p_coll {fmt(row['p_coll'])}  d_tgt {fmt(row['d_tgt'])}  "
+                   f"chi {fmt(row['chi_gt'])}  C_f {fmt(row['c_f'])}  p_plan {fmt(row['p_plan'])}")
+    typer.echo(f"wrote {out}")
+
+
+def _config_json(cfg) -> dict:
+    import dataclasses
+
+    d = dataclasses.asdict(cfg)
+    return {k: (v if not isinstance(v, float) or np.isfinite(v) else None) for k, v in d.items()}
+
+
+def register(app: typer.Typer, eval_app: typer.Typer) -> None:
+    del app
+    eval_app.command("plan")(eval_plan)
