@@ -47,8 +47,9 @@ def collide_cmd(
     height: float = typer.Option(1.4, help="top of the height band = robot height (m)"),
     clearance: float = typer.Option(0.20, help="bottom of the height band (m); lower points are ignored"),
     voxel: float = typer.Option(0.05, help="voxel edge (m)"),
-    bins: int = typer.Option(64, help="orientation bins over the full turn"),
-    subdiv: int = typer.Option(2, help="C-space cells per voxel edge"),
+    bins: int = typer.Option(64, help="orientation bins over the full turn (method cspace)"),
+    subdiv: int = typer.Option(2, help="C-space cells per voxel edge (method cspace)"),
+    method: str = typer.Option("exact", help="exact (voxel-exact footprint test) or cspace (per-bin C-space)"),
     polygon: Optional[str] = typer.Option(None, help="convex search polygon 'x,y;x,y;...' (default: points' xy box)"),
     bounds: Optional[str] = typer.Option(None, help="search box 'xmin,ymin,xmax,ymax' (alternative to --polygon)"),
     fuse_visible: bool = typer.Option(True, help="fuse the file's observed cloud into every world"),
@@ -83,7 +84,7 @@ def collide_cmd(
         poly = _parse_polygon(polygon) if polygon else (_parse_bounds(bounds) if bounds else None)
         volume = None if poly is None else {"polygon": poly.tolist(), "z": [clearance, height]}
         robot = C.RobotConfig(length=length, width=width, height=height, clearance=clearance)
-        grid = C.GridConfig(voxel=voxel, bins=bins, subdiv=subdiv)
+        grid = C.GridConfig(voxel=voxel, bins=bins, subdiv=subdiv, method=method)
         if volume is not None:
             volume = SearchVolume.parse(volume, field="--polygon")
         cs = C.build_cspace(ws[index], volume, robot=robot, grid=grid, require_floor=False)
