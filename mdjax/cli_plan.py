@@ -81,6 +81,7 @@ def eval_plan(
     from mdjax import planning as P
     from mdjax.io import load_worlds, write_json
     from mdjax.tasks import read_tasks
+    from kernels.search import LabelBudgetExceeded
 
     try:
         robot = C.RobotConfig(length=length, width=width, height=height, clearance=clearance)
@@ -111,10 +112,10 @@ def eval_plan(
             try:
                 results.append(P.plan_task(task, w[wi], gt_world, visible=visible, config=cfg, task_index=i,
                                            vocab=w.vocab))
-            except ValueError as e:
-                raise ValueError(f"task {task.task_id!r}: {e}") from None
+            except (ValueError, LabelBudgetExceeded) as e:
+                raise type(e)(f"task {task.task_id!r}: {e}") from None
         summary = P.summarize(results, num_resamples=resamples)
-    except ValueError as e:
+    except (ValueError, LabelBudgetExceeded) as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)
     write_json(out, {"config": _config_json(cfg), "gt_format": GT_FORMAT, "tasks": results, "summary": summary})

@@ -84,11 +84,11 @@ def test_success_bits_equal_brute_force_pose_check(small):
 
 def test_unreachable_target_gives_no_path():
     """No world holds the queried class: a defined no-path result, never a crash."""
-    w = pw.worlds(4, 3, num_points=2500, num_boxes=3, target_label=5)
-    gt = pw.room(50, num_points=2500, num_boxes=3)
+    w = pw.worlds(4, 6, num_points=3000, num_boxes=4, target_label=5)
+    gt = pw.room(50, num_points=3000, num_boxes=4)
     obj = _task_obj(gt)
     task = parse_task(obj)
-    r = P.plan_task(task, w, gt, config=P.PlanConfig(num_nodes=80, k=6), methods=("ours", "gt_oracle"))
+    r = P.plan_task(task, w, gt, config=CFG, methods=("ours", "gt_oracle"))
     ours = r["methods"]["ours"]
     assert r["p_det"] == 0.0
     assert not ours["found"] and ours["p_plan"]["value"] == 0.0 and ours["path"] == []
@@ -112,15 +112,15 @@ def test_bad_input_errors():
 
 
 def test_eval_plan_cli_end_to_end(tmp_path):
-    w = pw.worlds(5, 4, num_points=2500, num_boxes=3)
-    gts = [pw.room(70 + i, num_points=2500, num_boxes=3) for i in range(2)]
+    w = pw.worlds(5, 6, num_points=3000, num_boxes=4)
+    gts = [pw.room(70 + i, num_points=3000, num_boxes=4) for i in range(2)]
     tasks = [_task_obj(g, task_id=f"t{i}") for i, g in enumerate(gts)]
     (tmp_path / "tasks.jsonl").write_text("".join(json.dumps(t) + "\n" for t in tasks))
     save_worlds(tmp_path / "worlds.npz", np.stack([w, w]), task_ids=["t0", "t1"])
     save_worlds(tmp_path / "gt.npz", np.stack(gts)[:, None], task_ids=["t0", "t1"])
     out = tmp_path / "plan.json"
     args = ["eval", "plan", "--tasks", str(tmp_path / "tasks.jsonl"), "--worlds", str(tmp_path / "worlds.npz"),
-            "--gt", str(tmp_path / "gt.npz"), "--out", str(out), "--num-nodes", "80", "--k", "6",
+            "--gt", str(tmp_path / "gt.npz"), "--out", str(out), "--num-nodes", "160", "--k", "10", "--seed", "1",
             "--resamples", "200", "--no-progress"]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
