@@ -28,10 +28,12 @@ general. Two solvers:
   run with the initial set masked by the goal set of one candidate terminal
   (for a fixed terminal ``t`` the objective is ``|⋀π ∧ goal[t]|``, so masking
   by ``goal[t]`` makes the greedy's priority equal that terminal's objective).
-  The best terminal over all passes is returned. Passes are vmapped; the loop
-  is one jitted ``lax.while_loop`` (measured faster than a host heap, see
-  :func:`greedy_search_host`, which gives identical results and is kept as
-  a reference).
+  The best terminal over all passes is returned. Each pass is one jitted
+  ``lax.while_loop``; passes run one after another (vmapping them was
+  slower on CPU) and a refinement pass stops as soon as no open label can
+  beat the incumbent of the earlier passes, so refinement usually costs a
+  fraction of a pass. :func:`greedy_search_host` (numpy + heap) is the
+  same algorithm, kept as a reference: it is 2-3x slower at V = 3000.
 * :func:`exact_search` — label-setting with dominance pruning: a node keeps
   every non-dominated surviving-world set (a label is dominated when a
   superset label exists at the same node; its extensions can never do
@@ -228,7 +230,7 @@ class GreedyLabels(NamedTuple):
 
 
 @jax.jit
-def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start):
+def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, floor=0):
     """Best-first one-label-per-node propagation (see module docstring).
 
     Args:
@@ -239,6 +241,8 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start):
       goal_bits: u32[V W] worlds whose target each node reaches.
       init_bits: u32[W] worlds at the start.
       start: i32[] start node.
+      floor: i32[] a success already achieved elsewhere (e.g. by an earlier
+        pass); the pass stops once no open label can exceed it.
 
     Returns:
       :class:`GreedyLabels`. Nodes are settled in order of
@@ -265,7 +269,7 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start):
     def cond(state):
         # stop when no open label can reach the incumbent: a label's count
         # bounds every success below it (strict, so length ties are kept)
-        return (state[-2] > 0) & (state[-2] >= state[-1])
+        return (state[-2] > 0) & (state[-2] >= state[-1]) & (state[-2] > floor)
 
     def body(state):
         labels, count, dist, parent, pedge, done, v, _, inc = state
@@ -292,19 +296,6 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start):
     state = (labels, count, dist, parent, pedge, done, v0, best0, jnp.int32(0))
     labels, count, dist, parent, pedge, *_ = jax.lax.while_loop(cond, body, state)
     return GreedyLabels(labels, count, dist, parent, pedge)
-
-
-@jax.jit
-def _greedy_passes(nbr, eid, edge_bits, edge_len, goal_bits, inits, start):
-    """vmaps :func:`greedy_labels` over ``inits: u32[P W]`` and scores terminals.
-
-    Returns (GreedyLabels with a leading P axis, success i32[P V]).
-    """
-    out = jax.vmap(greedy_labels, in_axes=(None, None, None, None, None, 0, None))(
-        nbr, eid, edge_bits, edge_len, goal_bits, inits, start)
-    success = popcount(out.labels & goal_bits[None])
-    success = jnp.where(out.count >= 0, success, -1)
-    return out, success
 
 
 def _candidate_inits(goal_bits: np.ndarray, init_bits: np.ndarray, refine: int) -> np.ndarray:
@@ -353,22 +344,37 @@ def greedy_search(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start:
     nbr, eid = np.asarray(nbr, np.int32), np.asarray(eid, np.int32)
     ebits = np.asarray(edge_bits, np.uint32).reshape(-1, w)
     elen = np.asarray(edge_len, np.float32).reshape(-1)
-    vp, dp, ep, wp, pp = (_bucket(x) for x in (v_count, nbr.shape[1], ebits.shape[0], w, inits.shape[0]))
-    out, success = _greedy_passes(
-        jnp.asarray(_pad(nbr, (vp, dp), -1)), jnp.asarray(_pad(eid, (vp, dp), -1)),
-        jnp.asarray(_pad(ebits, (ep, wp), 0)), jnp.asarray(_pad(elen, (ep,), 1.0)),
-        jnp.asarray(_pad(goal_bits, (vp, wp), 0)), jnp.asarray(_pad(inits, (pp, wp), 0)), jnp.int32(start))
-    success = np.asarray(success)[:, :v_count]
-    dist = np.asarray(out.dist)[:, :v_count]
-    best = success.max()
-    if best <= 0:
+    vp, dp, ep, wp = (_bucket(x) for x in (v_count, nbr.shape[1], ebits.shape[0], w))
+    graph = (jnp.asarray(_pad(nbr, (vp, dp), -1)), jnp.asarray(_pad(eid, (vp, dp), -1)),
+             jnp.asarray(_pad(ebits, (ep, wp), 0)), jnp.asarray(_pad(elen, (ep,), 1.0)))
+    goal_p = _pad(goal_bits, (vp, wp), 0)
+    goal_j = jnp.asarray(goal_p)
+    best, best_len, found = 0, np.inf, None
+    # Passes run one after another (measured faster on CPU than vmapping
+    # them); a later pass only looks for strictly better terminals, so it
+    # stops as soon as its open counts drop to the incumbent.
+    for p, init in enumerate(inits):
+        if p > 0 and int(np.bitwise_count(init).sum()) <= best:
+            continue
+        out = greedy_labels(*graph, goal_j, jnp.asarray(_pad(init, (wp,), 0)), jnp.int32(start),
+                            jnp.int32(best if p > 0 else 0))
+        count = np.asarray(out.count)[:v_count]
+        labels = np.asarray(out.labels)[:v_count]
+        dist = np.asarray(out.dist)[:v_count]
+        succ = np.where(count >= 0, np.bitwise_count(labels & goal_p[:v_count]).sum(-1).astype(np.int64), -1)
+        top = int(succ.max())
+        if top <= 0:
+            continue
+        cand = np.flatnonzero(succ == top)
+        t = int(cand[np.argmin(dist[cand])])
+        if top > best or (top == best and dist[t] < best_len):
+            best, best_len, found = top, float(dist[t]), (out, t)
+    if found is None:
         return no_path(w)
-    cand = np.argwhere(success == best)
-    k = int(np.argmin(dist[cand[:, 0], cand[:, 1]]))
-    pi, t = (int(x) for x in cand[k])
-    nodes, edges = trace_path(np.asarray(out.parent[pi]), np.asarray(out.parent_edge[pi]), t)
-    bits = np.asarray(out.labels[pi, t])[:w] & goal_bits[t]
-    return PathResult(nodes, edges, bits, int(best), float(dist[pi, t]))
+    out, t = found
+    nodes, edges = trace_path(np.asarray(out.parent), np.asarray(out.parent_edge), t)
+    bits = np.asarray(out.labels[t])[:w] & goal_bits[t]
+    return PathResult(nodes, edges, bits, int(best), best_len)
 
 
 def _bucket(n: int, minimum: int = 4) -> int:
@@ -399,7 +405,10 @@ def greedy_search_host(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, s
     init_bits = np.asarray(init_bits, np.uint32)
     v_count, w = goal_bits.shape[0], init_bits.shape[0]
     best = (0, np.inf, None)
-    for init in _candidate_inits(goal_bits, init_bits, refine):
+    for p, init in enumerate(_candidate_inits(goal_bits, init_bits, refine)):
+        floor = best[0] if p > 0 else 0
+        if p > 0 and int(np.bitwise_count(init).sum()) <= floor:
+            continue
         labels = np.zeros((v_count, w), np.uint32)
         count = np.full(v_count, -1, np.int64)
         dist = np.full(v_count, np.inf, np.float32)
@@ -413,7 +422,7 @@ def greedy_search_host(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, s
             negc, d0, v = heapq.heappop(heap)
             if done[v] or -negc != count[v] or d0 != dist[v]:
                 continue
-            if count[v] <= 0 or count[v] < inc:
+            if count[v] <= 0 or count[v] < inc or count[v] <= floor:
                 break
             done[v] = True
             inc = max(inc, int(np.bitwise_count(labels[v] & goal_bits[v]).sum()))

@@ -239,7 +239,7 @@ def test_no_retrace_second_call():
     edges, eb, gb, el = random_graph(rng, 8, 16, 20)
     nbr, eid = S.adjacency(edges, num_nodes=8)
     S.greedy_search(nbr, eid, eb, el, gb, S.full_bits_np(20))
-    before = S._greedy_passes._cache_size()
+    before = S.greedy_labels._cache_size()
     gb2 = S.pack_bits_np(rng.random((8, 20)) < 0.5)
     S.greedy_search(nbr, eid, eb, el, gb2, S.full_bits_np(20))
-    assert S._greedy_passes._cache_size() == before
+    assert S.greedy_labels._cache_size() == before
