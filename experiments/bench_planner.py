@@ -32,7 +32,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -185,7 +184,8 @@ def run(args) -> dict:
         ours = edge_s / checks
         row = {"cspace_s": cs_s, "cspace_first_call_s": first_cs, "roadmap_build_s": build_s,
                "edge_checks_s": edge_s, "search_s": search_s, "search_worlds_succeeding": search_found,
-               "num_edges": rm.num_edges, "checked_poses": poses, "padded_poses": int(C.CHUNK * np.ceil((steps + 1) / C.CHUNK).sum()),
+               "num_edges": rm.num_edges, "checked_poses": poses,
+               "padded_poses": int(C.CHUNK * np.ceil((steps + 1) / C.CHUNK).sum()),
                "pose_world_checks": checks, "ours_s_per_check": ours,
                "edge_free_fraction": float(rm.edge_free_mask().mean()),
                "task_seconds": cs_s + build_s + edge_s + (search_s or 0.0)}

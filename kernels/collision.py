@@ -454,5 +454,8 @@ def exact_collision_words(configs, spans, origin, *, grid_shape, length, width, 
     return jax.lax.fori_loop(0, slabs, body, jnp.zeros((configs.shape[0], spans.shape[-1]), jnp.uint32))
 
 
-__all__ = ["footprint_slabs", "span_table", "footprint_vertices", "slab_row", "slab_intervals", "exact_collision_words", "WORD", "swept_offsets", "swept_rows", "sparse_table", "dilate", "cell_of",
-           "collision_words", "collides", "collision_fraction"]
+__all__ = [
+    "footprint_slabs", "span_table", "footprint_vertices", "slab_row", "slab_intervals",
+    "exact_collision_words", "WORD", "swept_offsets", "swept_rows", "sparse_table", "dilate",
+    "cell_of", "collision_words", "collides", "collision_fraction"
+]

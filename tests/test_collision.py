@@ -10,11 +10,9 @@ that FCL finds colliding); the false-collision rate is reported and bounded.
 from __future__ import annotations
 
 import math
-import os
 import sys
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

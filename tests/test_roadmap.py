@@ -7,15 +7,12 @@ import sys
 from collections import deque
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 import planner_worlds as pw  # noqa: E402
 
-from kernels import occupancy as ko  # noqa: E402
-from kernels import roadmap as kr  # noqa: E402
 from mdjax import collide as C  # noqa: E402
 from mdjax.tasks import SearchVolume  # noqa: E402
 
@@ -201,14 +198,19 @@ def _ompl_solves(points, cs, start, goal, *, time_s):
     lo, hi = poly.min(0), poly.max(0)
     space = ob.SE2StateSpace()
     b = ob.RealVectorBounds(2)
-    b.setLow(0, lo[0]); b.setHigh(0, hi[0]); b.setLow(1, lo[1]); b.setHigh(1, hi[1])  # noqa: E702
+    for axis in (0, 1):
+        b.setLow(axis, float(lo[axis]))
+        b.setHigh(axis, float(hi[axis]))
     space.setBounds(b)
     ss = og.SimpleSetup(space)
     ss.setStateValidityChecker(lambda s: not ref.collides((s.getX(), s.getY(), s.getYaw())))
     si = ss.getSpaceInformation()
     si.setStateValidityCheckingResolution(0.004)
-    s0 = space.allocState(); s0.setX(float(start[0])); s0.setY(float(start[1])); s0.setYaw(float(start[2]))  # noqa: E702
-    g = space.allocState(); g.setX(float(goal[0])); g.setY(float(goal[1])); g.setYaw(0.0)  # noqa: E702
+    s0, g = space.allocState(), space.allocState()
+    for st, (x, y, th) in ((s0, start), (g, (goal[0], goal[1], 0.0))):
+        st.setX(float(x))
+        st.setY(float(y))
+        st.setYaw(float(th))
     ss.setStartAndGoalStates(s0, g, 0.1)
     ss.setPlanner(og.PRM(si))
     ss.solve(time_s)
