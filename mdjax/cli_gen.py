@@ -28,7 +28,8 @@ def eval_gen(
     tau: str = typer.Option("0.25,0.5,1.0", "--tau", help="OPR tolerances in metres, comma-separated."),
     voxel: float = typer.Option(0.10, help="Instance-splitting voxel (m)."),
     chamfer: str = typer.Option("exact", help="Chamfer mode: exact | grid | none."),
-    chamfer_voxel: float = typer.Option(0.05, help="Grid-mode Chamfer voxel h (error <= 2*sqrt(3)*h)."),
+    chamfer_voxel: float = typer.Option(0.05, help="Grid-mode Chamfer voxel h (a priori error <= 3*sqrt(3)*h)."),
+    chamfer_form: str = typer.Option("diff", help="Exact-mode distances: diff (exact) | dot (~3x faster)."),
     delta: float = typer.Option(0.05, help="Interval miss probability."),
     interval: str = typer.Option("hoeffding", help="hoeffding | wilson | clopper_pearson | bernstein."),
     task_batch: int = typer.Option(8, help="Tasks per jitted chunk."),
@@ -44,7 +45,8 @@ def eval_gen(
 
     try:
         cfg = GenConfig(ks=_split(k, int, "K"), taus=_split(tau, float, "tau"), voxel=voxel, chamfer=chamfer,
-                        chamfer_voxel=chamfer_voxel, delta=delta, interval=interval, task_batch=task_batch,
+                        chamfer_voxel=chamfer_voxel, chamfer_form=chamfer_form, delta=delta, interval=interval,
+                        task_batch=task_batch,
                         metrics=None if metrics is None else _split(metrics, str, "metrics"))
         task_list = read_tasks(tasks)
         w, ids, _ = load_worlds(worlds, fuse_visible=fuse_visible)

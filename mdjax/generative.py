@@ -61,7 +61,11 @@ class GenConfig:
       taus: OPR tolerances τ in metres (each ≥ 0).
       voxel: instance-splitting voxel in metres (SPEC §4 default 0.10).
       chamfer: ``exact`` | ``grid`` | ``none``.
-      chamfer_voxel: grid-mode voxel h; error ≤ 2·√3·h.
+      chamfer_voxel: grid-mode voxel h (the error bound is in the report).
+      chamfer_form: exact-mode distance evaluation: ``diff`` (coordinate
+        differences, exact to float32 rounding: a GT oracle scores 0) or
+        ``dot`` (|a|²+|b|²−2a·b, ~3× faster, up to ~1e-4 m off near
+        coincident points).
       delta: interval miss probability.
       interval: interval method (see :mod:`mdjax.bounds`).
       alpha: D_sem smoothing.
@@ -74,6 +78,7 @@ class GenConfig:
     voxel: float = 0.10
     chamfer: str = "exact"
     chamfer_voxel: float = 0.05
+    chamfer_form: str = "diff"
     delta: float = 0.05
     interval: str = "hoeffding"
     alpha: float = 1.0
@@ -91,6 +96,8 @@ class GenConfig:
         validate.as_delta(self.delta)
         if self.chamfer not in CHAMFER_MODES:
             validate.fail("chamfer", f"one of {CHAMFER_MODES}", self.chamfer)
+        if self.chamfer_form not in ("diff", "dot"):
+            validate.fail("chamfer_form", "'diff' or 'dot'", self.chamfer_form)
         if self.interval not in bounds.METHODS:
             validate.fail("interval", f"one of {bounds.METHODS}", self.interval)
         if int(self.task_batch) < 1:
@@ -305,7 +312,8 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
         if gt_all is not None:
             gt = jnp.asarray(gt_all[idx])
             state["chamfer"][lo:hi] = np.asarray(chamfer_k.chamfer_batch(
-                pts, gt, region=ctx.score_region, mode=cfg.chamfer, voxel=cfg.chamfer_voxel))[:k]
+                pts, gt, region=ctx.score_region, mode=cfg.chamfer, voxel=cfg.chamfer_voxel,
+                form=cfg.chamfer_form))[:k]
         if ckpt is not None:
             ckpt.save(ci + 1, state)
         bar.update(1)
@@ -370,7 +378,7 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
         "chamfer_min": _num(_nanmean(cd_min)) if cfg.chamfer != "none" else None,
         "chamfer_mode": cfg.chamfer,
         "chamfer_error_bound": (float(chamfer_k.grid_bound(cfg.chamfer_voxel)) if cfg.chamfer == "grid"
-                                else 0.0 if cfg.chamfer == "exact" else None),
+                                else None),
     }
     # semantic KL: model = per-sample presence rates, GT = presence in the GT cloud (when given)
     aggregate.update(_semantic(tasks, stats["presence"], cfg, vocab))
