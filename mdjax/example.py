@@ -96,6 +96,9 @@ def make_example(num_tasks: int = 6, num_worlds: int = 16, *, seed: int = 0, den
         objects = _place(names, w, d, rng)
         target_name, target_box = objects[0]
         gt = _room_cloud(w, d, h, objects, rng, vocab, density)
+        # the GT box is the AABB of the target's GT points (its only instance of the class here)
+        tgt = gt[np.round(gt[:, 3]) == vocab.label_of(target_name), :3]
+        target_box = np.r_[tgt.min(0), tgt.max(0)]
         samples = []
         for _ in range(num_worlds):
             objs = []

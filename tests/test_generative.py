@@ -72,8 +72,9 @@ def test_matches_independent_loops(result, example):
     np.testing.assert_allclose(result["aggregate"]["mOPR"], mopr, atol=1e-6)
 
 
-def test_oracle_scores_the_ceiling_and_no_generation_the_floor(example):
-    tasks, points, ids = example
+def test_oracle_scores_the_ceiling_and_no_generation_the_floor():
+    # dense enough that each object is one 26-connected instance at the 0.10 m voxel
+    tasks, points, ids = make_example(num_tasks=3, num_worlds=2, seed=1, density=400.0)
     n = 4
     m = max(t.gt_points.shape[0] for t in tasks)
     oracle = np.stack([pad_clouds([t.gt_points] * n, m) for t in tasks])
