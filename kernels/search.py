@@ -251,14 +251,22 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, fl
       settled node (no open label can match it). Unsettled nodes may hold
       tentative labels; their success never exceeds the incumbent.
     """
+    # Only settled nodes store their label (one row written per iteration);
+    # a tentative label is implied by (parent, parent_edge) and rebuilt when
+    # the node is settled, so the loop never scatters D label rows.
     v_count, _ = nbr.shape
     w = edge_bits.shape[1]
-    labels = jnp.zeros((v_count, w), jnp.uint32).at[start].set(init_bits)
+    labels = jnp.zeros((v_count, w), jnp.uint32)
     count = jnp.full((v_count,), -1, jnp.int32).at[start].set(popcount(init_bits))
     dist = jnp.full((v_count,), jnp.inf, jnp.float32).at[start].set(0.0)
     parent = jnp.full((v_count,), -1, jnp.int32)
     pedge = jnp.full((v_count,), -1, jnp.int32)
     done = jnp.zeros((v_count,), bool)
+
+    def label_of(v, labels, parent, pedge):
+        p = parent[v]
+        from_parent = labels[jnp.maximum(p, 0)] & edge_bits[jnp.maximum(pedge[v], 0)]
+        return jnp.where(p >= 0, from_parent, init_bits)
 
     def select(count, dist, done):
         score = jnp.where(done, -1, count)
@@ -272,29 +280,35 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, fl
         return (state[-2] > 0) & (state[-2] >= state[-1]) & (state[-2] > floor)
 
     def body(state):
-        labels, count, dist, parent, pedge, done, v, _, inc = state
+        # ``lv`` (the label of ``v``) was read at the end of the previous
+        # iteration, after its writes: every buffer here is written before it
+        # is read, so XLA updates the loop carries in place (no copies).
+        labels, count, dist, parent, pedge, done, v, lv, _, inc = state
+        labels = jax.lax.dynamic_update_slice(labels, lv[None], (v, jnp.int32(0)))
         done = done.at[v].set(True)
-        inc = jnp.maximum(inc, popcount(labels[v] & goal_bits[v]))
+        inc = jnp.maximum(inc, popcount(lv & goal_bits[v]))
         u, e = nbr[v], eid[v]
         valid = u >= 0
         ui = jnp.where(valid, u, 0)
         ei = jnp.where(valid, e, 0)
-        new = labels[v][None, :] & edge_bits[ei]
-        c = popcount(new)
+        c = popcount(lv[None, :] & edge_bits[ei])
         d = dist[v] + edge_len[ei]
         better = valid & ~done[ui] & ((c > count[ui]) | ((c == count[ui]) & (d < dist[ui])))
         idx = jnp.where(better, ui, v_count)
-        labels = labels.at[idx].set(new, mode="drop")
         count = count.at[idx].set(c, mode="drop")
         dist = dist.at[idx].set(d, mode="drop")
         parent = parent.at[idx].set(v.astype(jnp.int32), mode="drop")
         pedge = pedge.at[idx].set(ei, mode="drop")
         v2, best = select(count, dist, done)
-        return labels, count, dist, parent, pedge, done, v2, best, inc
+        return labels, count, dist, parent, pedge, done, v2, label_of(v2, labels, parent, pedge), best, inc
 
     v0, best0 = select(count, dist, done)
-    state = (labels, count, dist, parent, pedge, done, v0, best0, jnp.int32(0))
-    labels, count, dist, parent, pedge, *_ = jax.lax.while_loop(cond, body, state)
+    state = (labels, count, dist, parent, pedge, done, v0, init_bits, best0, jnp.int32(0))
+    labels, count, dist, parent, pedge, done, *_ = jax.lax.while_loop(cond, body, state)
+    # tentative nodes: rebuild their label from the (settled) parent
+    rebuilt = labels[jnp.maximum(parent, 0)] & edge_bits[jnp.maximum(pedge, 0)]
+    rebuilt = jnp.where((parent >= 0)[:, None], rebuilt, init_bits[None])
+    labels = jnp.where((done | (count < 0))[:, None], labels, rebuilt)
     return GreedyLabels(labels, count, dist, parent, pedge)
 
 

@@ -84,7 +84,7 @@ def _place(names, w, d, rng):
     return placed
 
 
-def make_example(num_tasks: int = 6, num_worlds: int = 16, *, seed: int = 0, density: float = 60.0,
+def make_example(num_tasks: int = 6, num_worlds: int = 16, *, seed: int = 0, density: float = 100.0,
                  keep: float = 0.85, jitter: float = 0.6, vocab: Vocabulary = DEFAULT_VOCAB):
     """Builds ``(tasks, points f32[T N M 4], task_ids)``; GT clouds are in ``task.gt_points``."""
     rng = np.random.default_rng(seed)
