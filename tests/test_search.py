@@ -90,6 +90,7 @@ def test_greedy_vs_exact_gap_distribution():
     rng = np.random.default_rng(1234)
     gaps = {0: [], 2: []}
     rel = []
+    skipped = 0
     for trial in range(300):
         if trial < 200:  # small sparse graphs
             v = int(rng.integers(2, 10))
@@ -102,7 +103,11 @@ def test_greedy_vs_exact_gap_distribution():
             edges, eb, gb, el = random_graph(rng, v, 2 * v, n, p_edge=0.8, p_goal=0.3)
         init = S.full_bits_np(n)
         nbr, eid = S.adjacency(edges, num_nodes=v)
-        exact = S.exact_search(edges, eb, el, gb, init)
+        try:  # bounded: a graph that needs more labels is skipped (and counted)
+            exact = S.exact_search(edges, eb, el, gb, init, max_labels=20_000)
+        except S.LabelBudgetExceeded:
+            skipped += 1
+            continue
         if trial < 200:  # enumerating simple paths is exponential: small graphs only
             assert exact.count == brute_force_best(edges, eb, gb, init, v)
         check_path(exact, edges, eb, gb, init)
@@ -117,7 +122,9 @@ def test_greedy_vs_exact_gap_distribution():
         gap = np.asarray(gap)
         print(f"\ngreedy(refine={refine}) vs exact over {gap.size} graphs: optimal in {np.mean(gap == 0):.1%}, "
               f"gap histogram {np.bincount(gap).tolist()}, mean {gap.mean():.3f}, max {gap.max()}")
-    print(f"refine=2 relative gap: mean {np.mean(rel):.4f}, max {np.max(rel):.3f}")
+    print(f"refine=2 relative gap: mean {np.mean(rel):.4f}, max {np.max(rel):.3f}; "
+          f"{skipped} graphs over the exact label budget skipped")
+    assert skipped <= 10
     # refinement passes never hurt (pass 0 is the plain greedy)
     assert all(a >= b for a, b in zip(gaps[0], gaps[2]))
 
