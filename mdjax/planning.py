@@ -258,6 +258,7 @@ def _replay(poses: np.ndarray, gt_cs: C.CSpace, task: Task, oracle_length: float
 
 def _frechet(pp, n, qq, m) -> float:
     lp = max(pp.shape[0], qq.shape[0])
+    lp = max(POSE_BUCKET, -(-lp // POSE_BUCKET) * POSE_BUCKET)  # bucketed: bounded recompiles
     a = np.zeros((lp, 2), np.float32)
     b = np.zeros((lp, 2), np.float32)
     a[: pp.shape[0]] = pp[:, :2]
