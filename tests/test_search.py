@@ -250,3 +250,16 @@ def test_no_retrace_second_call():
     gb2 = S.pack_bits_np(rng.random((8, 20)) < 0.5)
     S.greedy_search(nbr, eid, eb, el, gb2, S.full_bits_np(20))
     assert S.greedy_labels._cache_size() == before
+
+
+def test_greedy_loop_updates_labels_in_place():
+    """Performance guard: the while body must not copy the u32[V W] label buffer
+    (a copy per iteration made the search O(V·N) per step; see greedy_labels)."""
+    import jax.numpy as jnp
+
+    v, d, e, w = 64, 8, 128, 4
+    args = (jnp.zeros((v, d), jnp.int32), jnp.zeros((v, d), jnp.int32), jnp.zeros((e, w), jnp.uint32),
+            jnp.ones(e, jnp.float32), jnp.zeros((v, w), jnp.uint32), jnp.zeros(w, jnp.uint32), jnp.int32(0),
+            jnp.int32(0))
+    hlo = S.greedy_labels.lower(*args).compile().as_text()
+    assert f"u32[{v},{w}]{{1,0}} copy(" not in hlo
