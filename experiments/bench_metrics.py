@@ -41,9 +41,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
-from mdjax.generative import _extents, _placement, _summaries  # noqa: E402
+from mdjax.generative import _Buffers, _summaries  # noqa: E402
 from mdjax.registry import TaskContext  # noqa: E402
-from mdjax.worlds import bucket_size  # noqa: E402
 
 KS = (1, 2, 4, 8, 16, 32, 64, 100)
 TAUS = (0.25, 0.5, 1.0)
@@ -162,28 +161,23 @@ def main(argv=None):
     ref_done = 0
     d_all, c_all, det_all, tgt_all = [], [], [], []
     compile_s = None
-    capacity, grid = None, None
+    buffers = None
     for lo in range(0, args.tasks, args.chunk):
         t = min(args.chunk, args.tasks - lo)
         pts, labels, gt = make_chunk(rng, args.chunk, args.samples, args.points)  # full chunk: fixed shapes
         jp, ctx = jnp.asarray(pts), ctx_for(labels, gt)
-        if capacity is None:
-            count, extent = _extents(jp, ctx.label, jnp.float32(VOXEL))
-            capacity = bucket_size(int(count), minimum=64)
-            grid = (32, 32, 32)
+        if buffers is None:  # size the buffers on the first chunk (growing on overflow), then keep them
+            buffers = _Buffers(jp, ctx.label, jnp.float32(VOXEL))
             t0 = time.perf_counter()
-            jax.block_until_ready(_placement(jp, ctx, jnp.float32(VOXEL), capacity=capacity, grid=grid,
-                                             presorted=False))
+            jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), False))
             first = time.perf_counter() - t0
         t0 = time.perf_counter()
-        out = _placement(jp, ctx, jnp.float32(VOXEL), capacity=capacity, grid=grid, presorted=False)
+        out = buffers.placement(jp, ctx, jnp.float32(VOXEL), False)  # re-runs a chunk that overflows
         jax.block_until_ready(out)
         dt = time.perf_counter() - t0
         if compile_s is None:
             compile_s = max(first - dt, 0.0)
         t_ours_place += dt * t / args.chunk
-        if int(jnp.max(out.count)) > capacity or bool(jnp.any(out.aliased)):
-            raise SystemExit("buffer overflow in the benchmark; enlarge capacity/grid")
         d_all.append(np.asarray(out.d)[:t])
         c_all.append(np.asarray(out.centre)[:t])
         det_all.append(np.asarray(out.detected)[:t])
@@ -237,7 +231,7 @@ def main(argv=None):
         "speedup_vs_numpy_from_d": t_ref_stats / t_ours_stats,
         "ours_us_per_sample_placement": t_ours_place / (args.tasks * args.samples) * 1e6,
         "ref_us_per_sample_placement": t_ref_place / (args.tasks * args.samples) * 1e6,
-        "compile_seconds_placement": compile_s, "compile_seconds_grid_energy": compile_stats,
+        "compile_seconds_placement": compile_s, "capacity": buffers.capacity, "hash_grid": list(buffers.grid), "compile_seconds_grid_energy": compile_stats,
         "chamfer": cham,
         "chamfer_ratio_vs_ckdtree": cham.get("chamfer_ratio_vs_ckdtree"),
     }
