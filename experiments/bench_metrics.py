@@ -41,7 +41,17 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
-from mdjax.generative import _Buffers, _summaries  # noqa: E402
+from kernels.energy import placement_energy  # noqa: E402
+from kernels.opr import opr_grid  # noqa: E402
+from mdjax.generative import _Buffers  # noqa: E402
+
+
+@jax.jit
+def grid_energy_pdet(d, centre, detected, target, ks, taus):
+    """Exactly what the reference computes: the K × τ grid, per-task energy, p_det."""
+    mopr, bopr = opr_grid(d, ks, taus)
+    energy = jax.vmap(placement_energy)(centre, detected, target)
+    return mopr, bopr, energy, jnp.mean(detected.astype(jnp.float32))
 from mdjax.registry import TaskContext  # noqa: E402
 
 KS = (1, 2, 4, 8, 16, 32, 64, 100)
@@ -199,21 +209,22 @@ def main(argv=None):
     ks, taus = jnp.asarray(KS, jnp.int32), jnp.asarray(TAUS, jnp.float32)
     args_j = (jnp.asarray(d), jnp.asarray(c), jnp.asarray(det), jnp.asarray(tgt), ks, taus)
     t0 = time.perf_counter()
-    jax.block_until_ready(_summaries(*args_j))
+    jax.block_until_ready(grid_energy_pdet(*args_j))
     first = time.perf_counter() - t0
     reps = 5
     t0 = time.perf_counter()
     for _ in range(reps):
-        res = _summaries(*args_j)
+        res = grid_energy_pdet(*args_j)
     jax.block_until_ready(res)
     t_ours_stats = (time.perf_counter() - t0) / reps
     compile_stats = max(first - t_ours_stats, 0.0)
     t0 = time.perf_counter()
     mopr_r, bopr_r, energy_r, pdet_r = ref_from_stats(d, c, tgt)
     t_ref_stats = time.perf_counter() - t0
-    mopr_t, bopr_t, energy, _, _ = (np.asarray(a) for a in res)
-    np.testing.assert_allclose(mopr_t.mean(0), mopr_r, atol=1e-5)
-    np.testing.assert_allclose(bopr_t.mean(0), bopr_r, atol=1e-5)
+    mopr, bopr, energy, pdet = (np.asarray(a) for a in res)
+    np.testing.assert_allclose(mopr, mopr_r, atol=1e-5)
+    np.testing.assert_allclose(bopr, bopr_r, atol=1e-5)
+    np.testing.assert_allclose(pdet, pdet_r, atol=1e-6)
     np.testing.assert_allclose(energy, energy_r, rtol=1e-4, atol=1e-5, equal_nan=True)
 
     from experiments.chamfer_timing import measure

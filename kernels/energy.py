@@ -41,10 +41,20 @@ def placement_energy(centres, detected, target):
 def placement_energy_budget(centres, detected, target, ks):
     """Energy over the first k samples for each budget: ``f32[K]`` (NaN where none detected).
 
+    The pairwise distance matrix is formed once; the prefix sums
+    ``Σ_{i<k} w_i e_i`` and ``Σ_{i,j<k} w_i w_j ‖c_i − c_j‖`` for all k come
+    from cumulative sums along both axes, so the cost is O(N²), not O(K N²).
+
     Args:
       centres: f32[N 3]; detected: bool[N]; target: f32[3].
       ks: i32[K] budgets in 1..N.
     """
-    n = centres.shape[0]
-    prefix = jnp.arange(n)[None, :] < ks[:, None]  # [K N]
-    return jax.vmap(lambda m: placement_energy(centres, detected & m, target))(prefix)
+    w = detected.astype(jnp.float32)
+    c = jnp.where(detected[:, None], centres, 0.0)
+    err = w * safe_norm(c - target[None, :])
+    pair = w[:, None] * w[None, :] * safe_norm(c[:, None, :] - c[None, :, :])
+    cum = lambda x, axis: jax.lax.associative_scan(jnp.add, x, axis=axis)
+    n = cum(w, 0)[ks - 1]
+    first = cum(err, 0)[ks - 1] / jnp.maximum(n, 1.0)
+    second = cum(cum(pair, 0), 1)[ks - 1, ks - 1] / (2.0 * jnp.maximum(n, 1.0) ** 2)
+    return jnp.where(n > 0, first - second, jnp.nan)

@@ -45,7 +45,7 @@ _OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for 
                      if (dx, dy, dz) != (0, 0, 0)], np.int32)
 _OFFSET_KEYS = (_OFFSETS[:, 0] << 20) + (_OFFSETS[:, 1] << 10) + _OFFSETS[:, 2]
 _MAX_EXTENT = 1021  # rel + 1 ± 1 must stay inside 10 bits
-DEFAULT_GRID = (32, 32, 32)
+DEFAULT_GRID = (32, 32, 16)
 
 
 class Placement(NamedTuple):
@@ -107,6 +107,13 @@ def target_slots(points, label, *, capacity: int, presorted: bool):
     return jnp.where(live, jnp.minimum(idx, m - 1), 0), live, count
 
 
+def _hash2(key, size: int):
+    """Multiplicative (Fibonacci) hash of packed keys into ``[0, size)`` (size a power of two)."""
+    bits = int(size).bit_length() - 1
+    h = key.astype(jnp.uint32) * jnp.uint32(0x9E3779B1)
+    return (h >> jnp.uint32(32 - bits)).astype(jnp.int32)
+
+
 def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAULT_GRID):
     """26-connected components of points on a voxel grid.
 
@@ -138,14 +145,28 @@ def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAU
     def cell(k):  # hash cell of packed keys: the low bits of each axis (mod the grid)
         return ((((k >> 20) & (gx - 1)) * gy + ((k >> 10) & (gy - 1))) * gz) + (k & (gz - 1))
 
-    own = jnp.where(live, cell(key), ncell)
-    table = jnp.full((ncell,), -1, jnp.int32).at[own].max(ar, mode="drop")
-    rep = jnp.where(live, table[jnp.minimum(own, ncell - 1)], ar)
-    aliased = jnp.any(live & (key[rep] != key)) | jnp.any(extent > _MAX_EXTENT)
+    # probe 1: the local grid (mod its shape); collision-free for compact targets
+    h1 = cell(key)
+    t1 = jnp.full((ncell,), -1, jnp.int32).at[jnp.where(live, h1, ncell)].max(ar, mode="drop")
+    r1 = t1[h1]
+    win1 = live & (key[r1] == key)
+    # probe 2: voxels that lost a cell of probe 1 (e.g. far-apart instances) go to a
+    # multiplicative-hash table of the same size; only a voxel that loses both is "aliased"
+    lose = live & ~win1
+    h2 = _hash2(key, ncell)
+    t2 = jnp.full((ncell,), -1, jnp.int32).at[jnp.where(lose, h2, ncell)].max(ar, mode="drop")
+    r2 = t2[h2]
+    win2 = lose & (key[r2] == key)
+    rep = jnp.where(win1, r1, jnp.where(win2, r2, ar))
+    aliased = jnp.any(lose & ~win2) | jnp.any(extent > _MAX_EXTENT)
     nkey = key[:, None] + jnp.asarray(_OFFSET_KEYS)[None, :]  # [P 26]
-    nrep = table[cell(nkey)]
-    hit = (nrep >= 0) & live[:, None] & (key[jnp.maximum(nrep, 0)] == nkey)
-    nbr = jnp.where(hit, nrep, rep[:, None])
+    n1 = t1[cell(nkey)]
+    n2 = t2[_hash2(nkey, ncell)]
+    ok1 = (n1 >= 0) & (key[jnp.maximum(n1, 0)] == nkey)
+    ok2 = (n2 >= 0) & (key[jnp.maximum(n2, 0)] == nkey)
+    # the neighbour voxel's canonical representative: its probe-1 winner, else its probe-2 one
+    nrep = jnp.where(ok1, n1, jnp.where(ok2, n2, -1))
+    nbr = jnp.where((nrep >= 0) & live[:, None], rep[jnp.maximum(nrep, 0)], rep[:, None])
 
     def step(state):
         lab, _ = state

@@ -63,7 +63,7 @@ GT = np.array([[2.5, 1.5, 0.0, 2.8, 1.9, 1.0], [9, 9, 0, 10, 10, 1]], np.float32
 _placement = jax.jit(placement, static_argnames=("capacity", "presorted", "grid"))
 
 
-def run(points, label=3, gt=GT, capacity=512, presorted=False, grid=(32, 32, 32)):
+def run(points, label=3, gt=GT, capacity=512, presorted=False, grid=(32, 32, 16)):
     return _placement(jnp.asarray(points), jnp.int32(label), jnp.asarray(gt), jnp.ones(len(gt), bool), voxel=VOXEL,
               capacity=capacity, presorted=presorted, grid=grid)
 
@@ -116,20 +116,37 @@ def test_overlap_gives_zero_distance():
     assert float(run(w).d) == 0.0
 
 
-def test_aliasing_is_detected_and_a_larger_grid_fixes_it():
+def test_aliasing_is_resolved_by_the_second_table_or_reported():
     rng = np.random.default_rng(0)
-    # two blobs exactly 32 voxels apart on every axis share hash cells in a 32^3 grid
+    # two blobs exactly 32 voxels apart in x and y share probe-1 cells of the default grid
     w = np.concatenate([blob(rng, (0.05, 0.05, 0.05), (0.04,) * 3, 10, 3),
-                        blob(rng, (3.25, 3.25, 3.25), (0.04,) * 3, 10, 3)])
-    out = run(w)
-    assert bool(out.aliased) and int(out.extent[0]) > 32
-    big = run(w, grid=(64, 64, 64))
+                        blob(rng, (3.25, 3.25, 0.05), (0.04,) * 3, 10, 3)])
     _, _, n_ref = reference_placement(w, 3, GT)
-    assert not bool(big.aliased) and int(big.num_instances) == n_ref == 2
+    out = run(w)
+    assert not bool(out.aliased) and int(out.num_instances) == n_ref == 2 and int(out.extent[0]) > 32
+    # a grid far too small for the cloud: both tables overflow, which must be reported
+    dense = blob(rng, (1, 1, 0.5), (0.5, 0.5, 0.3), 400, 3)
+    tiny = run(dense, grid=(2, 2, 2))
+    assert bool(tiny.aliased)
+    ok = run(dense, grid=(32, 32, 16))
+    assert not bool(ok.aliased) and int(ok.num_instances) == reference_placement(dense, 3, GT)[2]
     far = np.concatenate([blob(rng, (0, 0, 0), (0.05,) * 3, 10, 3), blob(rng, (5, 0, 0), (0.05,) * 3, 10, 3)])
     assert not bool(run(far).aliased) and int(run(far).num_instances) == 2  # extent > grid alone is fine
     cnt, ext = target_extent(jnp.asarray(w), 3, VOXEL)
     assert int(cnt) == 20 and int(ext[0]) == int(out.extent[0])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_far_apart_instances_match_scipy_with_the_default_grid(seed):
+    """Instances spread over a 7 m room (the benchmark's layout) need the second table."""
+    rng = np.random.default_rng(100 + seed)
+    parts = [blob(rng, (rng.uniform(0, 7), rng.uniform(0, 6), 0.5), (0.4, 0.4, 0.4), 120, 3) for _ in range(4)]
+    w = np.concatenate(parts)
+    out = run(w)
+    d_ref, c_ref, n_ref = reference_placement(w, 3, GT)
+    assert not bool(out.aliased)
+    assert int(out.num_instances) == n_ref
+    np.testing.assert_allclose(float(out.d), d_ref, atol=1e-5)
 
 
 @given(st.integers(0, 2**31 - 1), st.integers(0, 300))
