@@ -268,8 +268,6 @@ def generate_context(index: int, *, seed: int = 0, room: str, side: str | None =
     room_idx = [i for i, (_, _, role) in enumerate(shell_b) if role == "room"]
     rb = np.r_[boxes[room_idx], boxes[len(shell_b):]]
     rl = np.r_[labels[room_idx], labels[len(shell_b):]]
-    import trimesh  # noqa: F401  (area below)
-
     area = float(np.sum([2 * ((b[3] - b[0]) * (b[4] - b[1]) + (b[3] - b[0]) * (b[5] - b[2])
                               + (b[4] - b[1]) * (b[5] - b[2])) for b in rb]))
     cloud = sample_cloud(rb, rl, int(area * config.gt_density), rng)

@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from mdjax.vocab import DEFAULT_VOCAB
-
 MATTERPORT_SIZE = (1280, 1024)
 MATTERPORT_F = 1075.0
 
@@ -260,4 +258,3 @@ def box_corners(box) -> np.ndarray:
 
 __all__ = ["matterport_intrinsics", "look_pose", "project", "pixel_rays", "boxes_mesh", "cast", "cast_boxes",
            "render", "polygon_hits_rect", "box_corners", "COLOURS", "has_embree"]
-_ = DEFAULT_VOCAB

@@ -10,7 +10,9 @@ ceiling) at :data:`STRUCTURE_DENSITY` per m².
 
 * :func:`room_prior_worlds` — an honest, non-learned generative prior. It
   sees only what a robot at the door has: the visible cloud, the doorway
-  (its jambs are in view) and the camera pose. Per task it (1) marks the
+  (its jambs and lintel are in view: ``shell.door``), the wall height and
+  thickness (the ceiling and the door reveal are in view), the camera pose
+  and the task's completion side — never the GT room extent or layout. Per task it (1) marks the
   classes seen in the visible cloud (≥ :data:`MIN_SEEN` points), (2) forms
   the Bayesian room posterior under the room–object prior
   (:func:`.prior.room_posterior`), and per sample (3) draws a room type from
@@ -45,7 +47,7 @@ from mdjax.synthdoor import layout as L
 from mdjax.synthdoor.generator import hidden_polygon, voxel_dedup
 from mdjax.synthdoor.prior import prior_matrix, room_posterior
 from mdjax.tasks import ROOMS, read_tasks
-from mdjax.vocab import DEFAULT_CLASSES, DEFAULT_VOCAB
+from mdjax.vocab import DEFAULT_VOCAB
 from mdjax.worlds import bucket_size, pad_clouds
 
 OBJECT_DENSITY = 80.0
@@ -355,4 +357,3 @@ def write_samples(bench_dir, method: str, out, **kwargs) -> dict:
 
 __all__ = ["box_surface_points", "load_benchmark", "seen_classes", "room_prior_sample", "room_prior_worlds",
            "noisy_oracle_layouts", "noisy_oracle_worlds", "sample_benchmark", "write_samples", "METHODS"]
-_ = DEFAULT_CLASSES
