@@ -129,6 +129,7 @@ def test_end_to_end_smoke(bench, loaded):
     orep = evaluate_gen(tasks, Worlds.from_numpy(op), task_ids=[t.task_id for t in tasks], config=cfg, progress=False)
     agg = orep["aggregate"]
     assert np.allclose(np.asarray(agg["mOPR"]), 1.0) and np.allclose(np.asarray(agg["bOPR"]), 1.0)
+    assert agg["p_det"] == 1.0 and agg["energy"] == pytest.approx(0.0, abs=1e-6)  # GT instances = GT boxes
 
 
 @pytest.mark.parametrize("kw, field", [(dict(method="gan"), "method"), (dict(num_samples=0), "num_samples")])

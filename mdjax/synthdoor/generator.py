@@ -37,9 +37,13 @@ Per context, in the frame of :mod:`.layout`:
 * ``split`` per instance: ``partially_in_crop`` when the convex hull of its
   AABB's projected corners meets the crop box, else ``not_in_crop``
   (occlusion ignored, as in the paper's "GT box projected into the crop");
-* the GT room cloud: points sampled area-uniformly on the room's meshes
-  (floor, walls, ceiling, furniture; :data:`GT_DENSITY` per m²) and kept
-  inside the room's closed interior (door reveal and outer faces dropped),
+* the GT room cloud: points sampled area-uniformly on the room's structure
+  meshes (floor, walls, ceiling; :data:`GT_DENSITY` per m²) and kept inside
+  the room's closed interior (door reveal and outer faces dropped), plus every
+  furniture part's surface on a regular grid (:data:`GT_PART_SPACING`,
+  corners included — :func:`mdjax.baselines.render_box`), so that each GT
+  instance is one connected component under the 0.10 m instance voxel whose
+  AABB is exactly its GT box (the GT oracle then scores d = 0 and energy 0);
   labelled by the mesh they lie on;
 * the visible observed cloud: the world hit points of the crop's pixels that
   lie in the room (door reveal included), labelled from the label image,
@@ -62,6 +66,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mdjax.baselines import render_box
 from mdjax.io import atomic_path, atomic_write_text, write_json
 from mdjax.synthdoor import layout as L
 from mdjax.synthdoor import render as R
@@ -74,7 +79,8 @@ GENERATOR_VERSION = "synthdoor-1"
 #: Camera placement ranges (module docstring).
 CAMERA = {"height": (1.38, 1.54), "distance": (2.2, 3.2), "lateral": 0.3, "yaw_noise_deg": 4.0,
           "pitch_deg": (-12.0, -4.0)}
-GT_DENSITY = 120.0       # GT cloud points per m² of mesh surface
+GT_DENSITY = 120.0       # GT cloud points per m² of structure surface (floor, walls, ceiling)
+GT_PART_SPACING = 0.08   # GT furniture parts: regular surface grid, corners included (< the 0.10 m instance voxel)
 VISIBLE_VOXEL = 0.05     # dedup voxel of the observed cloud (m)
 START_OFFSET = 0.6       # robot start outside the door plane (m)
 SPLITS = ("partially_in_crop", "not_in_crop")
@@ -264,10 +270,9 @@ def generate_context(index: int, *, seed: int = 0, room: str, side: str | None =
               & (ph[:, 1] <= shell.depth + t + eps))
     visible = voxel_dedup(np.c_[ph[inroom], pl[inroom]].astype(np.float32), config.visible_voxel)
 
-    # GT room cloud
+    # GT room cloud: structure sampled area-uniformly, furniture parts on a regular grid
     room_idx = [i for i, (_, _, role) in enumerate(shell_b) if role == "room"]
-    rb = np.r_[boxes[room_idx], boxes[len(shell_b):]]
-    rl = np.r_[labels[room_idx], labels[len(shell_b):]]
+    rb, rl = boxes[room_idx], labels[room_idx]
     area = float(np.sum([2 * ((b[3] - b[0]) * (b[4] - b[1]) + (b[3] - b[0]) * (b[5] - b[2])
                               + (b[4] - b[1]) * (b[5] - b[2])) for b in rb]))
     cloud = sample_cloud(rb, rl, int(area * config.gt_density), rng)
@@ -275,6 +280,9 @@ def generate_context(index: int, *, seed: int = 0, room: str, side: str | None =
     keep = ((cloud[:, 0] >= -e) & (cloud[:, 0] <= shell.width + e) & (cloud[:, 1] >= -e)
             & (cloud[:, 1] <= shell.depth + e) & (cloud[:, 2] >= -e) & (cloud[:, 2] <= shell.height + e))
     cloud = cloud[keep]
+    parts = [render_box(p, lab, spacing=GT_PART_SPACING)
+             for p, lab in zip(boxes[len(shell_b):], labels[len(shell_b):])]
+    cloud = np.concatenate([cloud] + parts).astype(np.float32)
 
     poly = np.array([[0.02, 0.02], [shell.width - 0.02, 0.02], [shell.width - 0.02, shell.depth - 0.02],
                      [0.02, shell.depth - 0.02]], np.float32)

@@ -28,7 +28,9 @@ refrigerator, shelf, sink, tv, toilet, sofa) touch one of the three walls
 without the doorway or the door wall beside the opening (P: beds, fridges,
 dressers, sinks, TV stands all sit at a wall); tables, chairs, plants and
 most clutter stand free (chairs preferably around a table, as in P's dining
-groups). Footprints never overlap (clearance :data:`CLEARANCE`), nothing
+groups). Footprints never overlap (clearance :data:`CLEARANCE`; instances
+of the same class :data:`SAME_CLASS_CLEARANCE`, so that each GT instance is
+its own connected component under the 0.10 m instance voxel), nothing
 stands in the door's swing zone, a microwave stands on a cabinet (or on an
 "other" counter when the room has no cabinet), a tv on an "other" stand or on
 the wall (P: televisions on TV stands or at 1.35–1.58 m on a wall).
@@ -48,6 +50,7 @@ DOOR_WIDTH = (0.8, 1.0)        # issue 4
 DOOR_HEIGHT = (2.05, 2.20)     # P: 2.07–2.13 m, R: 2.10–2.21 m
 DOOR_MARGIN = (0.25, 0.9)      # door jamb to the side wall on the non-hidden side (R: 0.18 m; P: 0.24–0.36 m)
 CLEARANCE = 0.05               # minimal gap between footprints (m)
+SAME_CLASS_CLEARANCE = 0.25    # same-class instances: > 2 instance voxels (SPEC §4, 0.10 m) so each is its own component
 DOOR_ZONE_DEPTH = 1.0          # keep-out in front of the doorway (door leaf swing, N: ≥ door width)
 
 #: (width range, depth range) of the room interior in metres (module docstring).
@@ -278,11 +281,13 @@ def footprint(parts: np.ndarray) -> np.ndarray:
     return np.r_[parts[:, 0].min(), parts[:, 1].min(), parts[:, 3].max(), parts[:, 4].max()]
 
 
-def _free(fps: np.ndarray, taken: np.ndarray, clearance: float) -> np.ndarray:
-    """bool[C]: candidate footprints ``[C 4]`` clear of every ``taken [P 4]``."""
+def _free(fps: np.ndarray, taken: np.ndarray, clearance) -> np.ndarray:
+    """bool[C]: candidate footprints ``[C 4]`` clear of every ``taken [P 4]`` by
+    ``clearance`` (m; a scalar or one per taken footprint)."""
     if len(taken) == 0:
         return np.ones(len(fps), bool)
     a, b = fps[:, None, :], taken[None, :, :]
+    clearance = np.broadcast_to(np.asarray(clearance, np.float64), (len(taken),))[None, :]
     sep = ((a[..., 0] >= b[..., 2] + clearance) | (b[..., 0] >= a[..., 2] + clearance)
            | (a[..., 1] >= b[..., 3] + clearance) | (b[..., 1] >= a[..., 3] + clearance))
     return sep.all(1)
@@ -314,6 +319,7 @@ class Placer:
         self.shell, self.rng, self.candidates, self.attempts = shell, rng, candidates, attempts
         x0, x1, _ = shell.door
         self.taken = [np.array([x0 - 0.15, -1.0, x1 + 0.15, DOOR_ZONE_DEPTH])]  # door swing zone
+        self.taken_labels = [-2]
         self.instances: list[Instance] = []
 
     def _walls(self):
@@ -330,6 +336,8 @@ class Placer:
         """
         w, d = self.shell.width, self.shell.depth
         taken = np.array(self.taken)
+        same = (np.array(self.taken_labels) == label) & (label != DEFAULT_VOCAB.other)
+        clear = np.where(same, SAME_CLASS_CLEARANCE, CLEARANCE)
         rng = self.rng
         base = [to_world(parts_local, None, 0.0, w, d, rot=r) for r in range(4)]
         bfp = np.array([footprint(b) for b in base])                      # [4 4] at anchor (0, 0)
@@ -368,12 +376,13 @@ class Placer:
                 ax, ay = pos[:, 0] - fp[:, 0], pos[:, 1] - fp[:, 1]
             fps = fp + np.c_[ax, ay, ax, ay]
             inroom = (fps[:, 0] >= -1e-9) & (fps[:, 1] >= -1e-9) & (fps[:, 2] <= w + 1e-9) & (fps[:, 3] <= d + 1e-9)
-            good = ok & inroom & _free(fps, taken, CLEARANCE) & _inside(fps, region)
+            good = ok & inroom & _free(fps, taken, clear) & _inside(fps, region)
             if good.any():
                 k = int(np.argmax(good))
                 parts = base[rot[k]] + np.array([ax[k], ay[k], 0.0, ax[k], ay[k], 0.0])
                 inst = Instance(name, label, parts, None if walls is None else str(walls[k]))
                 self.taken.append(footprint(parts))
+                self.taken_labels.append(label)
                 self.instances.append(inst)
                 return inst
         return None
