@@ -134,8 +134,9 @@ def replay_metrics(poses, n, collide, boxes, box_mask, oracle_length, *, thresho
     positive = total > 0
     safe_total = jnp.where(positive, total, 1.0)
     no_coll = (~p_coll).astype(jnp.float32)
-    chi = jnp.where(positive, jnp.sum(jnp.where(seg_free, seg, 0.0)) / safe_total, no_coll)
-    c_f = jnp.where(positive, prefix / safe_total, no_coll)
+    # fractions of sums taken in different orders can round past 1: clip to the range
+    chi = jnp.clip(jnp.where(positive, jnp.sum(jnp.where(seg_free, seg, 0.0)) / safe_total, no_coll), 0.0, 1.0)
+    c_f = jnp.clip(jnp.where(positive, prefix / safe_total, no_coll), 0.0, 1.0)
     terminal = poses[jnp.maximum(n - 1, 0), :2]
     d_tgt = point_box_distance_2d(terminal, boxes, box_mask)
     reach = d_tgt <= threshold
