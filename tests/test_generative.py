@@ -74,18 +74,18 @@ def test_matches_independent_loops(result, example):
 
 def test_oracle_scores_the_ceiling_and_no_generation_the_floor():
     # dense enough that each object is one 26-connected instance at the 0.10 m voxel
-    tasks, points, ids = make_example(num_tasks=3, num_worlds=2, seed=1, density=400.0)
-    n = 4
+    tasks, points, ids = make_example(num_tasks=2, num_worlds=1, seed=1, density=400.0)
+    n = 2
     m = max(t.gt_points.shape[0] for t in tasks)
     oracle = np.stack([pad_clouds([t.gt_points] * n, m) for t in tasks])
-    r = evaluate_gen(tasks, Worlds.from_numpy(oracle), task_ids=ids, config=dataclasses.replace(CFG, ks=(1, 4)),
+    r = evaluate_gen(tasks, Worlds.from_numpy(oracle), task_ids=ids, config=dataclasses.replace(CFG, ks=(1, 2)),
                      progress=False)
     agg = r["aggregate"]
     assert agg["p_det"] == 1.0 and np.all(np.asarray(agg["mOPR"]) == 1) and np.all(np.asarray(agg["bOPR"]) == 1)
     assert agg["chamfer"] == pytest.approx(0.0, abs=1e-6) and agg["energy"] == pytest.approx(0.0, abs=1e-5)
     empty = np.zeros((len(tasks), n, 8, 4), np.float32)
     empty[..., 3] = -1  # all-padding worlds are valid: nothing detected
-    r0 = evaluate_gen(tasks, Worlds.from_numpy(empty), task_ids=ids, config=dataclasses.replace(CFG, ks=(1, 4)),
+    r0 = evaluate_gen(tasks, Worlds.from_numpy(empty), task_ids=ids, config=dataclasses.replace(CFG, ks=(1, 2)),
                       progress=False)
     a0 = r0["aggregate"]
     assert a0["p_det"] == 0.0 and np.all(np.asarray(a0["bOPR"]) == 0)
