@@ -26,7 +26,6 @@ Chamfer (ms/sample, M = P = 20 000) comes from ``experiments/chamfer_timing.py``
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys

@@ -49,7 +49,6 @@ the optimal labels it keeps (not necessarily the shortest optimal path).
 
 from __future__ import annotations
 
-import functools
 import heapq
 from typing import NamedTuple
 

@@ -557,7 +557,6 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
         seed = int(seed)
     except (TypeError, ValueError):
         validate.fail("seed", "an integer", seed)
-    g = cs.grid
     sw = np.asarray(collision_words(st, cs, field="start"))
     if not (np.asarray(ko.unpack_worlds(jnp.asarray(sw), num_worlds=cs.num_worlds))[0] == 0).any():
         validate.fail("start", "a pose free in at least one world", f"{st[0].tolist()} collides in all "

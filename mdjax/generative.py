@@ -27,7 +27,6 @@ import hashlib
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Sequence
 
 import jax

@@ -32,7 +32,6 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from kernels.common import label_mask
 from kernels.coverage import joint_hit
@@ -218,13 +217,3 @@ def _joint_hit(points, task: TaskContext):
 def _target_points(points, task: TaskContext):
     """Mean number of points with the queried label per sample."""
     return jnp.sum(label_mask(points, task.label))
-
-
-def default_metric_names() -> list[str]:
-    return METRICS.names()
-
-
-def _huge_square(size: int) -> np.ndarray:
-    s = 1e9
-    sq = np.array([[-s, -s], [s, -s], [s, s], [-s, s]], np.float32)
-    return np.concatenate([sq, np.repeat(sq[-1:], size - 4, axis=0)]) if size > 4 else sq
