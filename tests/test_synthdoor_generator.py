@@ -194,7 +194,7 @@ def test_write_benchmark_files(tmp_path):
     (lambda: G.generate_context(0, room="garage"), "room"),
     (lambda: G.generate_context(0, room="office", side="up"), "side"),
     (lambda: G.GeneratorConfig(width=4), "width"),
-    (lambda: G.write_benchmark("/tmp/unused_sd", contexts=0), "contexts"),
+    (lambda: G.write_benchmark("never_written", contexts=0), "contexts"),  # fails before any write
     (lambda: R.cast(np.zeros((1, 3)), np.ones((1, 3)), np.zeros((1, 6)), engine="gpu"), "engine"),
 ])
 def test_bad_input(call, field):
