@@ -89,7 +89,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from kernels.common import valid_mask
+from kernels.common import bucket_size, valid_mask
 
 #: Default block edge of the exact kernel (rows of A × rows of B per block).
 DEFAULT_BLOCK = 1024
@@ -494,14 +494,6 @@ def _max_voxels(points, region, voxel):
     return jnp.max(lax.map(one, (flat, regs)))
 
 
-def _bucket(n, minimum=MIN_CAPACITY):
-    """Rounds up to {2^k, 1.5·2^k} (bounded recompiles, ≤ 50 % slack)."""
-    if n <= minimum:
-        return minimum
-    p = 1 << (int(n) - 1).bit_length()
-    return (3 * p) // 4 if (3 * p) // 4 >= n else p
-
-
 def grid_capacity(points, gt, *, region=None, voxel=DEFAULT_VOXEL):
     """Host helper: a bucketed voxel capacity that fits every cloud given.
 
@@ -512,11 +504,11 @@ def grid_capacity(points, gt, *, region=None, voxel=DEFAULT_VOXEL):
       voxel: voxel edge in metres.
 
     Returns:
-      int, ``_bucket(max occupied voxels)``, capped at ``max(M, P)``.
+      int, ``bucket_size(max occupied voxels)``, capped at ``max(M, P)``.
     """
     gt_region = region
     n = max(int(_max_voxels(points, region, voxel)), int(_max_voxels(gt, gt_region, voxel)))
-    return int(min(_bucket(n), max(points.shape[-2], gt.shape[-2])))
+    return int(min(bucket_size(n, minimum=MIN_CAPACITY), max(points.shape[-2], gt.shape[-2])))
 
 
 def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,

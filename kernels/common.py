@@ -8,6 +8,19 @@ import jax.numpy as jnp
 PAD_LABEL = -1
 
 
+def bucket_size(m: int, *, minimum: int = 256) -> int:
+    """Host helper: rounds a count up to the next size in {2^k, 1.5·2^k}.
+
+    Padding static buffers to these sizes bounds the number of distinct
+    shapes (and so jit recompiles) to about two per octave, with at most 50 %
+    slack.
+    """
+    if m <= minimum:
+        return minimum
+    p = 1 << (int(m) - 1).bit_length()  # next power of two >= m
+    return (3 * p) // 4 if (3 * p) // 4 >= m else p
+
+
 def labels(points):
     """Integer labels of ``points: f32[... M 4]`` -> ``i32[... M]``."""
     return jnp.round(points[..., 3]).astype(jnp.int32)

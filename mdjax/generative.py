@@ -252,7 +252,6 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
     vocab = worlds.vocab
     ctx_all = task_context(tasks, vocab)
     gt_all = _gt_cloud_array(tasks, vocab) if cfg.chamfer != "none" else None
-    ks = jnp.asarray(cfg.ks, jnp.int32)
     object_labels = vocab.object_labels
     size = cfg.task_batch
     if mesh is not None:
@@ -304,10 +303,9 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
         state["num_instances"][lo:hi] = np.asarray(pl.num_instances)[:k]
         state["presence"][lo:hi] = np.asarray(_presence(pts, object_labels=object_labels))[:k]
         if metrics:
-            vals = metric_values(pts, ctx, ks, metrics=metrics)
+            vals = metric_values(pts, ctx, metrics=metrics)
             for m in metrics:
-                per_task, _, per_world = vals[m.name]
-                state[f"metric/{m.name}"][lo:hi] = np.asarray(per_world if m.level == "world" else per_task)[:k]
+                state[f"metric/{m.name}"][lo:hi] = np.asarray(vals[m.name])[:k]
         if gt_all is not None:
             gt = jnp.asarray(gt_all[idx])
             state["chamfer"][lo:hi] = np.asarray(chamfer_k.chamfer_batch(

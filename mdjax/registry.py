@@ -152,41 +152,28 @@ class MetricRegistry:
         return tuple(self[n] for n in names)
 
 
-def _reduce_prefix(values, reduction: str, ks):
-    """Prefix reductions over the sample axis at each budget: ``[T N] -> [T K]``."""
-    op = {"mean": jnp.add, "sum": jnp.add, "min": jnp.minimum, "max": jnp.maximum}[reduction]
-    acc = jax.lax.associative_scan(op, values, axis=1)[:, ks - 1]
-    if reduction == "mean":
-        acc = acc / ks[None, :].astype(acc.dtype)
-    return acc
-
-
-def _full_reduce(values, reduction: str):
-    return {"mean": jnp.mean, "sum": jnp.sum, "min": jnp.min, "max": jnp.max}[reduction](values, axis=1)
-
-
 @functools.partial(jax.jit, static_argnames=("metrics",))
-def metric_values(points, task: TaskContext, ks, *, metrics: tuple[Metric, ...]):
-    """All ``metrics`` on a batch of tasks, in one jitted call.
+def metric_values(points, task: TaskContext, *, metrics: tuple[Metric, ...]):
+    """The sufficient statistics of all ``metrics`` on a batch of tasks, in one jitted call.
+
+    Reductions over worlds (full and per budget K) are applied by the caller
+    to these statistics (:func:`mdjax.generative.summarise`), so chunks and
+    checkpoints store only the raw per-world values.
 
     Args:
       points: f32[T N M 4] worlds.
       task: :class:`TaskContext` with leading axis T.
-      ks: i32[K] budgets in 1..N.
       metrics: static tuple of :class:`Metric`.
 
     Returns:
-      ``{name: (per_task f32[T], per_budget f32[T K] or None, per_world f32[T N] or None)}``.
+      ``{name: f32[T N]}`` for world-level metrics, ``{name: f32[T]}`` for task-level ones.
     """
     out = {}
     for m in metrics:
         if m.level == "world":
-            per_world = jax.vmap(jax.vmap(m.fn, in_axes=(0, None)), in_axes=(0, 0))(points, task)
-            per_world = per_world.astype(jnp.float32)
-            out[m.name] = (_full_reduce(per_world, m.reduction), _reduce_prefix(per_world, m.reduction, ks), per_world)
+            out[m.name] = jax.vmap(jax.vmap(m.fn, in_axes=(0, None)), in_axes=(0, 0))(points, task).astype(jnp.float32)
         else:
-            per_task = jax.vmap(m.fn, in_axes=(0, 0))(points, task).astype(jnp.float32)
-            out[m.name] = (per_task, None, None)
+            out[m.name] = jax.vmap(m.fn, in_axes=(0, 0))(points, task).astype(jnp.float32)
     return out
 
 

@@ -14,25 +14,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from kernels.common import bucket_size
 from kernels.common import valid_mask as _valid_mask
 from mdjax import validate
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
-
-#: Smallest padded size chosen by :func:`bucket_size`.
-MIN_BUCKET = 256
-
-
-def bucket_size(m: int, *, minimum: int = MIN_BUCKET) -> int:
-    """Rounds a point count up to the next size in {2^k, 1.5·2^k}.
-
-    Padding to these sizes bounds the number of distinct shapes (and so jit
-    recompiles) to about two per octave, with at most 50 % padding.
-    """
-    if m <= minimum:
-        return minimum
-    p = 1 << (int(m) - 1).bit_length()  # next power of two >= m
-    return (3 * p) // 4 if (3 * p) // 4 >= m else p
-
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
