@@ -17,4 +17,6 @@ PY=${PYTHON:-python3}
 # The CPU wheel of torch 2.13.0 (a plain 'torch' requirement would pull a CUDA build).
 .venv/bin/python -m pip install -q "torch==2.13.0"
 .venv/bin/python -m pip install -q -e ".[test]"
+# Model backends (transformers, diffusers) without the hub `kernels` package, whose import name clashes with ours.
+scripts/install_models.sh
 .venv/bin/python -c "import jax, torch, open3d, mdjax; print('mdjax ready: jax', jax.__version__, '| torch', torch.__version__, '| open3d', open3d.__version__)"
