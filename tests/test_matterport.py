@@ -462,3 +462,41 @@ def test_build_tasks_and_core_format_round_trip(tmp_path):
     assert [t.task_id for t in back] == [t.task_id for t in tasks]
     np.testing.assert_array_equal(back[0].gt_points, cloud)
     np.testing.assert_allclose(back[1].start, tasks[1].start)
+
+
+def test_cli_tasks_writes_core_tasks_and_oracle_worlds(tmp_path):
+    import typer
+    from typer.testing import CliRunner
+
+    from mdjax.cli_matterport import register
+    from mdjax.io import load_worlds
+    from mdjax.tasks import read_tasks
+
+    app, eval_app = typer.Typer(), typer.Typer()
+    register(app, eval_app)
+    house = write_house(tmp_path, house_lines(), name="17DRP5sb8fy.house")
+    (tmp_path / "ply").mkdir()
+    verts = np.array([[0, 0, 0.05], [4, 0, 0.05], [4, 3, 0.05], [0, 3, 0.05], [1, 1, 0.6], [3, 1, 0.6],
+                      [3, 2, 0.6]], np.float32)
+    mp.write_ply(tmp_path / "ply" / "region0.ply",
+                 mp.RegionMesh(vertices=verts, faces=np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]]),
+                               segment_ids=np.zeros(3, np.int32), object_ids=np.array([-1, -1, 0], np.int32),
+                               category_ids=np.array([4, 4, 26], np.int32), vertex_properties={}))
+    out = tmp_path / "bench" / "tasks.jsonl"
+    res = CliRunner().invoke(app, ["matterport", "tasks", "--house", str(house), "--ply", str(tmp_path / "ply"),
+                                   "--out", str(out), "--worlds", str(tmp_path / "bench" / "gt.npz"),
+                                   "--points", "300", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.output.strip().splitlines()[-1])["tasks"] == 2
+    tasks = read_tasks(out)
+    assert [t.object for t in tasks] == ["bed", "refrigerator"]
+    w, ids, _ = load_worlds(tmp_path / "bench" / "gt.npz")
+    assert ids == [t.task_id for t in tasks] and w.points.shape == (2, 1, 300, 4)
+    np.testing.assert_array_equal(np.asarray(w.points)[0, 0], tasks[0].gt_points)
+    bed = tasks[0].gt_points[:, 3] == V.label_of("bed")
+    np.testing.assert_allclose(tasks[0].gt_points[bed, 2], 0.6, rtol=1e-6)
+    res = CliRunner().invoke(app, ["matterport", "info", "--house", str(house)])
+    assert json.loads(res.output)["rooms"] == {"bedroom": 1}
+    bad = write_house(tmp_path, house_lines()[:-1], name="bad.house")
+    res = CliRunner().invoke(app, ["matterport", "tasks", "--house", str(bad), "--out", str(out)])
+    assert res.exit_code == 2 and "truncated" in res.output

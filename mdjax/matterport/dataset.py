@@ -206,3 +206,64 @@ def build_tasks(house: House, meshes: Mapping[int, RegionMesh], *, points_per_re
                               gt_boxes=boxes, gt_points=gt_points, score_region=volume.bounds,
                               search_volume=volume, start=start, gt_points_path=gt_path))
     return tasks, clouds
+
+
+def read_region_meshes(ply_dir, house: House, *, pattern: str = "region{index}.ply",
+                       progress: bool = False) -> dict[int, RegionMesh]:
+    """``{region index: RegionMesh}`` for every region whose ``ply_dir/region<k>.ply`` exists."""
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from mdjax.matterport.ply import read_ply
+
+    ply_dir = Path(ply_dir)
+    if not ply_dir.is_dir():
+        raise ValueError(f"ply directory: expected an existing directory, got {ply_dir}")
+    out = {}
+    for reg in tqdm(house.regions, desc="region meshes", disable=not progress):
+        p = ply_dir / pattern.format(index=reg.index)
+        if p.is_file():
+            out[reg.index] = read_ply(p)
+    return out
+
+
+def oracle_worlds(tasks: Sequence[Task], clouds: Mapping[str, np.ndarray], *, pad: int = -1) -> np.ndarray:
+    """f32[T 1 M 4] one world per task, its GT cloud, padded with label ``pad`` rows at the origin."""
+    missing = [t.task_id for t in tasks if t.gt_points_path not in clouds]
+    if missing:
+        raise ValueError(f"oracle_worlds: expected a GT cloud for every task, missing for {missing[:5]}")
+    m = max(len(clouds[t.gt_points_path]) for t in tasks)
+    out = np.zeros((len(tasks), 1, m, 4), np.float32)
+    out[..., 3] = pad
+    for i, t in enumerate(tasks):
+        c = clouds[t.gt_points_path]
+        out[i, 0, : len(c)] = c
+    return out
+
+
+def write_tasks_and_clouds(out, tasks: Sequence[Task], clouds: Mapping[str, np.ndarray], *,
+                           worlds: str | None = None, vocab: Vocabulary = DEFAULT_VOCAB) -> dict:
+    """Writes ``out`` (tasks JSON Lines), the GT clouds beside it and optionally the oracle worlds ``.npz``.
+
+    Returns:
+      ``{"tasks", "clouds", "worlds"}`` counts and paths.
+    """
+    from pathlib import Path
+
+    from mdjax.io import atomic_path, save_worlds
+    from mdjax.tasks import write_tasks
+
+    if not tasks:
+        raise ValueError("write_tasks_and_clouds: expected at least one task, got none "
+                         "(no region of the five room types holds an object of the ten classes)")
+    out = Path(out)
+    for rel, pts in clouds.items():
+        with atomic_path(out.parent / rel, suffix=".npy") as tmp:
+            np.save(tmp, np.asarray(pts, np.float32))
+    write_tasks(out, tasks)
+    info = {"tasks": len(tasks), "clouds": len(clouds), "out": str(out), "worlds": None}
+    if worlds is not None:
+        save_worlds(worlds, oracle_worlds(tasks, clouds, pad=vocab.pad), task_ids=[t.task_id for t in tasks])
+        info["worlds"] = str(worlds)
+    return info
