@@ -54,7 +54,7 @@ OBJECT_DENSITY = 80.0
 STRUCTURE_DENSITY = 12.0
 VISIBLE_VOXEL = 0.10
 MIN_SEEN = 10
-METHODS = ("room_prior", "noisy_oracle")
+METHODS = ("room_prior", "noisy_oracle", "perception")
 
 
 # -- rendering --------------------------------------------------------------
@@ -306,7 +306,7 @@ def sample_benchmark(bench_dir, method: str, *, num_samples: int = 100, seed: in
 
     Args:
       bench_dir: a directory written by :func:`.generator.write_benchmark`.
-      method: ``room_prior`` or ``noisy_oracle``.
+      method: ``room_prior``, ``noisy_oracle`` or ``perception`` (:mod:`.perception_sampler`).
       num_samples: N worlds per task (>= 1).
       seed: sampler seed (task t draws from ``SeedSequence([seed, t])``).
       max_points: optional cap M on points per world.
@@ -334,6 +334,10 @@ def sample_benchmark(bench_dir, method: str, *, num_samples: int = 100, seed: in
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), t]))
         if method == "room_prior":
             worlds = room_prior_worlds(rec, task.object, num_samples, rng, conditioned=conditioned)
+        elif method == "perception":  # render-backed perception stages + the lifting chain
+            from mdjax.synthdoor.perception_sampler import perception_worlds
+
+            worlds = perception_worlds(rec, task.object, num_samples, rng, bench_dir=bench_dir, conditioned=conditioned)
         else:
             worlds = noisy_oracle_worlds(rec, num_samples, rng, miss=miss, jitter=jitter)
         if max_points is not None:
