@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import json
 from pathlib import Path
 
@@ -197,7 +196,7 @@ def test_ply_writer_is_read_back_by_trimesh(tmp_path):
 def _hand_ply(order="<", names=("face_material", "face_segment", "face_category"), extra_vertex=True):
     m = planted_mesh()
     fmt_name = "binary_little_endian" if order == "<" else "binary_big_endian"
-    head = [f"ply", f"format {fmt_name} 1.0", "comment hand written", f"element vertex {len(m.vertices)}",
+    head = ["ply", f"format {fmt_name} 1.0", "comment hand written", f"element vertex {len(m.vertices)}",
             "property float x", "property float y", "property float z"]
     vdt = [("x", order + "f4"), ("y", order + "f4"), ("z", order + "f4")]
     if extra_vertex:
@@ -500,3 +499,16 @@ def test_cli_tasks_writes_core_tasks_and_oracle_worlds(tmp_path):
     bad = write_house(tmp_path, house_lines()[:-1], name="bad.house")
     res = CliRunner().invoke(app, ["matterport", "tasks", "--house", str(bad), "--out", str(out)])
     assert res.exit_code == 2 and "truncated" in res.output
+
+
+def test_non_finite_value_and_region_without_surfaces(tmp_path):
+    bad = house_lines()
+    bad[2] = bad[2].replace(" 3.0 1.5 0.0 ", " 3.0 nan 0.0 ")
+    _err(tmp_path, bad, "line 3", "'py'", "finite")
+    # Region 1 loses its surface (and vertices): the volume falls back to the bbox footprint.
+    lines = house_lines(counts={"surfaces": 1, "vertices": 4})
+    lines = [ln for ln in lines if not ln.startswith("S 1 ") and not (ln.startswith("V ") and int(ln.split()[2]) == 1)]
+    h = mp.read_house(write_house(tmp_path, lines))
+    vol = mp.region_volume(h, 1)
+    assert sorted(map(tuple, vol.polygon.tolist())) == [(4, 0), (4, 3), (6, 0), (6, 3)]
+    np.testing.assert_allclose(vol.z, [0.05, 0.05 + 2.4], rtol=1e-6)  # bbox zlo, then + the region height

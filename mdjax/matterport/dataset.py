@@ -15,11 +15,11 @@ and annotations and is not built here.
 from __future__ import annotations
 
 import dataclasses
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from mdjax.matterport.house import House, Object, Portal, Region
+from mdjax.matterport.house import House, Object, Portal
 from mdjax.matterport.labels import embedded_labels, label_lookup, label_of, map_ids
 from mdjax.matterport.ply import RegionMesh
 from mdjax.tasks import SearchVolume, Task
@@ -92,7 +92,7 @@ def region_volume(house: House, region: int) -> SearchVolume:
     lowest of those vertices (bbox zlo without them) to that plus the region
     ``height`` (bbox zhi when the height is not positive).
     """
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull, QhullError
 
     reg = house.regions[region]
     poly = house.floor_polygon(region)
@@ -102,7 +102,7 @@ def region_volume(house: House, region: int) -> SearchVolume:
         try:
             h = ConvexHull(xy)
             hull = xy[h.vertices]  # counter-clockwise in 2-D
-        except Exception:  # collinear or duplicate points
+        except QhullError:  # collinear or duplicate points
             hull = None
     if hull is None:
         x0, y0, _, x1, y1, _ = reg.bbox
@@ -152,7 +152,8 @@ def door_start(door: Door, volume: SearchVolume, *, distance: float = 1.0) -> np
     return np.array([xy[0], xy[1], np.arctan2(n[1], n[0])], np.float32)
 
 
-def region_objects(house: House, region: int, *, vocab: Vocabulary = DEFAULT_VOCAB) -> list[tuple[int, int, np.ndarray]]:
+def region_objects(house: House, region: int, *,
+                   vocab: Vocabulary = DEFAULT_VOCAB) -> list[tuple[int, int, np.ndarray]]:
     """``[(object index, our label, f64[6] AABB)]`` of the region's objects, file order."""
     return [(o.index, object_label(house, o, vocab=vocab), o.aabb()) for o in house.objects if o.region == region]
 

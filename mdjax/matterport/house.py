@@ -27,6 +27,8 @@ file, the line and the field.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 import os
 from pathlib import Path
 
@@ -191,11 +193,17 @@ class House:
     def region_portals(self, region: int) -> list[Portal]:
         return [p for p in self.portals if region in (p.region0, p.region1)]
 
+    @functools.cached_property
+    def _vertices_by_region(self) -> dict[int, list[np.ndarray]]:
+        out: dict[int, list[np.ndarray]] = {}
+        for v in self.vertices:
+            if v.surface >= 0:
+                out.setdefault(self.surfaces[v.surface].region, []).append(v.position)
+        return out
+
     def floor_polygon(self, region: int) -> np.ndarray:
         """f64[P 3] vertices of the region's surfaces (counter-clockwise per surface), in file order."""
-        surfs = {s.index for s in self.surfaces if s.region == region}
-        pts = [v.position for v in self.vertices if v.surface in surfs]
-        return np.asarray(pts, np.float64).reshape(-1, 3)
+        return np.asarray(self._vertices_by_region.get(region, []), np.float64).reshape(-1, 3)
 
     def object_category(self, obj: Object) -> Category | None:
         return self.categories[obj.category] if 0 <= obj.category < len(self.categories) else None
@@ -256,6 +264,7 @@ _FIELDS = {
           *["0"] * 5),
 }
 RECORD_FIELDS = dict(_FIELDS)
+_POSITIONS = {k: {n: i + 1 for i, n in reversed(list(enumerate(v)))} for k, v in _FIELDS.items()}
 """Field names per record (``portal`` and ``panorama`` are the two ``P`` records)."""
 
 _SECTIONS = (("L", "L", "#levels", "level"), ("R", "R", "#regions", "region"), ("portal", "P", "#portals", "portal"),
@@ -275,9 +284,7 @@ class _Record:
         if len(tokens) - 1 != len(names):
             raise ValueError(f"{path}: line {lineno}: {tag} record ({kind}): expected {len(names)} fields "
                              f"({' '.join(names)}), got {len(tokens) - 1}")
-        self.pos = {}
-        for i, n in enumerate(names):
-            self.pos.setdefault(n, i + 1)
+        self.pos = _POSITIONS[kind]
 
     def _err(self, name, expected, got):
         return ValueError(f"{self.path}: line {self.lineno}: {self.tokens[0]} record ({self.kind}) field "
@@ -305,7 +312,13 @@ class _Record:
         return v
 
     def vec(self, *names):
-        return np.array([self.float(n) for n in names], np.float64)
+        try:
+            vals = [float(self.tokens[self.pos[n]]) for n in names]
+        except ValueError:
+            vals = [self.float(n) for n in names]  # raises, naming the field
+        if not all(map(math.isfinite, vals)):
+            vals = [self.float(n) for n in names]  # raises, naming the field
+        return np.array(vals, np.float64)
 
     def ref(self, name, count, what):
         v = self.int(name)

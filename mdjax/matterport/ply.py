@@ -224,8 +224,7 @@ def write_ply(path: str | os.PathLike, mesh: RegionMesh) -> None:
     rows = np.zeros(nf, fdt)
     rows["n"], rows["v"] = 3, mesh.faces
     rows["m"], rows["s"], rows["c"] = mesh.segment_ids, mesh.object_ids, mesh.category_ids
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(header.encode("ascii"))
-            fh.write(np.asarray(mesh.vertices, "<f4").tobytes())
-            fh.write(rows.tobytes())
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(header.encode("ascii"))
+        fh.write(np.asarray(mesh.vertices, "<f4").tobytes())
+        fh.write(rows.tobytes())
