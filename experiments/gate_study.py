@@ -13,7 +13,15 @@ from __future__ import annotations
 import argparse
 
 from mdjax.report import table
-from mdjax.synthdoor.gate import CV_FOLDS, ECE_BINS, GAMMA, GAMMAS, SWEEP_HEADER, _sweep_rows, gate_study
+from mdjax.synthdoor.gate import (
+    CV_FOLDS,
+    ECE_BINS,
+    GAMMA,
+    GAMMAS,
+    SWEEP_HEADER,
+    gate_study,
+    sweep_rows,
+)
 
 
 def main(argv=None) -> dict:
@@ -29,7 +37,7 @@ def main(argv=None) -> dict:
     a = ap.parse_args(argv)
     s = gate_study(a.bench, a.out, gamma=a.gamma, gammas=a.gammas, calibration_fraction=a.calibration_fraction,
                    seed=a.seed, progress=not a.no_progress)
-    print(table(SWEEP_HEADER, _sweep_rows(s["breakpoints"])))
+    print(table(SWEEP_HEADER, sweep_rows(s["breakpoints"])))
     c, ev = s["calibration"], s["calibration"]["evaluation"]
     print(table(["evaluation split", "before", "after"],
                 [[f"ECE ({ECE_BINS} equal-width bins)", ev["ece_before"], ev["ece_after"]],

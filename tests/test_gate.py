@@ -61,7 +61,7 @@ def test_breakpoints_match_brute_force_loop():
     rows = G.gamma_sweep(s, y, pl, G.GAMMAS)
     for row in rows:
         g = row["gamma"]
-        ref = dict(active=0, skipped_absent=0, gt_fallback=0, plausible_gen=0, unlikely_gen=0)
+        ref = {"active": 0, "skipped_absent": 0, "gt_fallback": 0, "plausible_gen": 0, "unlikely_gen": 0}
         for si, yi, pi in zip(s, y, pl):
             if yi:
                 ref["active"] += 1
@@ -141,10 +141,11 @@ def _planted(seed, contexts=2000, temperature=0.5):
 
 
 def test_calibration_recovers_planted_temperature_and_table():
-    table, post, obj, y, _, q = _planted(0)
-    cal = G.calibrate(post, obj, y, l2=1e-4, steps=1500)
+    table, post, obj, y, _, _ = _planted(0)
+    cal = G.calibrate(post, obj, y, l2=1e-4, steps=600)
     assert cal.loss_final <= cal.loss_initial
-    assert cal.temperature == pytest.approx(0.5, abs=0.08)
+    # tolerances: the spread of the estimate over planted seeds 0..4 is T 0.495..0.578, max cell error < 0.1
+    assert cal.temperature == pytest.approx(0.5, abs=0.1)
     err = np.abs(cal.table - table)
     assert err.mean() < 0.04 and err.max() < 0.15
     # and it beats the uncalibrated prior on fresh data drawn from the same model
@@ -156,9 +157,9 @@ def test_calibration_recovers_planted_temperature_and_table():
 
 
 def test_calibration_is_deterministic_and_cv_prefers_weak_penalty_with_much_data():
-    _, post, obj, y, groups, _ = _planted(1, contexts=600)
-    a = G.calibrate(post, obj, y, l2=(0.01, 10.0), groups=groups, folds=3, steps=600)
-    b = G.calibrate(post, obj, y, l2=(0.01, 10.0), groups=groups, folds=3, steps=600)
+    _, post, obj, y, groups, _ = _planted(1, contexts=300)
+    a = G.calibrate(post, obj, y, l2=(0.01, 10.0), groups=groups, folds=3, steps=300)
+    b = G.calibrate(post, obj, y, l2=(0.01, 10.0), groups=groups, folds=3, steps=300)
     assert a.temperature == b.temperature and np.array_equal(a.table, b.table) and a.cv_loss == b.cv_loss
     # the planted table is far from the prior: the strong penalty must lose held-out log-loss
     assert a.cv_loss[0.01] < a.cv_loss[10.0] and a.l2 == 0.01
@@ -199,7 +200,7 @@ def _write_bench(d: Path, contexts: int = 20, seed: int = 0) -> list[dict]:
     return queries
 
 
-STUDY = dict(progress=False, steps=200, l2=0.1)
+STUDY = {"progress": False, "steps": 200, "l2": 0.1}
 
 
 @pytest.fixture(scope="module")

@@ -75,8 +75,9 @@ import dataclasses
 import functools
 import json
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -263,7 +264,7 @@ def breakpoint_row(groups) -> dict:
     return {"active": n["gt_pass"] + n["gt_fallback"] + n["plausible_gen"] + n["unlikely_gen"],
             "skipped_absent": n["skipped_absent"], "gt_fallback": n["gt_fallback"],
             "plausible_gen": n["plausible_gen"], "unlikely_gen": n["unlikely_gen"], "gt_pass": n["gt_pass"],
-            "queries": int(len(g))}
+            "queries": len(g)}
 
 
 def gamma_sweep(scores, gt_present, plausible, gammas: Sequence[float] = GAMMAS) -> list[dict]:
@@ -549,7 +550,8 @@ def _write_tables(out: Path, stem: str, header, rows) -> None:
         atomic_write_text(out / f"{stem}.{ext}", table(header, rows, style=style))
 
 
-def _sweep_rows(sweep):
+def sweep_rows(sweep) -> list[list]:
+    """Table rows (:data:`SWEEP_HEADER`) of breakpoint rows (:func:`gamma_sweep`)."""
     return [[f"{r['gamma']:.2f}", r["active"], r["skipped_absent"], r["gt_fallback"], r["plausible_gen"],
              r["unlikely_gen"]] for r in sweep]
 
@@ -769,8 +771,8 @@ def gate_study(bench_dir, out_dir, *, gamma: float = GAMMA, gammas: Sequence[flo
                                  "task_ids": list(q["task_ids"]),
                                  "split": SPLIT_NAMES[0] if cal_q else SPLIT_NAMES[1]}) + "\n")
     atomic_write_text(out / "decisions.jsonl", "".join(lines))
-    _write_tables(out, "gate_sweep", SWEEP_HEADER, _sweep_rows(sweep))
-    _write_tables(out, "gate_sweep_calibrated", SWEEP_HEADER, _sweep_rows(sweep_cal))
+    _write_tables(out, "gate_sweep", SWEEP_HEADER, sweep_rows(sweep))
+    _write_tables(out, "gate_sweep_calibrated", SWEEP_HEADER, sweep_rows(sweep_cal))
     _write_tables(out, "gate_by_room", ["Room"] + ACCOUNT_HEADER,
                   _account_rows(by_room, lambda k: "Total" if k == "total" else ROOM_NAMES[k]))
     _write_tables(out, "gate_by_object", ["Object"] + ACCOUNT_HEADER,
