@@ -16,7 +16,8 @@ app.add_typer(eval_app, name="eval")
 def _register_all() -> None:
     import importlib
 
-    for name in ("mdjax.cli_gen", "mdjax.cli_collide", "mdjax.cli_plan", "mdjax.cli_synthdoor", "perception.cli"):
+    for name in ("mdjax.cli_gen", "mdjax.cli_collide", "mdjax.cli_plan", "mdjax.cli_synthdoor", "mdjax.cli_reproduce",
+                 "perception.cli"):
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as e:

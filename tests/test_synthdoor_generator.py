@@ -66,7 +66,7 @@ def test_ranges(contexts):
         u0, v0, u1, v1 = ctx.crop
         frac = (u1 - u0) * (v1 - v0) / (CFG.width * CFG.height)
         assert 0.08 <= frac <= 0.6
-        assert ctx.start[1] < 0 and ctx.shell.door[0] < ctx.start[0] < ctx.shell.door[1]
+        assert 0 < ctx.start[1] < L.DOOR_ZONE_DEPTH and ctx.shell.door[0] < ctx.start[0] < ctx.shell.door[1]
         # completion side: the hidden polygon lies beyond the jamb on that side
         jamb = ctx.shell.door[1] if ctx.side == "right" else ctx.shell.door[0]
         xs = ctx.hidden_polygon[:, 0]

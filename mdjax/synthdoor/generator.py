@@ -74,7 +74,7 @@ from mdjax.synthdoor.prior import PRIOR_SOURCE, prior_matrix
 from mdjax.tasks import ROOMS, SearchVolume, Task, write_tasks
 from mdjax.vocab import DEFAULT_CLASSES, DEFAULT_VOCAB
 
-GENERATOR_VERSION = "synthdoor-1"
+GENERATOR_VERSION = "synthdoor-2"
 
 #: Camera placement ranges (module docstring).
 CAMERA = {"height": (1.38, 1.54), "distance": (2.2, 3.2), "lateral": 0.3, "yaw_noise_deg": 4.0,
@@ -82,7 +82,11 @@ CAMERA = {"height": (1.38, 1.54), "distance": (2.2, 3.2), "lateral": 0.3, "yaw_n
 GT_DENSITY = 120.0       # GT cloud points per m² of structure surface (floor, walls, ceiling)
 GT_PART_SPACING = 0.08   # GT furniture parts: regular surface grid, corners included (< the 0.10 m instance voxel)
 VISIBLE_VOXEL = 0.05     # dedup voxel of the observed cloud (m)
-START_OFFSET = 0.6       # robot start outside the door plane (m)
+#: Robot start: on the doorway's centre line, this far inside the room (m). The planner's
+#: configurations live in the search volume's convex floor footprint (SPEC §5), so the start
+#: is the first pose past the threshold — inside the door keep-out zone (layout.DOOR_ZONE_DEPTH),
+#: hence always free — rather than the camera position outside.
+START_INSIDE = 0.35
 SPLITS = ("partially_in_crop", "not_in_crop")
 
 
@@ -287,7 +291,7 @@ def generate_context(index: int, *, seed: int = 0, room: str, side: str | None =
     poly = np.array([[0.02, 0.02], [shell.width - 0.02, 0.02], [shell.width - 0.02, shell.depth - 0.02],
                      [0.02, shell.depth - 0.02]], np.float32)
     volume = SearchVolume(poly, np.array([0.0, shell.height], np.float32))
-    start = np.array([0.5 * (x0 + x1), -shell.thickness - START_OFFSET, np.pi / 2], np.float32)
+    start = np.array([0.5 * (x0 + x1), START_INSIDE, np.pi / 2], np.float32)
     splits = [visibility_split(inst.box, K, pose, crop) for inst in instances]
     return Context(context_id=f"c{index:03d}", seed=[int(seed), int(index)], room=room, side=side, shell=shell,
                    instances=instances, K=K, cam_to_world=pose, crop=crop, rgb=rgb, depth=depth, label=lab,

@@ -1,0 +1,51 @@
+"""``mdjax reproduce``: the SynthDoor benchmark end to end (issue 4 §5; :mod:`mdjax.reproduce`)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+
+def reproduce(
+    out: Path = typer.Option(..., "--out", help="Run directory (created; an interrupted run resumes here)."),
+    quick: bool = typer.Option(False, "--quick", help="10 contexts, N = 32 (at most ~10 min on 2 cores)."),
+    contexts: Optional[int] = typer.Option(None, help="Benchmark contexts (default 100; quick 10)."),
+    samples: Optional[int] = typer.Option(None, help="Worlds per task N (default 100; quick 32)."),
+    seed: int = typer.Option(0, help="Benchmark / sampler / planner seed."),
+    methods: Optional[str] = typer.Option(None, help="Generative methods, comma-separated (default: all but "
+                                                     "perception)."),
+    plan: bool = typer.Option(True, help="Run the planning evaluation."),
+    gate: bool = typer.Option(True, help="Run the gate study."),
+    plan_nodes: Optional[int] = typer.Option(None, help="PRM nodes (default 3000; quick 1500)."),
+    shard_tasks: int = typer.Option(8, help="Tasks per resumable shard."),
+    max_points: Optional[int] = typer.Option(None, help="Cap on points per sampled world."),
+    force: bool = typer.Option(False, help="Discard a previous run in OUT made with other settings."),
+    progress: bool = typer.Option(True, help="Show progress bars."),
+):
+    """Generates SynthDoor, runs every sampler and baseline, the generative and planning
+    evaluations and the gate study, and writes OUT/ with every table and figure, index.html
+    and summary.json."""
+    from mdjax.reproduce import ReproduceConfig, reproduce as run
+
+    try:
+        kw = dict(seed=seed, plan=plan, gate=gate, shard_tasks=shard_tasks, max_points=max_points)
+        for name, v in (("contexts", contexts), ("samples", samples), ("plan_nodes", plan_nodes)):
+            if v is not None:
+                kw[name] = v
+        if methods is not None:
+            kw["methods"] = tuple(m.strip() for m in methods.split(",") if m.strip())
+        cfg = ReproduceConfig.quick(**kw) if quick else ReproduceConfig(**kw)
+        summary = run(out, cfg, force=force, progress=progress)
+    except ValueError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2)
+    for c in summary["checks"]:
+        typer.echo(f"[{'ok' if c['holds'] else 'FAILS'}] {c['check']}: {json.dumps(c['detail'])}")
+    typer.echo(f"wrote {out / 'summary.json'} and {out / 'index.html'}")
+
+
+def register(app: typer.Typer, eval_app: typer.Typer) -> None:
+    app.command("reproduce")(reproduce)
