@@ -512,3 +512,36 @@ def test_non_finite_value_and_region_without_surfaces(tmp_path):
     vol = mp.region_volume(h, 1)
     assert sorted(map(tuple, vol.polygon.tolist())) == [(4, 0), (4, 3), (6, 0), (6, 3)]
     np.testing.assert_allclose(vol.z, [0.05, 0.05 + 2.4], rtol=1e-6)  # bbox zlo, then + the region height
+
+
+@needs_tsv
+def test_fsegs_semseg_label_faces_through_raw_names(tmp_path):
+    (tmp_path / "region0.fsegs.json").write_text(json.dumps({"sceneId": "x", "segIndices": [5, 5, 9, 12, 7]}))
+    (tmp_path / "region0.semseg.json").write_text(json.dumps({"segGroups": [
+        {"id": 0, "objectId": 0, "label": "microwave", "segments": [5]},
+        {"id": 1, "objectId": 1, "label": "fridge", "segments": [9, 12]},
+        {"id": 2, "objectId": 2, "label": "no such label", "segments": [7]}]}))
+    seg = mp.read_fsegs(tmp_path / "region0.fsegs.json")
+    groups = mp.read_semseg(tmp_path / "region0.semseg.json")
+    assert seg.tolist() == [5, 5, 9, 12, 7] and [g.segments for g in groups] == [(5,), (9, 12), (7,)]
+    lab = mp.face_labels_from_semseg(seg, groups, mp.load_category_mapping(TSV))
+    assert [V.name_of(x) for x in lab] == ["microwave", "microwave", "refrigerator", "refrigerator", "other"]
+    (tmp_path / "bad.json").write_text(json.dumps({"segIndices": [1, "x"]}))
+    with pytest.raises(ValueError, match=r"bad\.json: field 'segIndices\[1\]': expected an integer"):
+        mp.read_fsegs(tmp_path / "bad.json")
+    (tmp_path / "bad.json").write_text('{"segGroups": [\n{"label": "bed"}]}')
+    with pytest.raises(ValueError, match=r"bad\.json: field 'segGroups\[0\]'"):
+        mp.read_semseg(tmp_path / "bad.json")
+    (tmp_path / "bad.json").write_text('{"segGroups": [\n{"label": }]}')
+    with pytest.raises(ValueError, match=r"bad\.json: line 2: invalid JSON"):
+        mp.read_semseg(tmp_path / "bad.json")
+
+
+def test_exterior_cam(tmp_path):
+    p = tmp_path / "exterior.cam"
+    p.write_text("1 2 10  0 0 -1  0 1 0  0.5 0.4 1\n-3 4 8  0.6 0 -0.8  0 1 0  0.7 0.6 1\n")
+    np.testing.assert_array_equal(mp.read_cam(p), [[1, 2, 10, 0, 0, -1, 0, 1, 0, 0.5, 0.4],
+                                                   [-3, 4, 8, 0.6, 0, -0.8, 0, 1, 0, 0.7, 0.6]])
+    p.write_text("1 2 10  0 0 -1  0 1 0  0.5 0.4\n")
+    with pytest.raises(ValueError, match=r"exterior\.cam: line 1: .*expected 12 numbers, got 11"):
+        mp.read_cam(p)

@@ -281,3 +281,24 @@ def backproject(depth_m, K, camera_to_world_cv) -> np.ndarray:
     T = np.asarray(camera_to_world_cv, np.float64)
     pts = np.stack([x, y, z], -1) @ T[:3, :3].T + T[:3, 3]
     return pts.astype(np.float32)
+
+
+def read_cam(path: str | os.PathLike) -> np.ndarray:
+    """Reads a ``cameras/exterior.cam`` file.
+
+    Returns:
+      f64[N 11] one row per camera: eye ``vx vy vz``, view direction
+      ``tx ty tz``, up ``ux uy uz``, and the half-angle fields of view
+      ``xfov yfov`` (radians); the trailing ``1`` of each line is checked and dropped.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"cam: expected an existing .cam file, got {path}")
+    rows = []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        t = line.split()
+        if not t:
+            continue
+        v = _floats(path, lineno, "vx vy vz tx ty tz ux uy uz xfov yfov 1", t, 12)
+        rows.append(v[:11])
+    return np.asarray(rows, np.float64).reshape(-1, 11)
