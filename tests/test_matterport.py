@@ -545,3 +545,19 @@ def test_exterior_cam(tmp_path):
     p.write_text("1 2 10  0 0 -1  0 1 0  0.5 0.4\n")
     with pytest.raises(ValueError, match=r"exterior\.cam: line 1: .*expected 12 numbers, got 11"):
         mp.read_cam(p)
+
+
+def test_clip_volume_keeps_the_half_plane_side():
+    from mdjax.tasks import SearchVolume
+
+    vol = SearchVolume.parse({"polygon": [[0, 0], [4, 0], [4, 3], [0, 3]], "z": [0, 2.5]})
+    cut = mp.clip_volume(vol, [1.0, 0.0], [1.0, 1.0])  # keep x + y >= 1
+    rng = np.random.default_rng(0)
+    q = rng.uniform([0, 0], [4, 3], size=(20000, 2))
+    from matplotlib.path import Path as MPath
+
+    inside = MPath(cut.polygon).contains_points(q)
+    np.testing.assert_array_equal(inside[np.abs(q.sum(1) - 1) > 1e-3], (q.sum(1) >= 1)[np.abs(q.sum(1) - 1) > 1e-3])
+    np.testing.assert_array_equal(cut.z, vol.z)
+    with pytest.raises(ValueError, match="clip_volume"):
+        mp.clip_volume(vol, [10.0, 0.0], [1.0, 0.0])

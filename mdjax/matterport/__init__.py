@@ -23,6 +23,7 @@ from mdjax.matterport.camera import (
 from mdjax.matterport.dataset import (
     Door,
     build_tasks,
+    clip_volume,
     door_start,
     face_labels,
     object_label,
@@ -68,7 +69,7 @@ from mdjax.matterport.segmentation import SegGroup, face_labels_from_semseg, rea
 __all__ = [
     "MPCAT40_TO_CLASS", "REGION_LABELS", "ROOM_BINS", "CameraConf", "Category", "CategoryMapping", "Door", "House",
     "Image", "Intrinsics", "Level", "Object", "Panorama", "Portal", "Region", "RegionMesh", "ScanFrame", "SegGroup",
-    "Segment", "Surface", "Vertex", "backproject", "build_tasks", "class_name_of", "depth_to_metres", "distort",
+    "Segment", "Surface", "Vertex", "backproject", "build_tasks", "class_name_of", "clip_volume", "depth_to_metres", "distort",
     "door_start", "embedded_labels", "face_labels", "face_labels_from_semseg", "gl_to_cv", "label_lookup",
     "label_of", "load_category_mapping", "map_ids", "obb_aabb", "obb_axes", "obb_corners", "object_label",
     "parse_image_name", "portal_door", "read_cam", "read_conf", "read_fsegs", "read_house", "read_intrinsics",

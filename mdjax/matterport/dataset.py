@@ -113,6 +113,34 @@ def region_volume(house: House, region: int) -> SearchVolume:
                               field=f"{house.path}: region {region} volume")
 
 
+def clip_volume(volume: SearchVolume, point, normal) -> SearchVolume:
+    """The part of a convex volume on the side ``n · (x − p) ≥ 0`` of a vertical plane.
+
+    Args:
+      volume: the convex search volume.
+      point: f64[2] a point of the plane (x, y).
+      normal: f64[2] the plane normal pointing into the kept side.
+
+    Raises:
+      ValueError: when less than a sliver (zero area) is left.
+    """
+    p, n = np.asarray(point, np.float64), np.asarray(normal, np.float64)
+    poly = volume.polygon.astype(np.float64)
+    d = (poly - p) @ n
+    out = []
+    for i in range(len(poly)):  # Sutherland–Hodgman against one half-plane
+        j = (i + 1) % len(poly)
+        if d[i] >= 0:
+            out.append(poly[i])
+        if (d[i] >= 0) != (d[j] >= 0):
+            t = d[i] / (d[i] - d[j])
+            out.append(poly[i] + t * (poly[j] - poly[i]))
+    if len(out) < 3:
+        raise ValueError(f"clip_volume: expected the plane through {p.tolist()} with normal {n.tolist()} to keep "
+                         f"part of the volume, got nothing")
+    return SearchVolume.parse({"polygon": np.asarray(out).tolist(), "z": volume.z.tolist()}, field="clip_volume")
+
+
 @dataclasses.dataclass(frozen=True)
 class Door:
     """A portal as a door: centre, horizontal opening width, height, unit direction along the opening."""
