@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -561,3 +562,30 @@ def test_clip_volume_keeps_the_half_plane_side():
     np.testing.assert_array_equal(cut.z, vol.z)
     with pytest.raises(ValueError, match="clip_volume"):
         mp.clip_volume(vol, [10.0, 0.0], [1.0, 0.0])
+
+
+def test_face_label_conventions_and_their_agreement(tmp_path):
+    h = mp.read_house(write_house(tmp_path, house_lines()))
+    m = planted_mesh()  # category ids are tsv indices: the tsv reading agrees with the objects, the C-index one not
+    np.testing.assert_array_equal(mp.face_labels(m, house=h, source="house_category"), [0, 0, 0])
+    agree = mp.label_agreement(m, h)
+    assert agree == {"category": 1.0, "house_category": 0.0}
+    m2 = dataclasses.replace(m, category_ids=np.array([0, 1, 2], np.int32))  # ids as C indices
+    assert mp.label_agreement(m2, h) == {"category": 0.0, "house_category": 1.0}
+    with pytest.raises(ValueError, match="face_labels.source"):
+        mp.face_labels(m, source="nope")
+
+
+def test_several_instances_of_a_class_share_their_boxes(tmp_path):
+    lines = house_lines(counts={"objects": 4})
+    extra = fmt("O", 3, 0, 0, 0.8, 2.5, 0.3, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.5, 0.4, 0.3, *Z8)
+    k = max(i for i, ln in enumerate(lines) if ln.startswith("O "))
+    lines.insert(k + 1, extra)
+    h = mp.read_house(write_house(tmp_path, lines))
+    tasks, clouds = mp.build_tasks(h, {})
+    beds = [t for t in tasks if t.object == "bed"]
+    assert [t.task_id for t in beds] == ["house 1_r0_o0", "house 1_r0_o3"] and clouds == {}
+    b0, b3 = [1.0, 0.7, 0.0, 3.0, 2.3, 0.6], [0.3, 2.1, 0.0, 1.3, 2.9, 0.6]
+    np.testing.assert_allclose(beds[0].gt_boxes, [b0, b3], rtol=1e-6)
+    np.testing.assert_allclose(beds[1].gt_boxes, [b3, b0], rtol=1e-6)
+    assert beds[0].gt_points is None and beds[0].start is not None

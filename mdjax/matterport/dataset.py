@@ -36,19 +36,41 @@ def face_labels(mesh: RegionMesh, *, house: House | None = None, mapping: Mappin
       mapping: ``{raw category id: label}`` for ``source="category"``
         (default: the shipped table; pass ``load_category_mapping(p).labels()``
         to use a tsv read at runtime).
-      source: ``"category"`` maps the per-face ``category_id`` (a
-        ``category_mapping.tsv`` index, as documented); ``"object"`` follows the
-        per-face object id into the house's ``O`` and ``C`` records instead.
+      source: ``"category"`` maps the per-face ``category_id`` as a
+        ``category_mapping.tsv`` index (what the documentation says);
+        ``"house_category"`` reads it as an index into the house's ``C``
+        records instead; ``"object"`` follows the per-face object id into the
+        house's ``O`` and ``C`` records. Comparing them on real data shows
+        which convention a file follows (:func:`label_agreement`).
     """
     if source == "category":
         lut = label_lookup(mapping if mapping is not None else embedded_labels(vocab=vocab), vocab=vocab)
         return map_ids(mesh.category_ids, lut, other=vocab.other)
-    if source == "object":
+    if source in ("object", "house_category"):
         if house is None:
-            raise ValueError("face_labels: source='object' needs the house")
-        obj_labels = np.array([object_label(house, o, vocab=vocab) for o in house.objects], np.int32)
-        return map_ids(mesh.object_ids, obj_labels, other=vocab.other)
-    raise ValueError(f"face_labels.source: expected 'category' or 'object', got {source!r}")
+            raise ValueError(f"face_labels: source={source!r} needs the house")
+        if source == "object":
+            lut = np.array([object_label(house, o, vocab=vocab) for o in house.objects], np.int32)
+            return map_ids(mesh.object_ids, lut, other=vocab.other)
+        lut = np.array([label_of(c.mapping_name, c.mpcat40_name, vocab=vocab) for c in house.categories], np.int32)
+        return map_ids(mesh.category_ids, lut, other=vocab.other)
+    raise ValueError(f"face_labels.source: expected 'category', 'house_category' or 'object', got {source!r}")
+
+
+def label_agreement(mesh: RegionMesh, house: House, *, mapping: Mapping[int, int] | None = None,
+                    vocab: Vocabulary = DEFAULT_VOCAB) -> dict[str, float]:
+    """Area-weighted fraction of object faces whose ``source="object"`` label equals each other source's.
+
+    Returns:
+      ``{"category": f, "house_category": g}``; NaN when no face has an object id.
+    """
+    ref = face_labels(mesh, house=house, source="object", vocab=vocab)
+    w = mesh.face_areas() * ((mesh.object_ids >= 0) & (mesh.object_ids < len(house.objects)))
+    out = {}
+    for src in ("category", "house_category"):
+        lab = face_labels(mesh, house=house, mapping=mapping, source=src, vocab=vocab)
+        out[src] = float((w * (lab == ref)).sum() / w.sum()) if w.sum() > 0 else float("nan")
+    return out
 
 
 def object_label(house: House, obj: Object, *, vocab: Vocabulary = DEFAULT_VOCAB) -> int:
