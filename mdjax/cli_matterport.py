@@ -23,7 +23,9 @@ def tasks(
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ):
     """Writes core-format tasks (one per target-class object instance in a room of the five types)."""
-    from mdjax.matterport import build_tasks, load_category_mapping, read_house
+    import numpy as np
+
+    from mdjax.matterport import build_tasks, label_agreement, load_category_mapping, read_house
     from mdjax.matterport.dataset import read_region_meshes, write_tasks_and_clouds
 
     try:
@@ -33,6 +35,10 @@ def tasks(
         tk, clouds = build_tasks(h, meshes, points_per_region=points, seed=seed, mapping=table,
                                  start_distance=start_distance, house_id=house.stem)
         info = write_tasks_and_clouds(out, tk, clouds, worlds=None if worlds is None else str(worlds))
+        if meshes:  # which per-face category convention the meshes follow (1.0 = agrees with the objects)
+            agree = [label_agreement(m, h, mapping=table) for m in meshes.values()]
+            vals = {k: [a[k] for a in agree if not np.isnan(a[k])] for k in agree[0]}
+            info["label_agreement"] = {k: float(np.mean(v)) if v else None for k, v in vals.items()}
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)

@@ -487,7 +487,8 @@ def test_cli_tasks_writes_core_tasks_and_oracle_worlds(tmp_path):
                                    "--out", str(out), "--worlds", str(tmp_path / "bench" / "gt.npz"),
                                    "--points", "300", "--no-progress"])
     assert res.exit_code == 0, res.output
-    assert json.loads(res.output.strip().splitlines()[-1])["tasks"] == 2
+    summary = json.loads(res.output.strip().splitlines()[-1])
+    assert summary["tasks"] == 2 and summary["label_agreement"]["category"] == 1.0
     tasks = read_tasks(out)
     assert [t.object for t in tasks] == ["bed", "refrigerator"]
     w, ids, _ = load_worlds(tmp_path / "bench" / "gt.npz")
