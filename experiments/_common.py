@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
@@ -203,12 +204,20 @@ def plan_metric(task: dict, method: str, field: str):
 
 # ----------------------------------------------------------------------------- writers
 
+#: plain-text names (after escaping) -> LaTeX math, longest first
+_LATEX_NAMES = ((r"CD\_min", r"CD$_{\min}$"), (r"p\_det", r"$p_{\rm det}$"), (r"p\_tgt", r"$p_{\rm tgt}$"),
+                (r"p\_coll", r"$p_{\rm coll}$"), (r"d\_tgt", r"$d_{\rm tgt}$"), (r"d\_traj", r"$d_{\rm traj}$"),
+                (r"chi\_GT", r"$\chi_{\rm GT}$"), (r"C\_f", r"$C_f$"), (r"D\_s", r"$D_s$"), (r"p\_d", r"$p_d$"),
+                ("Δ", r"$\Delta$"), ("->", r"$\rightarrow$"), ("<=", r"$\leq$"), ("A*", r"A$^{*}$"))
+
+
 def _latex_escape(s: str) -> str:
-    if s.startswith("$") and s.endswith("$"):
-        return s
+    """Escapes LaTeX specials, then typesets the metric names (``d_tgt``, ``C_8``, ``Δ``, ``->`` as math)."""
     for a, b in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("%", r"\%"), ("&", r"\&"), ("#", r"\#")):
         s = s.replace(a, b)
-    return s
+    for a, b in _LATEX_NAMES:
+        s = s.replace(a, b)
+    return re.sub(r"\bC\\_(\d+)\b", r"$C_{\1}$", s)
 
 
 def latex_booktabs(header: Sequence[str], rows: Sequence[Sequence], *, caption: str = "", label: str = "",

@@ -168,6 +168,8 @@ def test_every_table_written_in_three_formats(written):
     tex = (written["out"] / "gen_overall.tex").read_text()
     assert r"\toprule" in tex and r"\midrule" in tex and r"\bottomrule" in tex
     assert r"\textbf{Ours}" in tex and r"\label{tab:gen_overall}" in tex
+    tex = (written["out"] / "planning_ablation_room_delta.tex").read_text()
+    assert r"$\Delta$ $d_{\rm tgt}$" in tex and "Δ" not in tex and "Living room" in tex
 
 
 def test_gen_overall_cells_equal_planted(planted, written):
