@@ -17,7 +17,7 @@ def _register_all() -> None:
     import importlib
 
     for name in ("mdjax.cli_gen", "mdjax.cli_collide", "mdjax.cli_plan", "mdjax.cli_synthdoor", "mdjax.cli_reproduce",
-                 "perception.cli"):
+                 "mdjax.cli_matterport", "perception.cli"):
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as e:
