@@ -247,26 +247,32 @@ class QwenRoomGate:
 
     @torch.no_grad()
     def room_loglik(self, image) -> np.ndarray:
-        """``u8[H W 3]`` crop -> f64[5] summed log-probability of each room name's tokens (``ROOMS`` order)."""
+        """``u8[H W 3]`` crop -> f64[5] summed log-probability of each room name's tokens (``ROOMS`` order).
+
+        One batched forward: the prompt (with the image) followed by each room name, right-padded.
+        """
         if self.model is None:
             self.load()
         enc = self._inputs(self._image(image), ROOM_QUESTION)
-        tok = self.processor.tokenizer
-        n0 = enc["input_ids"].shape[1]
-        out = []
-        for room in ROOMS:
-            ans = torch.tensor(tok(room_phrase(room), add_special_tokens=False)["input_ids"],
-                               dtype=enc["input_ids"].dtype, device=enc["input_ids"].device)[None]
-            if ans.shape[1] == 0:
-                fail("tokenizer", f"at least one token for {room_phrase(room)!r}", "none")
-            inp = dict(enc)
-            inp["input_ids"] = torch.cat([enc["input_ids"], ans], 1)
-            inp["attention_mask"] = torch.ones_like(inp["input_ids"])
-            if "mm_token_type_ids" in enc:
-                inp["mm_token_type_ids"] = torch.cat([enc["mm_token_type_ids"], torch.zeros_like(ans)], 1)
-            logits = self.model(**inp).logits[0, n0 - 1:-1].double()  # [n V]: position t predicts token t+1
-            out.append(float(logits.log_softmax(-1).gather(1, ans[0, :, None]).sum()))
-        return np.asarray(out, np.float64)
+        tok, ids0 = self.processor.tokenizer, enc["input_ids"]
+        answers = [tok(room_phrase(r), add_special_tokens=False)["input_ids"] for r in ROOMS]
+        for r, a in zip(ROOMS, answers):
+            if not a:
+                fail("tokenizer", f"at least one token for {room_phrase(r)!r}", "none")
+        k, n0, n = len(ROOMS), ids0.shape[1], max(len(a) for a in answers)
+        ans = torch.zeros(k, n, dtype=ids0.dtype, device=ids0.device)
+        real = torch.zeros(k, n, dtype=torch.bool, device=ids0.device)
+        for i, a in enumerate(answers):
+            ans[i, :len(a)] = torch.tensor(a, dtype=ids0.dtype)
+            real[i, :len(a)] = True
+        inp = {"input_ids": torch.cat([ids0.expand(k, -1), ans], 1),
+               "attention_mask": torch.cat([enc["attention_mask"].expand(k, -1), real.to(enc["attention_mask"].dtype)], 1),
+               "pixel_values": enc["pixel_values"].repeat(k, 1), "image_grid_thw": enc["image_grid_thw"].repeat(k, 1)}
+        if "mm_token_type_ids" in enc:
+            inp["mm_token_type_ids"] = torch.cat([enc["mm_token_type_ids"].expand(k, -1), torch.zeros_like(ans)], 1)
+        logits = self.model(**inp).logits[:, n0 - 1:-1].double()  # [k n V]: position t predicts token t+1
+        lp = logits.log_softmax(-1).gather(2, ans[..., None])[..., 0]
+        return (lp * real).sum(1).cpu().numpy()
 
     @torch.no_grad()
     def describe(self, image) -> str:

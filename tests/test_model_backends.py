@@ -40,7 +40,13 @@ def byte_vocab():
 
 def tiny_qwen_dir(path):
     """A Qwen2.5-VL folder: byte-level tokenizer with the vision tokens, PIL image processor, random model."""
-    tok = transformers.Qwen2Tokenizer(vocab=byte_vocab(), merges=[])
+    vocab, merges = byte_vocab(), []
+    for word in ("bathroom", "bedroom", "kitchen", "living"):  # one token each; "Ġroom" and "office" stay bytes
+        for j in range(2, len(word) + 1):
+            if word[:j] not in vocab:
+                merges.append((word[:j - 1], word[j - 1]))
+                vocab[word[:j]] = len(vocab)
+    tok = transformers.Qwen2Tokenizer(vocab=vocab, merges=merges)
     tok.add_special_tokens({"additional_special_tokens": SPECIAL[1:]})
     ids = {s: tok.convert_tokens_to_ids(s) for s in SPECIAL}
     cfg = transformers.Qwen2_5_VLConfig(
