@@ -3,11 +3,16 @@
 #
 # Why not `pip install transformers`: transformers 5.x declares `kernels>=0.19.1,<0.20` as a hard
 # requirement. That distribution's top-level import name is `kernels`, the same as this project's own
-# `kernels/` package (pure JAX kernels). Installed into site-packages it would shadow ours wherever the
-# repository root is not first on sys.path (setuptools' editable finder runs after the path finder), e.g.
-# the `mdjax` console script. transformers itself only imports it behind `is_kernels_available()`, which
-# is False here (our package reports no version in 0.19.x), and from_pretrained needs either
-# `use_kernels=False` or USE_HUB_KERNELS=NO, both set by perception/_hf.py and the backends.
+# `kernels/` package (pure JAX kernels). Both ways round break (checked with kernels 0.19.1 installed):
+# from the repository root (pytest, CI) transformers sees the hub version, imports `kernels` and gets ours
+# ("cannot import name 'CUDAProperties' from 'kernels'", at `from transformers import <any model>`);
+# elsewhere (the `mdjax` console script: setuptools' editable finder runs after the path finder) `import
+# kernels` gets the hub package instead of ours. Without it, transformers only imports it behind
+# `is_kernels_available()`, which
+# is False here (it finds our package and reads the version of the distribution that ships it, mdjax
+# 0.1.0, outside its accepted 0.19.x; the check at the end of this script fails if that ever changes).
+# from_pretrained then needs `use_kernels=False` (perception/_hf.py) or USE_HUB_KERNELS=NO (set by
+# perception/outpaint.py for the CLIP/T5 encoders that diffusers loads through transformers).
 # So: transformers and diffusers with --no-deps, then their real runtime requirements by name.
 # The installed CPU torch is pinned by a constraints file so nothing here can pull another torch build.
 # Usage: scripts/install_models.sh   (PYTHON_VENV=path/to/python to target another interpreter)
@@ -27,7 +32,8 @@ if "$PY" -c 'import importlib.metadata as m; m.distribution("kernels")' 2>/dev/n
 fi
 
 "$PY" -m pip install -q -c "$cons" --no-deps "transformers==$TRANSFORMERS_VERSION" "diffusers==$DIFFUSERS_VERSION"
-# transformers' and diffusers' Requires-Dist, less `kernels` (torch is already installed).
+# transformers' and diffusers' Requires-Dist, less `kernels` (torch is already installed). pip then prints
+# "transformers ... requires kernels ..., which is not installed": expected, and so is a failing `pip check`.
 "$PY" -m pip install -q -c "$cons" \
   "huggingface-hub>=2.4.0,<3.0" "tokenizers>=0.23.1,<0.24.0" "safetensors>=0.8.0" "regex>=2025.10.22" \
   "pyyaml>=5.1" "packaging>=20.0" "numpy>=1.17" "tqdm>=4.60" typer requests importlib_metadata filelock Pillow
