@@ -1,0 +1,124 @@
+"""``mdjax reproduce``: an end-to-end tiny run, resuming, refusal, the checks, deterministic tiling."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from mdjax import reproduce as RP
+
+
+def _tiny(**kw):
+    base = dict(contexts=2, samples=4, uniform_seeds=2, plan_nodes=150, plan_k=10, shard_tasks=4,
+                methods=("ours", "no_generation", "uniform", "centroid", "oracle"), qualitative=2, gate=False)
+    base.update(kw)
+    return RP.ReproduceConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    cfg = _tiny()
+    summary = RP.reproduce(out, cfg, progress=False, log=lambda s: None)
+    return out, cfg, summary
+
+
+def test_tiny_run_writes_results_and_summary(tiny_run):
+    out, cfg, summary = tiny_run
+    for m in cfg.methods:
+        assert (out / "results" / "gen" / f"{m}.json").is_file()
+    assert (out / "results" / "plan.json").is_file() and (out / "index.html").is_file()
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["gen"].keys() == set(cfg.methods)
+    assert set(on_disk["plan"]) == set(RP.PLAN_METHODS)
+    for m in RP.PLAN_METHODS:
+        assert set(on_disk["plan"][m]) >= {"p_tgt", "p_coll", "d_tgt", "d_traj", "chi_gt", "C_f"}
+    # planted ground truth: the GT oracle is the ceiling, no generation the floor
+    o, g = on_disk["gen"]["oracle"], on_disk["gen"]["no_generation"]
+    assert o["bOPR@1m"] == 1.0 and o["mOPR@1m"] == 1.0 and o["chamfer"] == 0.0 and o["energy"] == 0.0
+    assert g["p_det"] == 0.0 and g["bOPR@1m"] == 0.0 and g["chamfer"] is None and g["energy"] is None
+    names = {c["check"]: c["holds"] for c in on_disk["checks"]}
+    assert names["GT oracle scores the ceiling (OPR 1, Chamfer 0, energy 0)"] is True
+    assert names["no generation scores 0"] is True
+    # the summary's ours numbers are the merged per-task values (brute force over the task entries)
+    rep = json.loads((out / "results" / "gen" / "ours.json").read_text())
+    ti = rep["tau"].index(1.0)
+    d = np.array([[np.inf if v is None else v for v in t["d"]] for t in rep["tasks"].values()])
+    assert on_disk["gen"]["ours"]["bOPR@1m"] == pytest.approx(np.mean(d.min(1) <= 1.0))
+    assert on_disk["gen"]["ours"]["mOPR@1m"] == pytest.approx(np.mean(d <= 1.0))
+    assert rep["tau"][ti] == 1.0 and len(d[0]) == cfg.samples
+
+
+def test_plan_tasks_carry_breakdown_fields(tiny_run):
+    out, _, _ = tiny_run
+    plan = json.loads((out / "results" / "plan.json").read_text())
+    for r in plan["tasks"]:
+        assert {"room", "object", "split", "context"} <= set(r) and "oracle" in r["methods"]
+        assert "gt_oracle" not in r["methods"]
+        m = r["methods"]["ours"]["metrics"]
+        assert m["p_tgt"] in (0.0, 1.0) and 0.0 <= m["chi_gt"] <= 1.0
+
+
+def test_resume_recomputes_only_missing_shards(tiny_run, tmp_path):
+    out, cfg, summary = tiny_run
+    shards = sorted((out / "state" / "gen" / "ours").glob("shard_*.npz"))
+    assert len(shards) >= 2
+    keep = {p: p.stat().st_mtime_ns for p in shards[1:]}
+    before = json.loads((out / "results" / "gen" / "ours.json").read_text())
+    os.remove(shards[0])
+    RP.reproduce(out, cfg, progress=False, log=lambda s: None)
+    assert shards[0].is_file()
+    assert all(p.stat().st_mtime_ns == t for p, t in keep.items())   # untouched
+    after = json.loads((out / "results" / "gen" / "ours.json").read_text())
+    assert after["aggregate"]["bOPR"] == before["aggregate"]["bOPR"]  # seeded: the same worlds again
+    assert after["tasks"].keys() == before["tasks"].keys()
+
+
+def test_other_settings_are_refused(tiny_run):
+    out, cfg, _ = tiny_run
+    with pytest.raises(ValueError, match="samples"):
+        RP.reproduce(out, _tiny(samples=5), progress=False, log=lambda s: None)
+
+
+def test_deterministic_tiling_equals_copies(tiny_run):
+    """Statistics of one world tiled to N equal those of N copies evaluated directly."""
+    from mdjax.synthdoor.sampler import load_benchmark
+
+    out, cfg, _ = tiny_run
+    tasks, contexts = load_benchmark(out / "bench")
+    sub = tasks[:3]
+    recs = [contexts[t.task_id.split("_", 1)[0]] for t in sub]
+    one = [RP.method_worlds("centroid", t, r, i, cfg) for i, (t, r) in enumerate(zip(sub, recs))]
+    assert all(len(w) == 1 for w in one)
+    gcfg = RP._gen_config("centroid", cfg)
+    tiled = RP._stats(sub, RP._pack_tasks(one), gcfg, cfg.samples)
+    copies = RP._stats(sub, RP._pack_tasks([w * cfg.samples for w in one]), gcfg, cfg.samples)
+    assert tiled.keys() == copies.keys()
+    for k in tiled:
+        np.testing.assert_array_equal(tiled[k], copies[k], err_msg=k)
+
+
+def test_checks_report_numbers_and_failures():
+    gen = {"oracle": {"mOPR@1m": 1.0, "bOPR@1m": 1.0, "chamfer": 0.0, "energy": 0.0},
+           "no_generation": {"p_det": 0.0, "mOPR@1m": 0.0, "bOPR@1m": 0.0},
+           "uniform": {"bOPR@1m": 0.9, "bOPR@1m_K1": 0.3}, "ours": {"bOPR@1m": 0.95, "bOPR@1m_K1": 0.8}}
+    plan = {"ours": {"p_tgt": 0.4, "p_coll": 0.2}, "uniform": {"p_tgt": 0.1, "p_coll": 0.5},
+            "one_sample": {"p_tgt": 0.5, "p_coll": 0.1}}
+    got = {c["check"].split(" (")[0]: c["holds"] for c in RP.checks(gen, plan, {})}
+    assert got["GT oracle scores the ceiling"] is True
+    assert got["no generation scores 0"] is True
+    assert got["uniform random stays far below the room-prior sampler on bOPR@1m"] is False
+    assert got["planning with all N worlds beats uniform on p_tgt and p_coll"] is True
+    assert got["planning with all N worlds beats one_sample on p_tgt and p_coll"] is False
+
+
+def test_bad_config_names_the_field():
+    with pytest.raises(ValueError, match="methods"):
+        RP.ReproduceConfig(methods=("ours", "magic"))
+    with pytest.raises(ValueError, match="methods"):
+        RP.ReproduceConfig(methods=("uniform",))
+    with pytest.raises(ValueError, match="samples"):
+        RP.ReproduceConfig(samples=0)
