@@ -222,9 +222,14 @@ class Spy:
     """Records each pipeline call's arguments; returns the image it was given (no denoising)."""
 
     vae_scale_factor = 8
+    text_encoder = text_encoder_2 = "stand-in"
 
     def __init__(self):
-        self.calls = []
+        self.calls, self.prompts = [], []
+
+    def encode_prompt(self, prompt, **kw):
+        self.prompts.append(prompt)
+        return torch.zeros(1, 3, 8), torch.zeros(1, 4), None
 
     def set_progress_bar_config(self, **kw):
         pass
@@ -276,6 +281,16 @@ def test_outpaint_from_local_dir_keeps_the_crop_and_is_seeded(outpainter):
     assert np.array_equal(again[0], out[1])  # a sample depends on its own seed only
     emb = outpainter.encode_prompt("a kitchen with a sink")
     assert np.array_equal(outpainter.outpaint(img, [41], embeds=emb)[0], out[0])  # precomputed embeddings
+
+
+def test_batched_samples_equal_single_ones(outpainter):
+    img = crop(32, 40, seed=3)
+    batched = FluxOutpainter(pipe=outpainter.pipe, expand=24, stages=2, steps=2, working_size=48, batch_size=2,
+                             max_sequence_length=16, progress=False)
+    emb = outpainter.encode_prompt("an office")
+    a = outpainter.outpaint(img, [41, 45, 49], embeds=emb)
+    b = batched.outpaint(img, [41, 45, 49], embeds=emb)
+    assert np.abs(a.astype(np.int16) - b).max() <= 1  # float rounding of batched matmuls at most
 
 
 def test_outpaint_without_text_encoders_uses_saved_embeddings(outpainter, flux_dir, tmp_path):
@@ -379,3 +394,24 @@ def test_tiny_chain_gate_outpaint_segment_depth_lift(tmp_path, qwen_dir, flux_di
     assert (pts[..., 3][valid] == DEFAULT_VOCAB.floor).all() and np.abs(pts[..., 2][valid]).max() < 1e-4
     assert math.isclose(float(np.asarray(m["queries"]["q0"]["gate"]["score"])),
                         float(np.load(tmp_path / "out" / "q0" / "gate.npz")["score"]), rel_tol=1e-12)
+
+
+def test_rejected_queries_skip_generation(tmp_path, qwen_dir):
+    from perception.runner import Query, run_shard
+
+    img = crop(seed=4)
+    np.save(tmp_path / "crop.npy", img)
+    gate = QwenRoomGate(qwen_dir, evidence_tokens=4, root=tmp_path)
+    s_bed, s_cab = gate.score(img, "bed", evidence="x").score, gate.score(img, "cabinet", evidence="x").score
+    assert s_bed != s_cab
+    gate.gamma = (s_bed + s_cab) / 2
+    spy = Spy()
+    qs = [Query(o, o, "bedroom", num_samples=1, extra={"crop": "crop.npy"}) for o in ("bed", "cabinet")]
+    m = run_shard(qs, tmp_path / "out", [gate, FluxOutpainter(pipe=spy, expand=16, root=tmp_path, progress=False)],
+                  progress=False)
+    hi, lo = ("bed", "cabinet") if s_bed > s_cab else ("cabinet", "bed")
+    assert m["queries"][hi]["status"] == "complete" and m["queries"][hi]["gate"]["accept"] is True
+    assert m["queries"][lo]["status"] == "rejected" and m["queries"][lo]["gate"]["accept"] is False
+    assert (tmp_path / "out" / hi / "outpaint.npz").exists() and not (tmp_path / "out" / lo / "outpaint.npz").exists()
+    assert len(spy.calls) == 2 and m["queries"][lo].get("prompt", "") == ""
+    assert spy.prompts == [m["queries"][hi]["prompt"]]  # the gate's prompt reaches the outpainter
