@@ -6,7 +6,7 @@ Per task, :func:`perception_batch`:
    re-rendered: :func:`perception.render_backends.observed_view`): its depth is
    the metric reference of the alignment (SynthDoor's observation depth is
    exact, like its visible cloud); its labels go through the same
-   segmentation backend; the scene floor is fitted once on it
+   segmentation backend; the scene floor is fitted once on it (every 4th pixel)
    (:func:`perception.chain.fit_scene_floor`, the paper's convention: "the
    same transformation is applied to all sampled point clouds"), or per
    sample on the aligned predicted depth with ``floor="sample"``.
@@ -182,7 +182,7 @@ def perception_batch(rec, target: str | None, num_samples: int, rng: np.random.G
         K0 = np.asarray(rec["camera"]["K"], np.float64)
         obs_lab = segmenter.segment(label0, rng)
         scene_floor = fit_scene_floor(depth0, obs_lab, Intrinsics(K0[0, 0], K0[1, 1], K0[0, 2] - 0.5, K0[1, 2] - 0.5),
-                                      settings=dataclasses.replace(settings, pixel_stride=max(2, settings.pixel_stride)),
+                                      settings=dataclasses.replace(settings, pixel_stride=max(4, settings.pixel_stride)),
                                       seed=seed)
     post = room_posterior(seen_classes(rec["visible_points"]))
     clock["observe"] = time.perf_counter() - t0
