@@ -259,7 +259,7 @@ class QwenRoomGate:
         for r, a in zip(ROOMS, answers):
             if not a:
                 fail("tokenizer", f"at least one token for {room_phrase(r)!r}", "none")
-        k, n0, n = len(ROOMS), ids0.shape[1], max(len(a) for a in answers)
+        k, n = len(ROOMS), max(len(a) for a in answers)
         ans = torch.zeros(k, n, dtype=ids0.dtype, device=ids0.device)
         real = torch.zeros(k, n, dtype=torch.bool, device=ids0.device)
         for i, a in enumerate(answers):
@@ -270,7 +270,8 @@ class QwenRoomGate:
                "pixel_values": enc["pixel_values"].repeat(k, 1), "image_grid_thw": enc["image_grid_thw"].repeat(k, 1)}
         if "mm_token_type_ids" in enc:
             inp["mm_token_type_ids"] = torch.cat([enc["mm_token_type_ids"].expand(k, -1), torch.zeros_like(ans)], 1)
-        logits = self.model(**inp).logits[:, n0 - 1:-1].double()  # [k n V]: position t predicts token t+1
+        # only the last n + 1 positions' logits (the prompt's last token and the answers'): position t predicts t+1
+        logits = self.model(**inp, logits_to_keep=n + 1).logits[:, :-1].double()  # [k n V]
         lp = logits.log_softmax(-1).gather(2, ans[..., None])[..., 0]
         return (lp * real).sum(1).cpu().numpy()
 

@@ -34,8 +34,8 @@ import dataclasses
 import gc
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -76,8 +76,8 @@ class StagePlan:
 def working_shape(height: int, width: int, working_size: int, multiple: int) -> tuple[int, int]:
     """About ``working_size²`` pixels with the aspect of ``height × width``, sides multiples of ``multiple``."""
     sc = working_size / math.sqrt(height * width)
-    return (max(multiple, int(round(height * sc / multiple)) * multiple),
-            max(multiple, int(round(width * sc / multiple)) * multiple))
+    return (max(multiple, round(height * sc / multiple) * multiple),
+            max(multiple, round(width * sc / multiple) * multiple))
 
 
 def plan_outpaint(height: int, width: int, *, expand: int = 500, stages: int = 2, working_size: int = 768,
@@ -151,13 +151,12 @@ class PromptEmbeds:
         """Writes both tensors (float32) to an ``.npz`` (atomic)."""
         from mdjax.io import atomic_path
 
-        with atomic_path(Path(path), suffix=".npz") as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, prompt_embeds=self.prompt_embeds.float().cpu().numpy(),
-                         pooled_prompt_embeds=self.pooled_prompt_embeds.float().cpu().numpy())
+        with atomic_path(Path(path), suffix=".npz") as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, prompt_embeds=self.prompt_embeds.float().cpu().numpy(),
+                     pooled_prompt_embeds=self.pooled_prompt_embeds.float().cpu().numpy())
 
     @classmethod
-    def load(cls, path, *, field: str = "prompt_embeds") -> "PromptEmbeds":
+    def load(cls, path, *, field: str = "prompt_embeds") -> PromptEmbeds:
         p = Path(path)
         if not p.is_file():
             fail(field, "an existing .npz with prompt_embeds and pooled_prompt_embeds", str(p))
