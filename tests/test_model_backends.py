@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import torch
 
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # read once, when huggingface_hub is first imported
 transformers = pytest.importorskip("transformers", reason="model backends need transformers (scripts/install_models.sh)")
 diffusers = pytest.importorskip("diffusers", reason="the outpainting backend needs diffusers (scripts/install_models.sh)")
 
@@ -27,9 +28,16 @@ from perception.gate import (GAMMA, ROOM_QUESTION, QwenRoomGate, accepted_prompt
                              gate_score, room_phrase)
 from perception.outpaint import FluxOutpainter, PromptEmbeds, keep_mask, plan_outpaint  # noqa: E402
 
-os.environ["HF_HUB_OFFLINE"] = "1"
 SPECIAL = ["<|endoftext|>", "<|im_start|>", "<|im_end|>", "<|vision_start|>", "<|vision_end|>", "<|image_pad|>",
            "<|video_pad|>"]
+
+
+@pytest.fixture(autouse=True)
+def offline(monkeypatch):
+    """Hub offline mode even if huggingface_hub was imported before this module set the variable."""
+    import huggingface_hub.constants
+
+    monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
 
 
 def byte_vocab():
