@@ -234,7 +234,9 @@ class FluxOutpainter:
         try:
             pipe = diffusers.FluxFillPipeline.from_pretrained(str(p), local_files_only=True, dtype=self.dtype, **skip)
         except (OSError, ValueError) as e:
-            raise ValueError(f"models.outpaint: could not load FluxFillPipeline from {p}: {e}") from None
+            hint = (" (USE_HUB_KERNELS must be NO: the hub `kernels` package is deliberately not installed, "
+                    "see scripts/install_models.sh)") if "Kernels are not available" in str(e) else ""
+            raise ValueError(f"models.outpaint: could not load FluxFillPipeline from {p}: {e}{hint}") from None
         pipe = pipe.to(self.device)
         self.pipe = self.pipeline_hook(pipe) if self.pipeline_hook is not None else pipe
 
