@@ -185,6 +185,8 @@ def test_bad_input_names_the_field(ctx_bedroom):
         perception_worlds({k: v for k, v in rec.items() if k != "crop"}, "bed", 1, rng, observation=obs)
     with pytest.raises(ValueError, match="observation.depth"):
         perception_worlds(rec, "bed", 1, rng, observation=(obs[0], obs[1][:-1], obs[2]))
+    with pytest.raises(ValueError, match="rng"):
+        perception_worlds(rec, "bed", 1, 0, observation=obs)
     with pytest.raises(ValueError, match="floor"):
         perception_worlds(rec, "bed", 1, rng, observation=obs, floor="ceiling")
     with pytest.raises(ValueError, match="crop"):

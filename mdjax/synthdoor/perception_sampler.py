@@ -87,7 +87,9 @@ class PerceptionBatch:
     seconds: dict
 
 
-def _check(rec, target, num_samples, floor):
+def _check(rec, target, num_samples, floor, rng):
+    if not isinstance(rng, np.random.Generator):
+        fail("rng", "a numpy.random.Generator", type(rng).__name__)
     if not isinstance(rec, dict):
         fail("rec", "a context record (dict from load_benchmark)", type(rec).__name__)
     for key in ("camera", "crop", "shell", "side", "visible_points"):
@@ -166,7 +168,7 @@ def perception_batch(rec, target: str | None, num_samples: int, rng: np.random.G
       ValueError: a bad record, target, sample count, observation, backend setting, or a
         chain failure (alignment, floor) — naming the field.
     """
-    _check(rec, target, num_samples, floor)
+    _check(rec, target, num_samples, floor, rng)
     outpainter = outpainter or RenderOutpainter()
     depth_model = depth_model or NoisyRenderedDepth()
     segmenter = segmenter or NoisyRenderedSegmentation()
