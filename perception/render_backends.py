@@ -131,7 +131,7 @@ def outpaint_view(K, cam_to_world, crop, *, pad: int = PAPER_PAD, working: int =
         fail("crop", "(u0, v0, u1, v1) with u1 > u0 and v1 > v0", list(crop))
     if not (int(pad) == pad and pad >= 0 and int(working) == working and working >= 1):
         fail("pad/working", "an int pad >= 0 and an int working resolution >= 1", (pad, working))
-    p = int(round(pad * max(u1 - u0, v1 - v0) / working))
+    p = round(pad * max(u1 - u0, v1 - v0) / working)
     Kw = K.copy()
     Kw[0, 2] = K[0, 2] - (u0 - p)
     Kw[1, 2] = K[1, 2] - v0
@@ -497,6 +497,18 @@ def synthdoor_query(rec, target: str, num_samples: int, *, bench_dir, query_id: 
                         "intrinsics": [intr.fx, intr.fy, intr.cx, intr.cy]})
 
 
-__all__ = ["OutpaintView", "outpaint_view", "completion_boxes", "Completion", "RenderOutpainter",
-           "NoisyRenderedDepth", "confusion_matrix", "confuse", "NoisyRenderedSegmentation", "observed_view",
-           "synthdoor_query", "PAPER_PAD", "PAPER_WORKING"]
+__all__ = [
+    "PAPER_PAD",
+    "PAPER_WORKING",
+    "Completion",
+    "NoisyRenderedDepth",
+    "NoisyRenderedSegmentation",
+    "OutpaintView",
+    "RenderOutpainter",
+    "completion_boxes",
+    "confuse",
+    "confusion_matrix",
+    "observed_view",
+    "outpaint_view",
+    "synthdoor_query",
+]

@@ -5,8 +5,6 @@ the conditioned target where the room-prior layout put it, bad input."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 from scipy import stats
@@ -20,7 +18,7 @@ from mdjax.vocab import DEFAULT_VOCAB
 from perception import render_backends as RB
 
 CFG = G.GeneratorConfig(width=160, height=128)
-EXACT = dict(depth_model=RB.NoisyRenderedDepth(noise=0.0), segmenter=RB.NoisyRenderedSegmentation(rate=0.0, min_area=0))
+EXACT = {"depth_model": RB.NoisyRenderedDepth(noise=0.0), "segmenter": RB.NoisyRenderedSegmentation(rate=0.0, min_area=0)}
 
 
 def _context(i, room):

@@ -51,11 +51,15 @@ from mdjax.synthdoor.generator import voxel_dedup
 from mdjax.synthdoor.prior import room_posterior
 from mdjax.synthdoor.sampler import VISIBLE_VOXEL, seen_classes
 from mdjax.validate import fail
-from mdjax.vocab import DEFAULT_CLASSES, DEFAULT_VOCAB
+from mdjax.vocab import DEFAULT_CLASSES
 from perception.camera import Intrinsics
 from perception.chain import LiftSettings, fit_scene_floor, lift_samples
-from perception.render_backends import (NoisyRenderedDepth, NoisyRenderedSegmentation, RenderOutpainter,
-                                        observed_view)
+from perception.render_backends import (
+    NoisyRenderedDepth,
+    NoisyRenderedSegmentation,
+    RenderOutpainter,
+    observed_view,
+)
 
 LIFT = LiftSettings(pixel_stride=1)
 
