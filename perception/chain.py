@@ -39,7 +39,7 @@ from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 from perception import _checks
 from perception.align import AffineFit, apply_affine, ransac_affine
 from perception.camera import Intrinsics
-from perception.filter import remove_statistical_outliers, trim_near_floor, voxel_downsample
+from perception.filter import remove_statistical_outliers, trim_keep, voxel_downsample
 from perception.floor import FloorPlane, fit_floor, floor_frame, to_world
 from perception.lift import backproject, pixel_rays
 from perception.pack import Cloud, pack
@@ -131,7 +131,8 @@ def _fit(xyz, valid, lab, settings, vocab, seed):
 
 def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_mask=None,
                  floor: FloorPlane | None = None, settings: LiftSettings = LiftSettings(),
-                 vocab: Vocabulary = DEFAULT_VOCAB, seed: int = 0, timings: dict | None = None) -> LiftResult:
+                 vocab: Vocabulary = DEFAULT_VOCAB, seed: int = 0, timings: dict | None = None,
+                 cpu_timings: dict | None = None) -> LiftResult:
     """Runs the lifting chain (module docstring) on a batch of samples.
 
     Args:
@@ -147,6 +148,7 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
       seed: RNG seed of the RANSAC stages.
       timings: if a dict, wall-clock seconds per stage are added to it
         (keys ``check, align, backproject, floor, transform, trim, voxel, outliers, pack``).
+      cpu_timings: if a dict, process CPU seconds per stage (same keys) are added to it.
 
     Returns:
       A :class:`LiftResult`.
@@ -155,7 +157,7 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
       ValueError: bad inputs (shapes, dtypes, intrinsics, all-invalid depth),
         failed alignment, no floor pixels, a floor that cannot be fitted.
     """
-    clock = _Clock(timings)
+    clock = _Clock(timings, cpu_timings)
     s = settings.pixel_stride
     if int(s) != s or s < 1:
         fail("settings.pixel_stride", "a positive integer", s)
@@ -199,8 +201,12 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
     rot, tr = floor_frame(floor)
     xyz = to_world(xyz, rot, tr)
     clock.lap("transform")
-    cloud = Cloud.from_grid(xyz, lab, valid)
-    cloud = trim_near_floor(cloud, height=settings.trim_height, floor_label=vocab.floor)
+    # Trim on the pixel grid, then gather once: the same points, in the same order, as
+    # trim_near_floor(Cloud.from_grid(xyz, lab, valid)), without a second selection.
+    if not settings.trim_height >= 0:
+        fail("trim_height", "a non-negative height in metres", settings.trim_height)
+    cloud = Cloud.from_grid(xyz, lab, valid & trim_keep(xyz[..., 2], lab, height=settings.trim_height,
+                                                        floor_label=vocab.floor))
     clock.lap("trim")
     if settings.voxel_size > 0:
         cloud = voxel_downsample(cloud, voxel=settings.voxel_size)
@@ -217,13 +223,19 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
 
 
 class _Clock:
-    """Adds the seconds since the previous lap to ``timings[name]`` (no-op without a dict)."""
+    """Adds the wall (and process CPU) seconds since the previous lap to ``timings[name]``
+    (``cpu_timings[name]``); a no-op without dicts."""
 
-    def __init__(self, timings):
-        self.timings, self.t = timings, time.perf_counter()
+    def __init__(self, timings, cpu_timings=None):
+        self.timings, self.cpu_timings = timings, cpu_timings
+        self.t, self.c = time.perf_counter(), time.process_time()
 
     def lap(self, name):
         if self.timings is not None:
             now = time.perf_counter()
             self.timings[name] = self.timings.get(name, 0.0) + now - self.t
             self.t = now
+        if self.cpu_timings is not None:
+            now = time.process_time()
+            self.cpu_timings[name] = self.cpu_timings.get(name, 0.0) + now - self.c
+            self.c = now

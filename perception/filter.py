@@ -36,10 +36,12 @@ def trim_near_floor(cloud: Cloud, *, height: float = 0.20, floor_label: int = 11
     """
     if not height >= 0:
         fail("trim_height", "a non-negative height in metres", height)
-    z = cloud.xyz[:, 2]
-    is_floor = cloud.label == floor_label
-    keep = torch.where(is_floor, z.abs() <= height, z >= height)
-    return cloud.select(keep)
+    return cloud.select(trim_keep(cloud.xyz[:, 2], cloud.label, height=height, floor_label=floor_label))
+
+
+def trim_keep(z: torch.Tensor, label: torch.Tensor, *, height: float = 0.20, floor_label: int = 11) -> torch.Tensor:
+    """``bool[...]``: the points :func:`trim_near_floor` keeps, from world heights ``z f32[...]`` and labels ``i[...]``."""
+    return torch.where(label == floor_label, z.abs() <= height, z >= height)
 
 
 def voxel_downsample(cloud: Cloud, *, voxel: float) -> Cloud:

@@ -101,6 +101,10 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
     if bool((n < need).any()):
         i = int(torch.nonzero(n < need)[0])
         fail(f"floor[{i}]", f"at least {need} floor points (floor/rug pixels with valid depth)", int(n[i]))
+    # Only the floor candidates matter: compact them (order kept) so every pass below touches
+    # ~the floor pixels, not the whole grid. Sampling draws the r-th candidate of a row, so the
+    # draws (and hence the hypotheses) are those of the uncompacted arrays.
+    x, m = _compact(x, m, n)
     gen = torch.Generator().manual_seed(int(seed))
     idx = sample_valid(m, int(num_samples), gen)  # [B S]
     xs = x.gather(1, idx[..., None].expand(-1, -1, 3))  # [B S 3]
@@ -112,7 +116,7 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
     ok = length > 1e-9
     nrm = nrm / torch.where(ok, length, torch.ones_like(length))[..., None]
     off = -(nrm * pts[:, :, 0]).sum(-1)  # [B K]
-    dist = (torch.einsum("bkc,bsc->bks", nrm, xs) + off[..., None]).abs_()
+    dist = torch.einsum("bkc,bsc->bks", nrm, xs).add_(off[..., None]).abs_()
     score = torch.where(ok, (dist < threshold).sum(-1), torch.full((b, k), -1, dtype=torch.int64))
     if bool((score.max(1).values < 0).any()):
         i = int(torch.nonzero(score.max(1).values < 0)[0])
@@ -125,20 +129,22 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
     if p > num_refine:  # refine the candidates on a larger subset, the winner on all points
         ridx = sample_valid(m, int(num_refine), gen)
         xsub = x.gather(1, ridx[..., None].expand(-1, -1, 3))
-        msub = torch.ones(b, ridx.shape[1], dtype=torch.bool)
+        msub = None
     else:
         xsub, msub = x, m
     xr = xsub.repeat_interleave(top, dim=0)
-    mr = msub.repeat_interleave(top, dim=0)
-    inl = mr & (((xr * n0[:, None]).sum(-1) + h0[:, None]).abs() < threshold)
+    mr = None if msub is None else msub.repeat_interleave(top, dim=0)
+    xrd = xr.double()
+    inl = _inliers(xr, mr, n0, h0, threshold)
     for _ in range(2):
-        n0, h0 = _plane_lstsq(xr, inl, n0, h0)
-        inl = mr & (((xr * n0[:, None]).sum(-1) + h0[:, None]).abs() < threshold)
+        n0, h0 = _plane_lstsq(xrd, inl, n0, h0)
+        inl = _inliers(xr, mr, n0, h0, threshold)
     pick = inl.sum(1).reshape(b, top).argmax(1) + torch.arange(b) * top
     n0, h0 = n0[pick], h0[pick]
-    inl = m & (((x * n0[:, None]).sum(-1) + h0[:, None]).abs() < threshold)
+    xd = x.double()
+    inl = _inliers(x, m, n0, h0, threshold)
     for _ in range(2):
-        n0, h0 = _plane_lstsq(x, inl, n0, h0)
+        n0, h0 = _plane_lstsq(xd, inl, n0, h0)
         d = (x * n0[:, None]).sum(-1) + h0[:, None]
         inl = m & (d.abs() < threshold)
     cnt = inl.sum(1)
@@ -156,14 +162,32 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
     return plane
 
 
-def _plane_lstsq(x, w, n_fallback, h_fallback):
-    """Total-least-squares plane through the points with ``w`` (bool[B P]) -> (normal [B 3], offset [B])."""
-    wd = w.double()[..., None]
-    xd = x.double()
-    cnt = wd.sum(1)  # [B 1]
-    mu = (xd * wd).sum(1) / torch.clamp(cnt, min=1)
+def _compact(x, m, n):
+    """The candidates of each row moved to its front, order kept: ``(f32[B P' 3], bool[B P'])``, ``P' = max n``."""
+    b, p = m.shape
+    width = max(1, int(n.max()))
+    if width == p:
+        return x, m
+    bi, pi = torch.nonzero(m, as_tuple=True)
+    pos = torch.arange(bi.shape[0]) - (torch.cumsum(n, 0) - n)[bi]
+    xc = torch.zeros(b, width, 3, dtype=x.dtype)
+    xc[bi, pos] = x[bi, pi]
+    return xc, torch.arange(width)[None, :] < n[:, None]
+
+
+def _inliers(x, m, n, h, threshold):
+    """``bool[B P]``: points (with ``m``, or all when None) within ``threshold`` of the planes ``(n, h)``."""
+    inl = ((x * n[:, None]).sum(-1) + h[:, None]).abs() < threshold
+    return inl if m is None else inl & m
+
+
+def _plane_lstsq(xd, w, n_fallback, h_fallback):
+    """Total-least-squares plane through the points (f64[B P 3]) with ``w`` (bool[B P]) -> (normal [B 3], offset [B])."""
+    wd = w.to(torch.float64)
+    cnt = wd.sum(1, keepdim=True)  # [B 1]
+    mu = torch.bmm(wd[:, None, :], xd)[:, 0] / torch.clamp(cnt, min=1)
     c = xd - mu[:, None]
-    cov = torch.einsum("bpi,bpj->bij", c * wd, c)
+    cov = torch.bmm((c * wd[..., None]).transpose(1, 2), c)
     _, vec = torch.linalg.eigh(cov)
     nrm = vec[..., 0]
     nrm = torch.where((nrm * n_fallback.double()).sum(-1, keepdim=True) < 0, -nrm, nrm)
