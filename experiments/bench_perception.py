@@ -14,8 +14,9 @@ the paper does).
 
 Reported: ``lift_ms_per_sample`` (median wall time of the timed batches /
 batch size), ``lift_cpu_ms_per_sample`` (process CPU time, same), the
-per-stage wall split, points per world and the machine load average (the
-timings are only comparable at similar load).
+per-stage wall and CPU splits, points per world and the machine load
+average at the start and the end (the timings are only comparable at
+similar load; the CPU figures are the less load-sensitive ones).
 
 Usage:
   python experiments/bench_perception.py [--json PATH] [--threads 1] [--repeats 3] [--scene-floor]
@@ -73,11 +74,13 @@ def main(argv=None):
     settings = LiftSettings(pixel_stride=args.stride, voxel_size=args.voxel)
     k, depth, labels, pred, lab, ref = make_batch(args.batch, args.size, seed=0)
     floor = fit_scene_floor(depth, labels, k, settings=settings) if args.scene_floor else None
-    per_batch, cpu_batch, stages, counts = [], [], {}, []
+    load_start = [round(v, 2) for v in os.getloadavg()]
+    per_batch, cpu_batch, stages, cpu_stages, counts = [], [], {}, {}, []
     for r in range(args.repeats + 1):
-        tm = {}
+        tm, cm = {}, {}
         t0, c0 = time.perf_counter(), time.process_time()
-        res = lift_samples(pred, lab, k, reference=ref, floor=floor, settings=settings, seed=r, timings=tm)
+        res = lift_samples(pred, lab, k, reference=ref, floor=floor, settings=settings, seed=r, timings=tm,
+                           cpu_timings=cm)
         dt, dc = time.perf_counter() - t0, time.process_time() - c0
         if r == 0:
             continue  # warm-up (ray cache, allocator)
@@ -86,6 +89,8 @@ def main(argv=None):
         counts.append(float(res.counts.float().mean()))
         for name, v in tm.items():
             stages.setdefault(name, []).append(v)
+        for name, v in cm.items():
+            cpu_stages.setdefault(name, []).append(v)
     ms = 1e3 * statistics.median(per_batch) / args.batch
     out = {
         "lift_ms_per_sample": round(ms, 2),
@@ -94,6 +99,7 @@ def main(argv=None):
         # jobs share the cores, but not a substitute for an idle machine
         "lift_cpu_ms_per_sample": round(1e3 * statistics.median(cpu_batch) / args.batch, 2),
         "stage_ms_per_sample": {n: round(1e3 * statistics.median(v) / args.batch, 2) for n, v in stages.items()},
+        "stage_cpu_ms_per_sample": {n: round(1e3 * statistics.median(v) / args.batch, 2) for n, v in cpu_stages.items()},
         "points_per_world": round(statistics.mean(counts)),
         "batch": args.batch, "size_px": args.size, "repeats": args.repeats,
         "floor": "scene" if args.scene_floor else "per-sample",
@@ -102,6 +108,7 @@ def main(argv=None):
         "threads": {"torch": torch.get_num_threads(), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
                     "cpu_count": os.cpu_count()},
         "load_average": [round(v, 2) for v in os.getloadavg()],
+        "load_average_start": load_start,
         "versions": {"torch": torch.__version__, "python": platform.python_version()},
         "fit_check": {"scale_err_max": float((res.fit.scale - torch.tensor([1.0 + 0.05 * i for i in range(args.batch)])).abs().max()),
                       "floor_height": [round(float(h), 4) for h in res.floor.height[:4]]},
