@@ -23,6 +23,13 @@ camera spaces samples 2.2 cm apart at 3 m and 4.4 cm at 6 m, under the
 default 0.05 m voxel (the occupancy voxel of SPEC §4), so the voxelised
 cloud is nearly the same as from every pixel within ~6 m (grazing floor far
 away gets sparser).
+
+Speed (experiments/bench_perception.py): the floor RANSAC runs on the
+compacted floor candidates and the trim is applied on the pixel grid before
+the one gather into a ragged cloud — same results as the stage functions
+run one after another (tests/test_perception_speed_equivalence.py; on the
+benchmark batch the packed worlds are bit-identical to the earlier
+implementation). The outlier removal (Open3D) is most of the remaining time.
 """
 
 from __future__ import annotations

@@ -82,6 +82,16 @@ def remove_statistical_outliers(cloud: Cloud, *, neighbors: int = 20, std_ratio:
     ``std_ratio`` standard deviations (``PointCloud.remove_statistical_outlier``;
     20 and 2.0 are Open3D's documented example values). Samples with no more
     than ``neighbors`` points are left unchanged.
+
+    Cost: this is most of the lifting chain (~22k voxel points per sample at
+    768 px, stride 4, 5 cm voxels: ~48 ms CPU per sample on the 2-core
+    development machine, under load). Exact alternatives measured on the
+    same clouds were slower: scipy ``cKDTree`` per sample or over the whole
+    batch (70-100 ms, 44-58 ms with a distance bound plus a fallback query;
+    its kept indices were identical), Open3D's tensor API and
+    ``core.nns`` knn/hybrid search (51-76 ms), Morton-ordered queries (no
+    change); Open3D's call keeps the GIL and runs single-threaded here, so
+    threads over samples do not help either.
     """
     if int(neighbors) < 1 or not std_ratio > 0:
         fail("outlier parameters", "neighbors >= 1 and std_ratio > 0", (neighbors, std_ratio))
