@@ -109,37 +109,41 @@ def fig_opr_budget_baselines(results, bench_dir=None) -> Figure:
     return fig
 
 
-def best_distance_by_k(rep: dict) -> np.ndarray:
-    """f64[K]: median over tasks of ``min_{i<=K} d_i`` (tasks without a detection among the first K left out),
-    from the per-task ``d``. (The report's ``aggregate.best_distance_by_K`` takes ``np.median`` over an array
-    holding NaN for those tasks, so it is null whenever one task has none.)"""
+def best_distance_by_k(rep: dict, stat: str = "median") -> np.ndarray:
+    """f64[K]: median (or mean) over tasks of ``min_{i<=K} d_i``, tasks without a detection among the first K
+    left out, from the per-task ``d``. (The report's ``aggregate.best_distance_by_K`` takes ``np.median`` over
+    an array holding NaN for those tasks, so it is null whenever one task has none.)"""
+    reduce = {"median": np.median, "mean": np.mean}[stat]
     d = np.stack([_arr(t["d"]) for t in rep["tasks"].values()])  # [T N]; NaN = no detection
     d = np.where(np.isnan(d), np.inf, d)
     best = np.minimum.accumulate(d, axis=1)
     out = []
     for k in rep["K"]:
         b = best[:, k - 1]
-        out.append(float(np.median(b[np.isfinite(b)])) if np.isfinite(b).any() else np.nan)
+        out.append(float(reduce(b[np.isfinite(b)])) if np.isfinite(b).any() else np.nan)
     return np.array(out)
 
 
 def fig_distance_budget_curve(results, bench_dir=None) -> Figure:
-    """fig:app_distance_budget_curve — median over tasks of the best-of-K placement distance vs K
-    (:func:`best_distance_by_k`)."""
+    """fig:app_distance_budget_curve — median and mean over tasks of the best-of-K placement distance
+    (:func:`best_distance_by_k`) vs K; the median is often 0 (boxes touching), so the mean is shown too."""
     C.need_gen(results, "ours")
-    fig = _figure()
-    ax = fig.add_subplot()
+    fig = _figure(8.0, 3.2)
+    axes = fig.subplots(1, 2)
     ks_all = set()
-    for mth in C.ordered(results["gen"], C.GEN_METHODS + C.GEN_EXTRA):
-        rep = results["gen"][mth]
-        y = best_distance_by_k(rep)
-        if np.isfinite(y).any():
-            ax.plot(rep["K"], y, label=C.GEN_NAMES.get(mth, mth), **STYLE.get(mth, {}))
-            ks_all |= set(rep["K"])
-    _k_axis(ax, sorted(ks_all))
-    ax.set_ylabel("median best distance (m)")
-    ax.set_ylim(bottom=0)
-    ax.legend(fontsize=7)
+    for ax, stat in zip(axes, ("median", "mean")):
+        for mth in C.ordered(results["gen"], C.GEN_METHODS + C.GEN_EXTRA):
+            rep = results["gen"][mth]
+            y = best_distance_by_k(rep, stat)
+            if np.isfinite(y).any():
+                ax.plot(rep["K"], y, label=C.GEN_NAMES.get(mth, mth), **STYLE.get(mth, {}))
+                ks_all |= set(rep["K"])
+        ax.set_ylabel(f"{stat} best-of-K distance (m)")
+        ax.set_ylim(bottom=0)
+    for ax in axes:
+        _k_axis(ax, sorted(ks_all))
+    h, lab = axes[0].get_legend_handles_labels()
+    fig.legend(h, lab, loc="outside right upper", fontsize=7)
     return fig
 
 
@@ -272,7 +276,7 @@ def draw_plan(ax, q: dict, task: dict | None, *, radius: float = 1.0):
     ax.add_patch(Polygon(poly, closed=True, fill=False, ec="0.3", lw=1.0, zorder=2, label="search polygon"))
     hp = np.asarray(q.get("hidden_polygon", np.zeros((0, 2))), float).reshape(-1, 2)
     if len(hp) >= 3:
-        ax.add_patch(Polygon(hp, closed=True, fill=True, fc="0.85", ec="none", alpha=0.35, zorder=0,
+        ax.add_patch(Polygon(hp, closed=True, fill=True, fc="0.8", ec="none", alpha=0.5, zorder=0,
                              label="hidden part"))
     b = np.asarray(q["gt_box"], float)
     ax.add_patch(Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1], fill=False, ec="g", lw=1.8, zorder=4,

@@ -385,6 +385,7 @@ def test_best_distance_and_plan_pick(planted):
         best = [min([x for x in t["d"][:k] if x is not None], default=np.inf) for t in rep["tasks"].values()]
         best = [b for b in best if np.isfinite(b)]
         assert got[j] == pytest.approx(float(np.median(best)))
+        assert figures.best_distance_by_k(rep, "mean")[j] == pytest.approx(float(np.mean(best)))
     tasks = planted["plan"]["tasks"]
     ids = [t["task_id"] for t in tasks]
     pick = figures.pick_plan_tasks(tasks, ids, 4)
