@@ -20,8 +20,8 @@ import json
 import logging
 import math
 import re
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -276,7 +276,7 @@ def write_table(out_dir: Path, name: str, header, rows, *, caption: str = "", la
     out_dir = Path(out_dir)
     out = []
     for ext, style in (("md", "markdown"), ("csv", "csv"), ("tex", "latex")):
-        kw = dict(caption=caption, label=label or f"tab:{name}", group=group) if style == "latex" else {}
+        kw = {"caption": caption, "label": label or f"tab:{name}", "group": group} if style == "latex" else {}
         text = render(header, rows, style, **kw)
         if style == "markdown" and caption:
             text = f"**{caption}**\n\n" + text

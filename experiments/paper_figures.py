@@ -42,12 +42,12 @@ def _load_common():
 C = _load_common()
 Missing = C.Missing
 
-STYLE = {"ours": dict(color="C3", lw=2.2, marker="o"), "uniform": dict(color="C0", marker="s"),
-         "centroid": dict(color="C2", marker="^"), "frontier": dict(color="C4", marker="v"),
-         "no_generation": dict(color="0.4", marker="x"), "oracle": dict(color="k", ls="--"),
-         "noisy_oracle": dict(color="C5", marker="d"), "perception": dict(color="C1", marker="P")}
-PLAN_STYLE = {"ours": dict(color="C3", lw=2.4, zorder=6), "uniform": dict(color="C0", lw=1.2, ls="--"),
-              "one_sample": dict(color="C2", lw=1.2, ls=":"), "gt_oracle": dict(color="k", lw=1.2, ls="-.")}
+STYLE = {"ours": {"color": "C3", "lw": 2.2, "marker": "o"}, "uniform": {"color": "C0", "marker": "s"},
+         "centroid": {"color": "C2", "marker": "^"}, "frontier": {"color": "C4", "marker": "v"},
+         "no_generation": {"color": "0.4", "marker": "x"}, "oracle": {"color": "k", "ls": "--"},
+         "noisy_oracle": {"color": "C5", "marker": "d"}, "perception": {"color": "C1", "marker": "P"}}
+PLAN_STYLE = {"ours": {"color": "C3", "lw": 2.4, "zorder": 6}, "uniform": {"color": "C0", "lw": 1.2, "ls": "--"},
+              "one_sample": {"color": "C2", "lw": 1.2, "ls": ":"}, "gt_oracle": {"color": "k", "lw": 1.2, "ls": "-."}}
 #: room of a room-type heat map (qualitative plots): target-support density
 HEAT_BINS = 0.1  # m
 

@@ -393,6 +393,10 @@ BOOT_FIELDS = (("p_tgt", "Final target reach", "+"), ("p_coll", "Collision rate"
                ("chi_gt", "chi_GT", "+"), ("c_f", "C_f", "+"))
 
 
+def _signed(x):
+    return None if C.num(x) is None else S(x)
+
+
 def table_planning_paired_bootstrap(results):
     """tab:planning_ablation_paired_bootstrap — mean paired delta (Ours − baseline) with its bootstrap interval."""
     plan = C.need_plan(results)
@@ -406,9 +410,8 @@ def table_planning_paired_bootstrap(results):
             e = p["bootstrap"].get(f)
             if e is None:
                 continue
-            sg = lambda x: None if C.num(x) is None else S(x)  # noqa: E731
-            rows.append([f"Ours - {C.PLAN_NAMES[b]}", name, better, e.get("num_tasks"), sg(e.get("mean_delta")),
-                         sg(e.get("lo")), sg(e.get("hi"))])
+            rows.append([f"Ours - {C.PLAN_NAMES[b]}", name, better, e.get("num_tasks"), _signed(e.get("mean_delta")),
+                         _signed(e.get("lo")), _signed(e.get("hi"))])
     return header, rows
 
 
@@ -515,9 +518,9 @@ def table_runtime(results):
         rt = [r for r in rt if r is not None]
         if not rt:
             continue
-        ms = lambda k: np.array([r[k] for r in rt]) * 1e3  # noqa: E731
-        rows.append([C.PLAN_NAMES[m], float(ms("total").mean()), float(np.median(ms("total"))),
-                     float(ms("roadmap").mean()), float(ms("search").mean())])
+        ms = {k: np.array([r[k] for r in rt]) * 1e3 for k in ("total", "roadmap", "search")}
+        rows.append([C.PLAN_NAMES[m], float(ms["total"].mean()), float(np.median(ms["total"])),
+                     float(ms["roadmap"].mean()), float(ms["search"].mean())])
     if not rows:
         raise Missing("task runtime_s in plan.json")
     return header, rows

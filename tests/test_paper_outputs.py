@@ -173,7 +173,7 @@ def test_every_table_written_in_three_formats(written):
 
 
 def test_gen_overall_cells_equal_planted(planted, written):
-    header, rows = _csv(written["out"], "gen_overall")
+    _header, rows = _csv(written["out"], "gen_overall")
     by = {r[0]: r for r in rows}
     agg = planted["gen"]["ours"]["aggregate"]
     ki, ti = len(KS) - 1, TAUS.index(1.0)
@@ -255,6 +255,7 @@ def test_bbox_gap_and_first_hit(planted, written):
 def test_first_hit_matches_coverage_kernel(planted, written):
     """Per-group coverage from per-task joint hits equals kernels.coverage.first_hit_coverage."""
     import jax.numpy as jnp
+
     from kernels import coverage as cov_k
 
     _, rows = _csv(written["out"], "app_first_hit_object")  # objects: groups of 5 or 4 tasks, two compiles
@@ -280,7 +281,7 @@ def _pm(t, m, f):
 
 def test_planning_tables_equal_brute_force(planted, written):
     tasks = planted["plan"]["tasks"]
-    header, rows = _csv(written["out"], "planning_main")
+    _header, rows = _csv(written["out"], "planning_main")
     assert [r[0] for r in rows] == ["Uniform", "1-sample", "Ours", "GT oracle"]
     for r, m in zip(rows, PLAN_METHODS):
         for j, f in enumerate(("p_tgt", "p_coll", "d_tgt", "d_traj", "chi_gt", "c_f")):
@@ -397,6 +398,6 @@ def test_best_distance_and_plan_pick(planted):
 @pytest.mark.slow  # a fresh interpreter importing mdjax (jax): ~5 s alone, much more on a loaded machine
 def test_cli(planted, tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "experiments" / "paper_tables.py"), "--results",
-                        str(planted["results"]), "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
+                        str(planted["results"]), "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT, check=False)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "planning_main.csv").is_file() and "skipped: none" in r.stdout
