@@ -62,7 +62,8 @@ def make_batch(batch: int, size: int, seed: int):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, default=None, help="write the figures to this JSON file")
-    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (Open3D's outlier removal, most of the time, runs single-threaded with the GIL held)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch intra-op threads (Open3D's outlier removal runs single-threaded, GIL held)")
     ap.add_argument("--repeats", type=int, default=3, help="timed batches after one warm-up batch")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--size", type=int, default=768)

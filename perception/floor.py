@@ -55,7 +55,7 @@ class FloorPlane:
     inlier_ratio: torch.Tensor
     num_inliers: torch.Tensor
 
-    def __getitem__(self, i) -> "FloorPlane":
+    def __getitem__(self, i) -> FloorPlane:
         sl = slice(i, i + 1) if isinstance(i, int) else i
         return FloorPlane(self.normal[sl], self.height[sl], self.rmse[sl], self.inlier_ratio[sl], self.num_inliers[sl])
 

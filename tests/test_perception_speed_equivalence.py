@@ -15,6 +15,7 @@ import math
 import numpy as np
 import torch
 
+from mdjax.vocab import DEFAULT_VOCAB
 from perception.camera import Intrinsics
 from perception.chain import LiftSettings, lift_samples
 from perception.filter import trim_near_floor
@@ -22,7 +23,6 @@ from perception.floor import fit_floor, to_world
 from perception.lift import backproject
 from perception.pack import Cloud, pack
 from perception.synthetic import room_depth
-from mdjax.vocab import DEFAULT_VOCAB
 
 FLOOR = DEFAULT_VOCAB.floor
 
