@@ -15,8 +15,7 @@ def reproduce(
     contexts: Optional[int] = typer.Option(None, help="Benchmark contexts (default 100; quick 10)."),
     samples: Optional[int] = typer.Option(None, help="Worlds per task N (default 100; quick 32)."),
     seed: int = typer.Option(0, help="Benchmark / sampler / planner seed."),
-    methods: Optional[str] = typer.Option(None, help="Generative methods, comma-separated (default: all but "
-                                                     "perception)."),
+    methods: Optional[str] = typer.Option(None, help="Generative methods, comma-separated (default: all)."),
     plan: bool = typer.Option(True, help="Run the planning evaluation."),
     gate: bool = typer.Option(True, help="Run the gate study."),
     plan_nodes: Optional[int] = typer.Option(None, help="PRM nodes (default 3000; quick 1500)."),
@@ -28,7 +27,12 @@ def reproduce(
     """Generates SynthDoor, runs every sampler and baseline, the generative and planning
     evaluations and the gate study, and writes OUT/ with every table and figure, index.html
     and summary.json."""
+    import jax
+
     from mdjax.reproduce import ReproduceConfig, reproduce as run
+
+    if not jax.config.jax_compilation_cache_dir:    # a resumed or repeated run reuses its compiled kernels
+        jax.config.update("jax_compilation_cache_dir", str(out / "state" / "jax_cache"))
 
     try:
         kw = dict(seed=seed, plan=plan, gate=gate, shard_tasks=shard_tasks, max_points=max_points)

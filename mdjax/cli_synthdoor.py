@@ -35,7 +35,7 @@ def generate(
 
 def sample(
     bench: Path = typer.Option(..., "--bench", help="Benchmark directory (from `synthdoor generate`)."),
-    method: str = typer.Option(..., "--method", help="room_prior | noisy_oracle."),
+    method: str = typer.Option(..., "--method", help="room_prior | noisy_oracle | perception (render-backed perception chain)."),
     out: Path = typer.Option(..., "--out", help="Worlds .npz to write (points [T,N,M,4], task_ids)."),
     samples: int = typer.Option(100, "--samples", help="Worlds per task (N)."),
     seed: int = typer.Option(0, "--seed", help="Sampler seed."),

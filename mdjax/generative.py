@@ -213,10 +213,12 @@ def _pad_index(lo: int, hi: int, size: int) -> np.ndarray:
     return np.concatenate([idx, np.full(size - len(idx), hi - 1)]) if len(idx) < size else idx
 
 
-def _gt_cloud_array(tasks: Sequence[Task], vocab: Vocabulary) -> np.ndarray:
-    """``f32[T P 4]`` GT clouds padded to a shared bucketed size (all padding for tasks without)."""
+def _gt_cloud_array(tasks: Sequence[Task], vocab: Vocabulary, size: int | None = None) -> np.ndarray:
+    """``f32[T P 4]`` GT clouds padded to a shared bucketed size, at least ``size`` (all padding
+    for tasks without)."""
     sizes = [t.gt_points.shape[0] for t in tasks if t.gt_points is not None]
     p = bucket_size(max(sizes)) if sizes else 1
+    p = max(p, int(size or 0))
     out = np.zeros((len(tasks), p, 4), np.float32)
     out[..., 3] = vocab.pad
     for i, t in enumerate(tasks):
@@ -243,15 +245,20 @@ def _data_digest(points: np.ndarray) -> str:
 
 
 def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig, metrics: tuple[Metric, ...], *,
-                          checkpoint_dir=None, progress: bool = True, mesh=None, presorted: bool = False) -> dict:
-    """Runs the per-chunk kernels; returns numpy arrays with leading axes ``[T N]``."""
+                          checkpoint_dir=None, progress: bool = True, mesh=None, presorted: bool = False,
+                          gt_size: int | None = None) -> dict:
+    """Runs the per-chunk kernels; returns numpy arrays with leading axes ``[T N]``.
+
+    ``gt_size`` pads the GT clouds to at least that many rows (callers that evaluate
+    many shards keep one shape, so one compile).
+    """
     from tqdm.auto import tqdm
 
     points_all = worlds.points
     t_total, n = points_all.shape[0], points_all.shape[1]
     vocab = worlds.vocab
     ctx_all = task_context(tasks, vocab)
-    gt_all = _gt_cloud_array(tasks, vocab) if cfg.chamfer != "none" else None
+    gt_all = _gt_cloud_array(tasks, vocab, gt_size) if cfg.chamfer != "none" else None
     object_labels = vocab.object_labels
     size = cfg.task_batch
     if mesh is not None:
@@ -369,8 +376,8 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
         "mOPR": mopr_t.mean(0).tolist(), "bOPR": bopr_t.mean(0).tolist(),
         "energy": _num(_nanmean(energy)),
         "energy_by_K": [_num(_nanmean(energy_by_k[:, j])) for j in range(len(cfg.ks))],
-        "best_distance_by_K": [_num(np.median(np.where(np.isfinite(best[:, j]), best[:, j], np.nan)))
-                               if np.isfinite(best[:, j]).any() else None for j in range(len(cfg.ks))],
+        # median over tasks with undetected tasks at +inf (None when more than half are undetected)
+        "best_distance_by_K": [_num(np.median(best[:, j])) for j in range(len(cfg.ks))],
         "chamfer": _num(_nanmean(cd_mean)) if cfg.chamfer != "none" else None,
         "chamfer_min": _num(_nanmean(cd_min)) if cfg.chamfer != "none" else None,
         "chamfer_mode": cfg.chamfer,
@@ -434,6 +441,7 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
             "chamfer_min": _num(cd_min[i]) if cfg.chamfer != "none" else None,
             "chamfer_per_sample": [_num(v) for v in cd[i]] if cfg.chamfer != "none" else None,
             "metrics": task_metrics[i],
+            "joint_hit": ((stats[hit_key][i] > 0.5).tolist() if hit_key in stats and vol[i] else None),
         }
     return {"K": list(cfg.ks), "tau": list(cfg.taus), "config": dataclasses.asdict(cfg),
             "aggregate": aggregate, "tasks": per_task_json}

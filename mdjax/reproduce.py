@@ -27,8 +27,10 @@ and ``noisy_oracle`` (GT with jitter and misses; a sanity check) and
 ``perception`` (render-backed perception chain) when available. Planning:
 ``uniform``, ``one_sample``, ``ours``, ``oracle`` (the planner's ``gt_oracle``).
 
-Chamfer is the grid form (voxel centroids at 0.05 m, a-priori error ≤ 3√3·h,
-reported) for methods that emit scene geometry; box baselines emit no scene,
+Chamfer is the grid form (voxel centroids at h = 0.20 m, the kernel's default:
+a-priori error ≤ 3√3·h, observed ≈ 0.01–0.03 m on room clouds; 10–16 ms per
+sample instead of ~1 s at h = 0.05 m, where a voxel holds about one GT point)
+for methods that emit scene geometry; box baselines emit no scene,
 so their Chamfer is undefined ("--"), as in the paper's table.
 
 A run directory remembers its configuration (``state/config.json``); resuming
@@ -84,7 +86,7 @@ class ReproduceConfig:
       plan_nodes, plan_k: PRM size.
       methods: generative methods to run (subset of :data:`GEN_METHODS`).
       perception_samples: N for the perception-backed sampler (its worlds are
-        the slowest to make); ``None``: ``samples``.
+        the slowest to make: ~0.4 s CPU each, render + lift); ``None``: ``samples``.
       width, height: benchmark render size.
       chamfer_voxel: grid Chamfer voxel h.
       max_points: cap on points per sampled world (None: no cap).
@@ -95,17 +97,17 @@ class ReproduceConfig:
     samples: int = 100
     seed: int = 0
     shard_tasks: int = 8
-    uniform_seeds: int = 5
+    uniform_seeds: int = 3
     plan: bool = True
     gate: bool = True
     plan_nodes: int = 3000
     plan_k: int = 30
     methods: tuple[str, ...] = ("ours", "no_generation", "uniform", "centroid", "frontier", "oracle",
-                                "noisy_oracle")
-    perception_samples: int | None = None
+                                "noisy_oracle", "perception")
+    perception_samples: int | None = 10
     width: int = 320
     height: int = 256
-    chamfer_voxel: float = 0.05
+    chamfer_voxel: float = 0.20
     max_points: int | None = None
     qualitative: int = 6
 
@@ -277,17 +279,19 @@ def method_worlds(method: str, task: Task, rec: dict, t: int, cfg: ReproduceConf
     return [_cap(w, cfg.max_points, rng) for w in ws]
 
 
-def _pack(worlds: Sequence[np.ndarray]) -> np.ndarray:
+def _pack(worlds: Sequence[np.ndarray], minimum: int = 0) -> np.ndarray:
     from kernels.common import bucket_size
 
-    m = bucket_size(max(1, max(len(w) for w in worlds)))
+    m = max(bucket_size(max(1, max(len(w) for w in worlds))), minimum)
     return pad_clouds(worlds, m)
 
 
-def _pack_tasks(per_task: Sequence[Sequence[np.ndarray]]) -> np.ndarray:
+def _pack_tasks(per_task: Sequence[Sequence[np.ndarray]], minimum: int = 0) -> np.ndarray:
+    """Pads to ``f32[T N M 4]`` with M a bucketed size ≥ ``minimum``: a run keeps a running
+    maximum per method, so consecutive shards share one shape (one compile per kernel)."""
     from kernels.common import bucket_size
 
-    m = bucket_size(max(1, max(len(w) for ws in per_task for w in ws)))
+    m = max(bucket_size(max(1, max(len(w) for ws in per_task for w in ws))), minimum)
     return np.stack([pad_clouds(ws, m) for ws in per_task])
 
 
@@ -306,7 +310,7 @@ def _metrics():
     return tuple(METRICS)
 
 
-def _stats(tasks: Sequence[Task], points: np.ndarray, gcfg, num_samples: int) -> dict:
+def _stats(tasks: Sequence[Task], points: np.ndarray, gcfg, num_samples: int, gt_size: int | None = None) -> dict:
     """Per-sample statistics ``[T N ...]``; a single world per task is tiled to ``num_samples``."""
     from mdjax.generative import per_sample_statistics
     from mdjax.worlds import Worlds
@@ -316,7 +320,7 @@ def _stats(tasks: Sequence[Task], points: np.ndarray, gcfg, num_samples: int) ->
         points = np.repeat(points, num_samples, axis=1)   # a task-level metric may depend on N
     one = points.shape[1] == 1
     st = per_sample_statistics(tasks, Worlds.from_numpy(points), dataclasses.replace(gcfg, ks=(1,)) if one
-                               else gcfg.validated(points.shape[1]), metrics, progress=False)
+                               else gcfg.validated(points.shape[1]), metrics, progress=False, gt_size=gt_size)
     st.pop("_chunks_run", None)
     if one and num_samples > 1:
         st = {k: np.repeat(v, num_samples, axis=1) if v.ndim >= 2 else v for k, v in st.items()}
@@ -339,13 +343,13 @@ def _plan_config(cfg: ReproduceConfig):
     return PlanConfig(num_nodes=cfg.plan_nodes, k=min(cfg.plan_k, cfg.plan_nodes - 1), seed=cfg.seed)
 
 
-def _plan_shard(tasks, recs, worlds_per_task, offsets, pcfg) -> list[dict]:
+def _plan_shard(tasks, recs, worlds_per_task, offsets, pcfg, minimum: int = 0) -> list[dict]:
     from mdjax.planning import plan_task
 
     out = []
     for task, rec, ws, t in zip(tasks, recs, worlds_per_task, offsets):
         t0 = time.perf_counter()
-        r = plan_task(task, _pack(ws), task.gt_points, visible=rec["visible_points"], config=pcfg, task_index=t)
+        r = plan_task(task, _pack(ws, minimum), task.gt_points, visible=rec["visible_points"], config=pcfg, task_index=t)
         r["wall_s"] = time.perf_counter() - t0
         r.update(room=task.room, object=task.object, split=task.split, context=_context_of(task.task_id))
         out.append(r)
@@ -358,9 +362,13 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
     state = out / "state"
     shards = _shards(len(tasks), cfg.shard_tasks)
     seconds: dict = {}
+    from kernels.common import bucket_size
+
     pcfg = _plan_config(cfg) if cfg.plan else None
     qual_ids = _qualitative_ids(tasks, cfg.qualitative)
+    gt_size = bucket_size(max(len(t.gt_points) for t in tasks))
     for method in cfg.methods:
+        m_run = 0
         runs = range(cfg.uniform_seeds) if method == "uniform" else [0]
         todo = []
         for s, (lo, hi) in enumerate(shards):
@@ -378,8 +386,10 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
             recs = [contexts[_context_of(t.task_id)] for t in sub]
             ws = [method_worlds(method, t, r, lo + i, cfg, uniform_seed=u) for i, (t, r) in enumerate(zip(sub, recs))]
             t_worlds = time.perf_counter() - t0
+            pts = _pack_tasks(ws, m_run)
+            m_run = pts.shape[2]
             if not f.is_file():
-                st = _stats(sub, _pack_tasks(ws), _gen_config(method, cfg), _method_samples(method, cfg))
+                st = _stats(sub, pts, _gen_config(method, cfg), _method_samples(method, cfg), gt_size)
                 st["seconds"] = np.array([t_worlds, time.perf_counter() - t0 - t_worlds])
                 _save_npz(f, st)
             if method == "ours":
@@ -390,9 +400,10 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
                                   _qualitative(t, recs[i], ws[i], rng))
             if need_plan:
                 t1 = time.perf_counter()
-                plans = _plan_shard(sub, recs, ws, range(lo, hi), pcfg)
+                plans = _plan_shard(sub, recs, ws, range(lo, hi), pcfg, m_run)
                 write_json(p, {"tasks": plans, "seconds": time.perf_counter() - t1})
             seconds[method] = seconds.get(method, 0.0) + time.perf_counter() - t0
+            del pts
             bar.update(1)
         bar.close()
     return seconds
