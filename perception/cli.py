@@ -1,27 +1,80 @@
-"""``mdjax perceive``: the staged perception runner from the command line.
+"""``mdjax perceive``: the staged perception runner from the command line (SPEC §6, issue 5 §4).
 
-Today's stages: ``outpaint`` reads each query's already generated images
-(``extra.images``: ``.npy``/``.npz`` ``u8[N H W 3]``; FLUX.1-Fill is not wired
-in yet) and optional observed depth (``extra.reference_depth``: ``.npy``
-``f32[H W]`` in the images' pixel grid, 0 outside the observed crop);
-``segment`` (SegFormer from ``MODELS/segment``), ``depth`` (DepthPro from
-``MODELS/depth``) and ``lift`` (the geometry chain). The gate (Qwen2.5-VL)
-is not wired in yet: every query is accepted.
+Stages, in order, each loaded once per shard and released before the next
+(:func:`perception.runner.run_shard`; every stage output is written
+atomically to ``OUT/<query id>/<stage>.npz``, so a killed run resumes where
+it stopped):
+
+``gate``
+    Only when ``MODELS/gate`` exists: Qwen2.5-VL room posterior for the crop
+    (``extra.crop``), score ``s = Σ_r p(r|c) π(o|r)``, accepted iff
+    ``s >= --gamma`` (0.40) (:class:`perception.gate.QwenRoomGate`). A
+    rejected query is recorded in the manifest (``status: "rejected"``) and
+    not generated. *GT fallback* (the paper's "GT-present queries always
+    kept"): a query with ``extra.gt_present: true`` is generated even when
+    the VLM rejects it, with the prompt it would have had if accepted (most
+    probable room, target, evidence). The manifest's ``gate`` records
+    ``accept`` (kept for generation), ``vlm_accept`` (``s >= γ``),
+    ``decision`` (``"accepted"``, ``"rejected"`` or ``"gt_fallback"``),
+    ``gt_present``, ``score``, ``room``, ``prompt`` and ``evidence``.
+    Without ``MODELS/gate`` every query is accepted.
+``outpaint``
+    When ``MODELS/outpaint`` exists: FLUX.1-Fill (:class:`perception.outpaint.FluxOutpainter`)
+    widens ``extra.crop`` by ``--expand`` (500) px on each side in two
+    stages, ``--steps`` (25) steps at ``--working-size`` (768), seed
+    ``41 + 4k`` for sample k. Conditioning, first that applies:
+    ``extra.prompt_embeds`` (an ``.npz`` with ``prompt_embeds`` and
+    ``pooled_prompt_embeds``), ``--prompt-embeds`` (the same, for every
+    query without its own), the gate's prompt, ``extra.prompt``. When every
+    query comes with embeddings the pipeline is loaded without CLIP/T5 (and
+    ``MODELS/outpaint`` need not hold them). ``extra.intrinsics`` are then
+    the *crop's* ``[fx, fy, cx, cy]``: the outpainted canvas is the same
+    camera widened by ``expand`` columns on each side, so the depth and lift
+    stages get ``[fx, fy, cx + expand, cy]`` (the crop's own values are
+    kept in ``extra.crop_intrinsics``). ``extra.reference_depth`` (optional,
+    ``.npy`` ``f32[H W]`` in the crop's grid, 0 where unobserved) is padded
+    to the canvas.
+
+    Otherwise: the already generated images of ``extra.images``
+    (``.npy``/``.npz`` ``u8[N H W 3]``, N = ``num_samples``), with
+    ``extra.intrinsics`` of those images and optional
+    ``extra.reference_depth`` in their grid (:class:`ProvidedImages`).
+``segment``, ``depth``, ``lift``
+    SegFormer (``MODELS/segment``), DepthPro (``MODELS/depth``), the
+    geometry chain. ``OUT/<id>/lift.npz`` holds ``points`` f32[N M 4] (a
+    worlds file: :func:`mdjax.io.load_worlds` reads it) in the query's
+    floor frame, with ``rotation``/``translation`` (camera -> floor frame),
+    ``floor_height`` and, with a reference depth, ``scale``/``shift``.
+
+Manifest (``OUT/manifest.json``): the settings, their hash and every
+stage's config; per query ``status``, ``seeds`` (41 + 4k), ``prompt`` (the
+conditioning actually used by the outpainter; ``<embeddings FILE
+sha256:…>`` for embeddings without text), ``gate`` (above) and
+``timings_s`` per stage; ``load_s`` per stage. A shard directory made with
+other settings (any option, model folder or stage) is refused with the
+differing fields named.
 
 Queries file: a JSON list of objects with ``id``, ``object``, ``room``,
-``num_samples`` and ``extra`` (``images``, ``intrinsics`` ``[fx, fy, cx, cy]``
-of the images, optional ``reference_depth``); relative paths are relative to
-the queries file.
+``num_samples`` and ``extra`` (fields above); relative paths are relative
+to the queries file. Every model folder is checked before anything loads:
+a missing or incomplete one is an error naming the missing file.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
+import math
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+import typer
 
 from mdjax.validate import fail
+
+DEFAULTS = {"gamma": 0.40, "steps": 25, "working_size": 768, "expand": 500}
 
 
 class ProvidedImages:
@@ -67,15 +120,176 @@ class ProvidedImages:
         return out
 
 
-def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: float = 0.05, progress: bool = True):
-    """Runs outpaint (provided) -> segment -> depth -> lift over a shard of queries."""
+class GatedWithFallback:
+    """Runner backend ``gate``: a :class:`perception.gate.QwenRoomGate` plus the GT fallback.
+
+    A query with ``extra.gt_present`` true is kept (``accept`` true) whatever the VLM says; its prompt
+    is the one an accepted query gets. Adds ``vlm_accept`` (``score >= gamma``), ``decision`` and
+    ``gt_present`` to the gate's outputs.
+    """
+
+    name = "gate"
+
+    def __init__(self, gate):
+        self.gate = gate
+
+    def config(self) -> dict:
+        return dict(self.gate.config(), gt_fallback="extra.gt_present")
+
+    def load(self) -> None:
+        self.gate.load()
+
+    def release(self) -> None:
+        self.gate.release()
+
+    def run(self, query, inputs):
+        forced = bool(query.extra.get("gt_present", False))
+        gamma = self.gate.gamma
+        if forced:  # score as usual, but write the accepted-query prompt whatever the score
+            self.gate.gamma = 0.0
+            try:
+                out = self.gate.run(query, inputs)
+            finally:
+                self.gate.gamma = gamma
+        else:
+            out = self.gate.run(query, inputs)
+        vlm = bool(float(out["score"]) >= gamma)
+        out["accept"] = np.bool_(vlm or forced)
+        out["vlm_accept"] = np.bool_(vlm)
+        out["gt_present"] = np.bool_(forced)
+        out["decision"] = np.str_("accepted" if vlm else "gt_fallback" if forced else "rejected")
+        return out
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _embeds_label(path: Path) -> str:
+    """The text stored beside precomputed embeddings (a ``prompt`` array), else a name for them."""
+    with np.load(path, allow_pickle=False) as z:
+        if "prompt" in z.files:
+            return str(z["prompt"])
+    return f"<embeddings {Path(path).name} sha256:{_sha256(path)}>"
+
+
+def _flux_outpainter(model_dir, *, prompt_embeds: Path | None, **kw):
+    """A :class:`perception.outpaint.FluxOutpainter` that takes ``--prompt-embeds`` and reports its prompt."""
+    from perception.outpaint import FluxOutpainter
+
+    class CliOutpainter(FluxOutpainter):
+        def config(self) -> dict:
+            return dict(super().config(), text_encoders=self.text_encoders,
+                        prompt_embeds=None if prompt_embeds is None else _sha256(prompt_embeds))
+
+        def run(self, query, inputs):
+            if prompt_embeds is not None and query.extra.get("prompt_embeds") is None:
+                query = dataclasses.replace(query, extra={**query.extra, "prompt_embeds": str(prompt_embeds)})
+            out = super().run(query, inputs)
+            if query.extra.get("prompt_embeds") is not None:
+                out["prompt"] = np.str_(_embeds_label(self._path(query.extra["prompt_embeds"])))
+            elif "gate.prompt" in inputs:
+                out["prompt"] = np.str_(str(np.asarray(inputs["gate.prompt"])))
+            else:
+                out["prompt"] = np.str_(query.extra["prompt"])
+            return out
+
+    return CliOutpainter(model_dir, **kw)
+
+
+def _resolve(root: Path, p) -> Path:
+    p = Path(p)
+    return p if p.is_absolute() else root / p
+
+
+def _check_queries(qs, root: Path, *, gate: bool, flux: bool, prompt_embeds: Path | None) -> None:
+    """Every field the chosen stages will read, checked before any model loads."""
+    for q in qs:
+        f = f"query[{q.id}].extra"
+        intr = q.extra.get("intrinsics")
+        if (not isinstance(intr, (list, tuple)) or len(intr) != 4
+                or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in intr) or min(intr[:2]) <= 0):
+            fail(f"{f}.intrinsics", "[fx, fy, cx, cy] finite, fx and fy > 0", intr)
+        gt = q.extra.get("gt_present", False)
+        if not isinstance(gt, bool):
+            fail(f"{f}.gt_present", "true or false", repr(gt))
+        need = (["crop"] if gate or flux else []) + ([] if flux else ["images"])
+        for key in need + [k for k in ("prompt_embeds", "reference_depth") if q.extra.get(k) is not None]:
+            p = q.extra.get(key)
+            if p is None:
+                fail(f"{f}.{key}", "a path to an existing file", None)
+            if not _resolve(root, p).is_file():
+                fail(f"{f}.{key}", "an existing file", str(_resolve(root, p)))
+        text = q.extra.get("prompt")
+        if (flux and not gate and prompt_embeds is None and q.extra.get("prompt_embeds") is None
+                and (not isinstance(text, str) or not text.strip())):
+            fail(f"{f}.prompt", "a text prompt (no gate writes one), or extra.prompt_embeds / --prompt-embeds",
+                     q.extra.get("prompt"))
+
+
+def _canvas_queries(qs, expand: int):
+    """Queries whose ``extra.intrinsics`` are those of the outpainted canvas (``cx + expand``)."""
+    out = []
+    for q in qs:
+        fx, fy, cx, cy = (float(v) for v in q.extra["intrinsics"])
+        out.append(dataclasses.replace(q, extra={**q.extra, "crop_intrinsics": [fx, fy, cx, cy],
+                                                  "intrinsics": [fx, fy, cx + expand, cy]}))
+    return out
+
+
+def _jsonable(obj):
+    return json.loads(json.dumps(obj, sort_keys=True, default=str))
+
+
+def settings_diff(manifest: dict, stages, settings: dict) -> list[str]:
+    """``"field: A there, B now"`` for every stage config / shard setting that differs from ``manifest``."""
+    diffs = []
+    old_s, new_s = manifest.get("stages", {}), {s.name: _jsonable(s.config()) for s in stages}
+    if list(old_s) != list(new_s):
+        diffs.append(f"stages: {list(old_s)} there, {list(new_s)} now")
+    for name, new in new_s.items():
+        old = old_s.get(name)
+        if isinstance(old, dict):
+            for k in sorted(set(old) | set(new)):
+                a, b = old.get(k, "<absent>"), new.get(k, "<absent>")
+                if a != b:
+                    diffs.append(f"{name}.{k}: {a!r} there, {b!r} now")
+    old_t, new_t = manifest.get("settings", {}), _jsonable(settings)
+    for k in sorted(set(old_t) | set(new_t)):
+        if old_t.get(k, "<absent>") != new_t.get(k, "<absent>"):
+            diffs.append(f"settings.{k}: {old_t.get(k, '<absent>')!r} there, {new_t.get(k, '<absent>')!r} now")
+    return diffs
+
+
+def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: float = 0.05, progress: bool = True, *,
+             gamma: float = DEFAULTS["gamma"], steps: int = DEFAULTS["steps"],
+             working_size: int = DEFAULTS["working_size"], expand: int = DEFAULTS["expand"],
+             prompt_embeds: Path | None = None):
+    """Runs [gate] -> outpaint (FLUX or provided) -> segment -> depth -> lift over a shard of queries.
+
+    Args:
+      queries: JSON list of queries (module docstring).
+      models: folder with ``segment/`` and ``depth/``; optional ``gate/`` (Qwen2.5-VL) and
+        ``outpaint/`` (FLUX.1-Fill pipeline).
+      out: shard directory (created; resumed when it holds a shard with the same settings).
+      stride, voxel: lifting pixel stride and voxel size (m).
+      progress: tqdm bars.
+      gamma: gate threshold; steps, working_size, expand: FLUX settings.
+      prompt_embeds: ``.npz`` of precomputed FLUX embeddings for queries without ``extra.prompt_embeds``.
+
+    Returns:
+      The manifest dict (also ``out/manifest.json``).
+
+    Raises:
+      ValueError: a bad option, query field or model folder (named), or a shard with other settings.
+    """
+    from perception import _hf
     from perception.chain import LiftSettings
     from perception.depth import DepthProEstimator
-    from perception.runner import LiftStage, Query, run_shard
+    from perception.runner import MANIFEST, LiftStage, Query, run_shard
     from perception.segment import SegFormerSegmenter
-    from perception import _hf
 
-    queries, models = Path(queries), Path(models)
+    queries, models, out = Path(queries), Path(models), Path(out)
     if not queries.is_file():
         fail("--queries", "an existing JSON file", str(queries))
     try:
@@ -84,31 +298,87 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: flo
         raise ValueError(f"--queries: {queries} is not valid JSON ({e})") from None
     if not isinstance(items, list) or not items:
         fail("--queries", "a non-empty JSON list of queries", type(items).__name__)
+    if not all(isinstance(d, dict) for d in items):
+        fail("--queries", "a JSON list of objects", [type(d).__name__ for d in items])
     qs = [Query.from_dict(d) for d in items]
+    if not 0.0 <= float(gamma) <= 1.0:
+        fail("--gamma", "a threshold in [0, 1]", gamma)
+    for name, v in (("--steps", steps), ("--working-size", working_size), ("--expand", expand)):
+        if int(v) != v or v < 1:
+            fail(name, "an integer >= 1", v)
+    if not models.is_dir():
+        fail("--models", "an existing folder with segment/ and depth/ (optional gate/, outpaint/)", str(models))
     for stage in ("segment", "depth"):
         _hf.check_model_dir(models / stage, field=f"--models/{stage}")
+    use_gate, use_flux = (models / "gate").is_dir(), (models / "outpaint").is_dir()
+    root = queries.parent
+    if prompt_embeds is not None:
+        from perception.outpaint import PromptEmbeds
+
+        prompt_embeds = Path(prompt_embeds).resolve()
+        PromptEmbeds.load(prompt_embeds, field="--prompt-embeds")
+        if not use_flux:
+            fail("--prompt-embeds", f"a FLUX pipeline in {models / 'outpaint'} (the embeddings condition it)",
+                 "no outpaint/ folder")
+    stages = []
+    if use_gate:
+        from perception.gate import QwenRoomGate, check_vlm_dir
+
+        check_vlm_dir(models / "gate", field="--models/gate")
+        stages.append(GatedWithFallback(QwenRoomGate(models / "gate", gamma=float(gamma), root=root)))
+    _check_queries(qs, root, gate=use_gate, flux=use_flux, prompt_embeds=prompt_embeds)
+    if use_flux:
+        from perception.outpaint import check_pipeline_dir
+
+        all_embeds = prompt_embeds is not None or all(q.extra.get("prompt_embeds") is not None for q in qs)
+        check_pipeline_dir(models / "outpaint", field="--models/outpaint", text_encoders=not all_embeds)
+        stages.append(_flux_outpainter(models / "outpaint", prompt_embeds=prompt_embeds, expand=int(expand),
+                                       steps=int(steps), working_size=int(working_size),
+                                       text_encoders=not all_embeds, root=root, progress=progress))
+        qs = _canvas_queries(qs, int(expand))
+    else:
+        stages.append(ProvidedImages(root))
     settings = LiftSettings(pixel_stride=stride, voxel_size=voxel)
-    stages = [ProvidedImages(queries.parent), SegFormerSegmenter(models / "segment"),
-              DepthProEstimator(models / "depth"), LiftStage(settings)]
-    return run_shard(qs, out, stages, settings={"queries": str(queries.name)}, progress=progress)
+    stages += [SegFormerSegmenter(models / "segment"), DepthProEstimator(models / "depth"), LiftStage(settings)]
+    shard = {"queries": str(queries.name)}
+    if (out / MANIFEST).is_file():
+        try:
+            old = json.loads((out / MANIFEST).read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--out: {out / MANIFEST} is not valid JSON ({e}); use a new --out directory") from None
+        diffs = settings_diff(old, stages, shard)
+        if diffs:
+            fail("--out", f"a new directory or one made with these settings (shard {out})",
+                 f"a shard made with other settings: {'; '.join(diffs)}")
+    return run_shard(qs, out, stages, settings=shard, progress=progress)
 
 
 def register(app, eval_app) -> None:
     """Adds ``mdjax perceive`` to the typer app."""
-    import typer
 
     @app.command("perceive")
-    def _perceive(queries: Path = typer.Option(..., "--queries", help="JSON list of queries"),
-                  models: Path = typer.Option(..., "--models", help="folder with segment/ and depth/ checkpoints"),
-                  out: Path = typer.Option(..., "--out", help="shard output folder (resumable)"),
+    def _perceive(queries: Annotated[Path, typer.Option("--queries", help="JSON list of queries")],
+                  models: Annotated[Path, typer.Option(
+                      "--models", help="folder with segment/ and depth/ (optional gate/, outpaint/)")],
+                  out: Annotated[Path, typer.Option("--out", help="shard output folder (resumable)")],
+                  gamma: float = typer.Option(DEFAULTS["gamma"], help="gate threshold on s = Σ_r p(r|c) π(o|r)"),
+                  steps: int = typer.Option(DEFAULTS["steps"], help="FLUX denoising steps per outpainting stage"),
+                  working_size: int = typer.Option(DEFAULTS["working_size"], "--working-size",
+                                                   help="FLUX working resolution (side of ~size² pixels)"),
+                  expand: int = typer.Option(DEFAULTS["expand"], help="pixels outpainted on each side of the crop"),
+                  prompt_embeds: Annotated[Path | None, typer.Option(
+                      "--prompt-embeds", help=".npz of precomputed FLUX prompt embeddings")] = None,
                   stride: int = typer.Option(4, help="pixel stride of the lifting"),
                   voxel: float = typer.Option(0.05, help="voxel size in metres"),
                   progress: bool = typer.Option(True, help="show progress bars")):
-        """Doorway crops -> sampled worlds (segment, depth, lift; resumable shards)."""
+        """Doorway crops -> sampled worlds: gate (if MODELS/gate), outpaint (FLUX if MODELS/outpaint, else
+        extra.images), segment, depth, lift; resumable shards, manifest in OUT/manifest.json."""
         try:
-            m = perceive(queries, models, out, stride=stride, voxel=voxel, progress=progress)
+            m = perceive(queries, models, out, stride=stride, voxel=voxel, progress=progress, gamma=gamma,
+                         steps=steps, working_size=working_size, expand=expand, prompt_embeds=prompt_embeds)
         except (ValueError, ImportError) as e:
             typer.echo(f"error: {e}", err=True)
             raise typer.Exit(2)
-        done = sum(1 for q in m["queries"].values() if q["status"] == "complete")
-        typer.echo(f"{done}/{len(m['queries'])} queries complete in {out}")
+        status = [q["status"] for q in m["queries"].values()]
+        typer.echo(f"{status.count('complete')}/{len(status)} queries complete, {status.count('rejected')} rejected "
+                   f"by the gate, in {out}")
