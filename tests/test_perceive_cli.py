@@ -245,3 +245,15 @@ def test_missing_model_files_and_bad_queries_are_named(tmp_path, models, planted
     assert r.exit_code == 2 and "query[a].extra.crop" in r.output and "nope.npy" in r.output, r.output
     r = perceive("--queries", qf, "--models", models, "--out", tmp_path / "o", "--gamma", "1.5")
     assert r.exit_code == 2 and "--gamma" in r.output
+    m4 = tmp_path / "models_provided"  # no outpaint/: embeddings would condition nothing
+    m4.mkdir()
+    for s in ("segment", "depth"):
+        os.symlink(models / s, m4 / s)
+    np.savez(tmp_path / "emb.npz", prompt_embeds=np.zeros((1, 4, 32), np.float32),
+             pooled_prompt_embeds=np.zeros((1, 32), np.float32))
+    r = perceive("--queries", qf, "--models", m4, "--out", tmp_path / "o", "--prompt-embeds", tmp_path / "emb.npz")
+    assert r.exit_code == 2 and "--prompt-embeds" in r.output and "outpaint" in r.output, r.output
+    np.savez(tmp_path / "bad.npz", prompt_embeds=np.zeros((1, 4, 32), np.float32))
+    r = perceive("--queries", qf, "--models", models, "--out", tmp_path / "o", "--prompt-embeds", tmp_path / "bad.npz")
+    assert r.exit_code == 2 and "pooled_prompt_embeds" in r.output, r.output
+    assert not (tmp_path / "o").exists()
