@@ -92,6 +92,7 @@ def mtimes(d):
     return {p.name: p.stat().st_mtime_ns for p in sorted(d.iterdir())}
 
 
+@pytest.mark.slow  # ~12 s alone, ~20 s on the shared 2-core machine
 def test_gate_flux_chain_manifest_resume_and_refusal(tmp_path, models, planted, monkeypatch):
     img, hi, lo, res = planted
     gamma = (res[hi].score + res[lo].score) / 2
