@@ -38,7 +38,10 @@ def test_tiny_run_writes_results_and_summary(tiny_run):
         assert set(on_disk["plan"][m]) >= {"p_tgt", "p_coll", "d_tgt", "d_traj", "chi_gt", "C_f"}
     # planted ground truth: the GT oracle is the ceiling, no generation the floor
     o, g = on_disk["gen"]["oracle"], on_disk["gen"]["no_generation"]
-    assert o["bOPR@1m"] == 1.0 and o["mOPR@1m"] == 1.0 and o["chamfer"] == 0.0 and o["energy"] == 0.0
+    assert o["bOPR@1m"] == 1.0 and o["mOPR@1m"] == 1.0 and o["energy"] == 0.0
+    # grid Chamfer of the GT against itself: voxel centroids summed in another padding order can
+    # differ in the last float32 bit, so 0 up to rounding (the summary check uses the same 1e-6 m)
+    assert o["chamfer"] == pytest.approx(0.0, abs=1e-6)
     assert g["p_det"] == 0.0 and g["bOPR@1m"] == 0.0 and g["chamfer"] is None and g["energy"] is None
     names = {c["check"]: c["holds"] for c in on_disk["checks"]}
     assert names["GT oracle scores the ceiling (OPR 1, Chamfer 0, energy 0)"] is True
