@@ -405,8 +405,28 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
             seconds[method] = seconds.get(method, 0.0) + time.perf_counter() - t0
             del pts
             bar.update(1)
+            if bar.n % CLEAR_EVERY == 0:
+                _clear_compiled()
         bar.close()
+        _clear_compiled()
     return seconds
+
+
+#: Shards between releases of the in-process compiled kernels (see :func:`_clear_compiled`).
+CLEAR_EVERY = 8
+
+
+def _clear_compiled() -> None:
+    """Drops jax's in-process executables. A 45-minute full run accumulated enough XLA:CPU
+    executables (each with its own LLVM code mappings) to hit the kernel's 65 530 memory-map
+    limit ("LLVM compilation error: Cannot allocate memory", then a segfault); recompiling
+    from the persistent compilation cache costs ~1 s."""
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
 
 
 def _qualitative_ids(tasks: Sequence[Task], count: int) -> set[str]:
