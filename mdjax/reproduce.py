@@ -405,28 +405,40 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
             seconds[method] = seconds.get(method, 0.0) + time.perf_counter() - t0
             del pts
             bar.update(1)
-            if bar.n % CLEAR_EVERY == 0:
-                _clear_compiled()
+            _clear_compiled_if_needed()
         bar.close()
-        _clear_compiled()
     return seconds
 
 
-#: Shards between releases of the in-process compiled kernels (see :func:`_clear_compiled`).
-CLEAR_EVERY = 8
+#: Memory maps of this process above which jax's in-process executables are dropped.
+MAX_MAPS = 30_000
 
 
-def _clear_compiled() -> None:
-    """Drops jax's in-process executables. A 45-minute full run accumulated enough XLA:CPU
-    executables (each with its own LLVM code mappings) to hit the kernel's 65 530 memory-map
-    limit ("LLVM compilation error: Cannot allocate memory", then a segfault); recompiling
-    from the persistent compilation cache costs ~1 s."""
+def _num_maps() -> int | None:
+    try:
+        with open("/proc/self/maps", "rb") as fh:
+            return sum(1 for _ in fh)
+    except OSError:
+        return None
+
+
+def _clear_compiled_if_needed(limit: int = MAX_MAPS) -> bool:
+    """Drops jax's in-process executables when this process holds more than ``limit`` memory
+    maps. A 45-minute full run accumulated enough XLA:CPU executables (each with its own LLVM
+    code mappings) to reach the kernel's 65 530 memory-map limit ("LLVM compilation error:
+    Cannot allocate memory", then a segfault). Clearing only near the limit keeps the
+    compiled kernels of a normal run (clearing every 8 shards made ``--quick`` 45 % slower:
+    every kernel was compiled again). Where ``/proc`` is missing, nothing is cleared."""
+    n = _num_maps()
+    if n is None or n <= limit:
+        return False
     import gc
 
     import jax
 
     jax.clear_caches()
     gc.collect()
+    return True
 
 
 def _qualitative_ids(tasks: Sequence[Task], count: int) -> set[str]:

@@ -125,3 +125,17 @@ def test_bad_config_names_the_field():
         RP.ReproduceConfig(methods=("uniform",))
     with pytest.raises(ValueError, match="samples"):
         RP.ReproduceConfig(samples=0)
+
+
+def test_compiled_kernels_are_dropped_only_above_the_map_limit():
+    import jax
+    import jax.numpy as jnp
+
+    f = jax.jit(lambda x: x * 2 + 1)
+    f(jnp.ones(3))
+    n = RP._num_maps()
+    assert n is not None and n > 0
+    assert RP._clear_compiled_if_needed(limit=n + 10_000) is False
+    assert f._cache_size() == 1                    # kept below the limit
+    assert RP._clear_compiled_if_needed(limit=1) is True
+    assert f._cache_size() == 0                    # dropped above it
