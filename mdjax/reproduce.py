@@ -7,15 +7,16 @@ under ``OUT/state/`` and is never recomputed):
    written last, marks it done).
 2. ``gen`` — for every generative method and every shard of tasks: build the
    method's worlds, run the per-sample kernels (:func:`mdjax.generative.per_sample_statistics`)
-   and store the statistics (``state/gen/<method>/shard_XXX.npz``). The
+   and store the statistics (``state/gen/<method>/shard_<k>.npz``). The
    room-prior sampler (``ours``) also plans every task of the shard with the
-   four planning priors (``state/plan/shard_XXX.json``) from the same worlds,
+   four planning priors (``state/plan/shard_<k>.json``) from the same worlds,
    so its worlds are sampled once and never stored whole (N = 100 worlds of
    all tasks would be several GB).
-3. ``merge`` — concatenate the shards, summarise
-   (:func:`mdjax.generative.summarise`, :func:`mdjax.planning.summarize`) into
-   ``OUT/results``.
-4. ``gate`` — the gate study (:mod:`mdjax.synthdoor.gate`) into ``OUT/results/gate``.
+3. ``merge`` — concatenate the generative shards and summarise them
+   (:func:`mdjax.generative.summarise`) into ``OUT/results/gen``.
+4. ``gate`` — the gate study (:mod:`mdjax.synthdoor.gate`) into ``OUT/results/gate``;
+   then the plan shards, with each task's gate group, are summarised once
+   (:func:`mdjax.planning.summarize`) into ``OUT/results/plan.json``.
 5. ``report`` — tables (``experiments/paper_tables.py``), figures
    (``experiments/paper_figures.py``), ``OUT/index.html``, ``OUT/summary.json``.
 
@@ -41,11 +42,9 @@ with other settings is refused with the differing fields named (start a new
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import html
 import importlib.util
 import json
-import math
 import shutil
 import sys
 import time
@@ -68,7 +67,6 @@ PLAN_METHODS = ("uniform", "one_sample", "ours", "oracle")
 DETERMINISTIC = ("no_generation", "centroid", "frontier", "oracle")
 #: Methods that emit scene geometry (Chamfer defined).
 SCENE_METHODS = ("ours", "oracle", "noisy_oracle", "perception")
-STAGES = ("bench", "gen", "merge", "gate", "report")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,6 +167,16 @@ def _shards(num: int, size: int) -> list[tuple[int, int]]:
     return [(lo, min(lo + size, num)) for lo in range(0, num, size)]
 
 
+def _gen_shard_path(state: Path, method: str, shard: int, uniform_seed: int | None = None) -> Path:
+    """``state/gen/<method>/shard_<k>.npz`` (``shard_<k>_seed<u>.npz`` for the uniform baseline's seeds)."""
+    name = f"shard_{shard:03d}" + (f"_seed{uniform_seed}" if method == "uniform" else "")
+    return state / "gen" / method / f"{name}.npz"
+
+
+def _plan_shard_path(state: Path, shard: int) -> Path:
+    return state / "plan" / f"shard_{shard:03d}.json"
+
+
 def _bar(total, desc, progress, unit="shard"):
     from tqdm.auto import tqdm
 
@@ -177,13 +185,6 @@ def _bar(total, desc, progress, unit="shard"):
 
 def _context_of(task_id: str) -> str:
     return task_id.split("_", 1)[0]
-
-
-def _json_num(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 # -- run directory state ---------------------------------------------------------------
@@ -279,13 +280,6 @@ def method_worlds(method: str, task: Task, rec: dict, t: int, cfg: ReproduceConf
     return [_cap(w, cfg.max_points, rng) for w in ws]
 
 
-def _pack(worlds: Sequence[np.ndarray], minimum: int = 0) -> np.ndarray:
-    from kernels.common import bucket_size
-
-    m = max(bucket_size(max(1, max(len(w) for w in worlds))), minimum)
-    return pad_clouds(worlds, m)
-
-
 def _pack_tasks(per_task: Sequence[Sequence[np.ndarray]], minimum: int = 0) -> np.ndarray:
     """Pads to ``f32[T N M 4]`` with M a bucketed size ≥ ``minimum``: a run keeps a running
     maximum per method, so consecutive shards share one shape (one compile per kernel)."""
@@ -349,7 +343,7 @@ def _plan_shard(tasks, recs, worlds_per_task, offsets, pcfg, minimum: int = 0) -
     out = []
     for task, rec, ws, t in zip(tasks, recs, worlds_per_task, offsets):
         t0 = time.perf_counter()
-        r = plan_task(task, _pack(ws, minimum), task.gt_points, visible=rec["visible_points"], config=pcfg, task_index=t)
+        r = plan_task(task, _pack_tasks([ws], minimum)[0], task.gt_points, visible=rec["visible_points"], config=pcfg, task_index=t)
         r["wall_s"] = time.perf_counter() - t0
         r.update(room=task.room, object=task.object, split=task.split, context=_context_of(task.task_id))
         out.append(r)
@@ -359,11 +353,11 @@ def _plan_shard(tasks, recs, worlds_per_task, offsets, pcfg, minimum: int = 0) -
 def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: dict, *,
               progress: bool = True) -> dict:
     """Per method and shard: worlds → per-sample statistics (and, for ``ours``, plans). Returns seconds."""
+    from kernels.common import bucket_size
+
     state = out / "state"
     shards = _shards(len(tasks), cfg.shard_tasks)
     seconds: dict = {}
-    from kernels.common import bucket_size
-
     pcfg = _plan_config(cfg) if cfg.plan else None
     qual_ids = _qualitative_ids(tasks, cfg.qualitative)
     gt_size = bucket_size(max(len(t.gt_points) for t in tasks))
@@ -373,8 +367,8 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
         todo = []
         for s, (lo, hi) in enumerate(shards):
             for u in runs:
-                f = state / "gen" / method / (f"shard_{s:03d}_seed{u}.npz" if method == "uniform" else f"shard_{s:03d}.npz")
-                p = state / "plan" / f"shard_{s:03d}.json"
+                f = _gen_shard_path(state, method, s, u)
+                p = _plan_shard_path(state, s)
                 need_plan = method == "ours" and cfg.plan and not p.is_file()
                 if not f.is_file() or need_plan:
                     todo.append((s, lo, hi, u, f, p, need_plan))
@@ -485,7 +479,7 @@ def _average_reports(reports: Sequence[dict]) -> dict:
 
 
 def stage_merge(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task]) -> dict:
-    """Writes ``results/gen/<method>.json`` and ``results/plan.json``; returns compute seconds per method."""
+    """Writes ``results/gen/<method>.json``; returns compute seconds per method."""
     from mdjax.generative import summarise
 
     state = out / "state"
@@ -494,11 +488,10 @@ def stage_merge(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task]) -> dict:
     seconds = {}
     for method in cfg.methods:
         gcfg = _gen_config(method, cfg).validated(_method_samples(method, cfg))
-        runs = range(cfg.uniform_seeds) if method == "uniform" else [None]
+        runs = range(cfg.uniform_seeds) if method == "uniform" else [0]
         reports, sec = [], np.zeros(2)
         for u in runs:
-            files = [state / "gen" / method / (f"shard_{s:03d}_seed{u}.npz" if u is not None else f"shard_{s:03d}.npz")
-                     for s in range(len(shards))]
+            files = [_gen_shard_path(state, method, s, u) for s in range(len(shards))]
             st = _concat(files)
             sec += st.pop("seconds")
             reports.append(summarise(tasks, st, gcfg, _metrics()))
@@ -508,19 +501,19 @@ def stage_merge(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task]) -> dict:
         seconds[method] = {"worlds": float(sec[0]), "metrics": float(sec[1])}
         rep["seconds"] = seconds[method]
         write_json(res / "gen" / f"{method}.json", rep)
-    if cfg.plan:
-        seconds["plan"] = merge_plans(out, cfg, tasks)
     return seconds
 
 
-def merge_plans(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], *, gate_groups: dict | None = None) -> float:
-    """Concatenates plan shards, renames ``gt_oracle`` → ``oracle``, summarises, writes ``results/plan.json``."""
+def merge_plans(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], *, gate_groups: dict | None = None
+                ) -> tuple[dict, float]:
+    """Concatenates plan shards, renames ``gt_oracle`` → ``oracle``, summarises, writes
+    ``results/plan.json``; returns it and the planning compute seconds."""
     from mdjax import planning as P
 
     shards = _shards(len(tasks), cfg.shard_tasks)
     results, secs = [], 0.0
     for s in range(len(shards)):
-        d = json.loads((out / "state" / "plan" / f"shard_{s:03d}.json").read_text())
+        d = json.loads(_plan_shard_path(out / "state", s).read_text())
         results += d["tasks"]
         secs += d["seconds"]
     summary = P.summarize(results)
@@ -532,9 +525,9 @@ def merge_plans(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], *, gate_
             rt["oracle"] = rt.pop("gt_oracle")
     if "gt_oracle" in summary["means"]:
         summary["means"]["oracle"] = summary["means"].pop("gt_oracle")
-    write_json(out / "results" / "plan.json", {"config": _plan_config(cfg).to_json(), "tasks": results,
-                                               "summary": summary})
-    return secs
+    plan = {"config": _plan_config(cfg).to_json(), "tasks": results, "summary": summary}
+    write_json(out / "results" / "plan.json", plan)
+    return plan, secs
 
 
 # -- stage 4: gate -----------------------------------------------------------------------
@@ -717,11 +710,11 @@ def reproduce(out, cfg: ReproduceConfig = ReproduceConfig(), *, force: bool = Fa
     runtime["compute_s"] = stage_merge(out, cfg, tasks)
     log("merged results")
     gate = stage_gate(out, cfg, progress=progress)
-    if gate is not None and cfg.plan:
-        merge_plans(out, cfg, tasks, gate_groups=_gate_groups(out))
+    if cfg.plan:
+        p, runtime["compute_s"]["plan"] = merge_plans(out, cfg, tasks,
+                                                      gate_groups=_gate_groups(out) if gate is not None else None)
     runtime["merge_gate_s"] = time.perf_counter() - t0
     if cfg.plan:
-        p = json.loads((out / "results" / "plan.json").read_text())
         rts = [r["runtime_s"] for r in p["tasks"]]
         runtime["plan_per_task_s"] = {
             "roadmap_build": float(np.mean([r["roadmap_build"] for r in rts])),
@@ -736,9 +729,5 @@ def reproduce(out, cfg: ReproduceConfig = ReproduceConfig(), *, force: bool = Fa
     return summary
 
 
-def config_digest(cfg: ReproduceConfig) -> str:
-    return hashlib.sha256(json.dumps(cfg.to_json(), sort_keys=True).encode()).hexdigest()[:12]
-
-
 __all__ = ["ReproduceConfig", "reproduce", "method_worlds", "checks", "summary_json", "write_index", "GEN_METHODS",
-           "PLAN_METHODS", "STAGES"]
+           "PLAN_METHODS"]
