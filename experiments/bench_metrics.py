@@ -40,8 +40,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
-from kernels.energy import placement_energy  # noqa: E402
-from kernels.opr import opr_grid  # noqa: E402
+from mdjax_kernels.energy import placement_energy  # noqa: E402
+from mdjax_kernels.opr import opr_grid  # noqa: E402
 from mdjax.generative import _Buffers  # noqa: E402
 
 

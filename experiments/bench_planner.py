@@ -49,7 +49,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import planner_worlds as pw  # noqa: E402
 
-from kernels import occupancy as ko  # noqa: E402
+from mdjax_kernels import occupancy as ko  # noqa: E402
 from mdjax import collide as C  # noqa: E402
 from mdjax.tasks import SearchVolume  # noqa: E402
 
@@ -82,7 +82,7 @@ def _start(cs, rng):
 
 def _search(rm, cs, start):
     try:
-        from kernels import search as ks
+        from mdjax_kernels import search as ks
     except ImportError:
         return None
     e = rm.num_edges

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 from scipy.spatial import cKDTree
 
-from kernels import chamfer as C
+from mdjax_kernels import chamfer as C
 
 
 def room_cloud(rng, n, *, size=(6.0, 5.0, 2.7), jitter=0.01, objects=6):

@@ -89,7 +89,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from kernels.common import bucket_size, valid_mask
+from mdjax_kernels.common import bucket_size, valid_mask
 
 #: Default block edge of the exact kernel (rows of A × rows of B per block).
 DEFAULT_BLOCK = 1024

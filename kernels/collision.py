@@ -57,7 +57,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kernels.occupancy import WORD, popcount, unpack_worlds, world_mask_words
+from mdjax_kernels.occupancy import WORD, popcount, unpack_worlds, world_mask_words
 
 #: float-rounding allowances of the cell / bin lookup (metres, radians).
 POS_EPS = 1e-4

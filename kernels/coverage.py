@@ -34,9 +34,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from kernels.common import labels as _labels
-from kernels.common import valid_mask
-from kernels.events import detected_in_prism, in_convex_polygon
+from mdjax_kernels.common import labels as _labels
+from mdjax_kernels.common import valid_mask
+from mdjax_kernels.events import detected_in_prism, in_convex_polygon
 
 FLOOR_LABEL = 11
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from kernels.common import safe_norm
+from mdjax_kernels.common import safe_norm
 
 
 def _safe_sqrt(sq):

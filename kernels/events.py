@@ -31,7 +31,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from kernels.common import label_mask, valid_mask
+from mdjax_kernels.common import label_mask, valid_mask
 
 
 def pad_polygon(polygon, *, size: int):

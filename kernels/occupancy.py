@@ -29,7 +29,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from kernels.common import labels, valid_mask
+from mdjax_kernels.common import labels, valid_mask
 
 WORD = 32
 

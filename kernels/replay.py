@@ -48,7 +48,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from kernels.common import safe_norm
+from mdjax_kernels.common import safe_norm
 
 CATEGORIES = ("MC", "MS", "RC", "RS")
 

@@ -30,7 +30,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from kernels.occupancy import world_mask_words
+from mdjax_kernels.occupancy import world_mask_words
 
 ROT_WEIGHT = 0.5
 

@@ -35,8 +35,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from kernels.common import labels as _labels
-from kernels.common import valid_mask
+from mdjax_kernels.common import labels as _labels
+from mdjax_kernels.common import valid_mask
 
 #: The ten target-class labels of the default vocabulary (1..10).
 DEFAULT_OBJECT_LABELS = tuple(range(1, 11))

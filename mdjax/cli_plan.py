@@ -81,7 +81,7 @@ def eval_plan(
     from mdjax import planning as P
     from mdjax.io import load_worlds, write_json
     from mdjax.tasks import read_tasks
-    from kernels.search import LabelBudgetExceeded
+    from mdjax_kernels.search import LabelBudgetExceeded
 
     try:
         robot = C.RobotConfig(length=length, width=width, height=height, clearance=clearance)

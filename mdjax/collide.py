@@ -31,9 +31,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kernels import collision as kc
-from kernels import occupancy as ko
-from kernels import roadmap as kr
+from mdjax_kernels import collision as kc
+from mdjax_kernels import occupancy as ko
+from mdjax_kernels import roadmap as kr
 from mdjax import validate
 from mdjax.tasks import SearchVolume
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary

@@ -26,9 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kernels import coverage as coverage_kernels
-from kernels import events
-from kernels import semantic as semantic_kernels
+from mdjax_kernels import coverage as coverage_kernels
+from mdjax_kernels import events
+from mdjax_kernels import semantic as semantic_kernels
 from mdjax import bounds, validate
 from mdjax.tasks import ROOMS, SearchVolume
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary

@@ -33,13 +33,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kernels import chamfer as chamfer_k
-from kernels import coverage as coverage_k
-from kernels import energy as energy_k
-from kernels import opr as opr_k
-from kernels import semantic as semantic_k
-from kernels.events import pad_polygon
-from kernels.instances import DEFAULT_GRID, placement_batch, target_extent
+from mdjax_kernels import chamfer as chamfer_k
+from mdjax_kernels import coverage as coverage_k
+from mdjax_kernels import energy as energy_k
+from mdjax_kernels import opr as opr_k
+from mdjax_kernels import semantic as semantic_k
+from mdjax_kernels.events import pad_polygon
+from mdjax_kernels.instances import DEFAULT_GRID, placement_batch, target_extent
 from mdjax import bounds, validate
 from mdjax.registry import METRICS, Metric, MetricRegistry, TaskContext, metric_values
 from mdjax.tasks import ROOMS, Task

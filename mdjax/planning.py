@@ -51,8 +51,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kernels import replay as kr
-from kernels import search as ks
+from mdjax_kernels import replay as kr
+from mdjax_kernels import search as ks
 from mdjax import bounds, validate
 from mdjax import collide as C
 from mdjax.tasks import SearchVolume, Task

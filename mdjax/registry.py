@@ -33,9 +33,9 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from kernels.common import label_mask
-from kernels.coverage import joint_hit
-from kernels.events import detected, detected_in_prism
+from mdjax_kernels.common import label_mask
+from mdjax_kernels.coverage import joint_hit
+from mdjax_kernels.events import detected, detected_in_prism
 
 REDUCTIONS = ("mean", "sum", "min", "max")
 LEVELS = ("world", "task")

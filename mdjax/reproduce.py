@@ -283,7 +283,7 @@ def method_worlds(method: str, task: Task, rec: dict, t: int, cfg: ReproduceConf
 def _pack_tasks(per_task: Sequence[Sequence[np.ndarray]], minimum: int = 0) -> np.ndarray:
     """Pads to ``f32[T N M 4]`` with M a bucketed size ≥ ``minimum``: a run keeps a running
     maximum per method, so consecutive shards share one shape (one compile per kernel)."""
-    from kernels.common import bucket_size
+    from mdjax_kernels.common import bucket_size
 
     m = max(bucket_size(max(1, max(len(w) for ws in per_task for w in ws))), minimum)
     return np.stack([pad_clouds(ws, m) for ws in per_task])
@@ -353,7 +353,7 @@ def _plan_shard(tasks, recs, worlds_per_task, offsets, pcfg, minimum: int = 0) -
 def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: dict, *,
               progress: bool = True) -> dict:
     """Per method and shard: worlds → per-sample statistics (and, for ``ours``, plans). Returns seconds."""
-    from kernels.common import bucket_size
+    from mdjax_kernels.common import bucket_size
 
     state = out / "state"
     shards = _shards(len(tasks), cfg.shard_tasks)

@@ -14,8 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kernels.common import bucket_size
-from kernels.common import valid_mask as _valid_mask
+from mdjax_kernels.common import bucket_size
+from mdjax_kernels.common import valid_mask as _valid_mask
 from mdjax import validate
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 

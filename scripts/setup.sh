@@ -16,7 +16,9 @@ PY=${PYTHON:-python3}
 .venv/bin/python -m pip install -q --upgrade pip
 # The CPU wheel of torch 2.13.0 (a plain 'torch' requirement would pull a CUDA build).
 .venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[test]"
-# Model backends (transformers, diffusers) without the hub `kernels` package, whose import name clashes with ours.
-scripts/install_models.sh
+# The project with its test and model extras; the constraint keeps that CPU torch (nothing may pull a CUDA build).
+cons=$(mktemp)
+trap 'rm -f "$cons"' EXIT
+echo "torch==2.13.0" >"$cons"
+.venv/bin/python -m pip install -q -c "$cons" -e ".[test,models]"
 .venv/bin/python -c "import jax, torch, open3d, mdjax; print('mdjax ready: jax', jax.__version__, '| torch', torch.__version__, '| open3d', open3d.__version__)"

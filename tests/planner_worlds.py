@@ -87,7 +87,7 @@ def voxels_3d(points, cs):
     """Centres f64[Q 3] of the occupied band voxels of one world (3D kernel)."""
     import jax.numpy as jnp
 
-    from kernels import occupancy as ko
+    from mdjax_kernels import occupancy as ko
 
     v = cs.grid.voxel
     lo = int(math.floor(cs.robot.clearance / v))

@@ -26,7 +26,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
-from kernels import chamfer as C
+from mdjax_kernels import chamfer as C
 
 EXACT_ATOL = 1e-5  # metres; see the module docstring
 EXACT_RTOL = 1e-5

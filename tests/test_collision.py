@@ -21,8 +21,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 import planner_worlds as pw  # noqa: E402
 from planner_worlds import FclWorld, voxels_3d  # noqa: E402
 
-from kernels import collision as kc  # noqa: E402
-from kernels import occupancy as ko  # noqa: E402
+from mdjax_kernels import collision as kc  # noqa: E402
+from mdjax_kernels import occupancy as ko  # noqa: E402
 from mdjax import collide as C  # noqa: E402
 from mdjax.tasks import SearchVolume  # noqa: E402
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kernels import coverage
+from mdjax_kernels import coverage
 from mdjax import estimators
 from mdjax.tasks import SearchVolume
 

@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import ConvexHull, Delaunay
 
-from kernels import events
-from kernels.common import label_mask
+from mdjax_kernels import events
+from mdjax_kernels.common import label_mask
 from mdjax import estimators
 from mdjax.tasks import SearchVolume
 from mdjax.worlds import Worlds

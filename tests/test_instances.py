@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, strategies as st
 from scipy import ndimage
 
-from kernels.instances import placement, placement_batch, target_extent
+from mdjax_kernels.instances import placement, placement_batch, target_extent
 from tests.conftest import blob
 
 VOXEL = 0.1

@@ -8,8 +8,8 @@ import numpy as np
 import scoringrules as sr
 from hypothesis import given, strategies as st
 
-from kernels.energy import placement_energy, placement_energy_budget
-from kernels.opr import best_distance, opr_grid, opr_per_task
+from mdjax_kernels.energy import placement_energy, placement_energy_budget
+from mdjax_kernels.opr import best_distance, opr_grid, opr_per_task
 
 _grid = jax.jit(opr_grid)
 

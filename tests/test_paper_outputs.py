@@ -256,7 +256,7 @@ def test_first_hit_matches_coverage_kernel(planted, written):
     """Per-group coverage from per-task joint hits equals kernels.coverage.first_hit_coverage."""
     import jax.numpy as jnp
 
-    from kernels import coverage as cov_k
+    from mdjax_kernels import coverage as cov_k
 
     _, rows = _csv(written["out"], "app_first_hit_object")  # objects: groups of 5 or 4 tasks, two compiles
     ours = planted["gen"]["ours"]["tasks"]

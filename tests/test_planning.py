@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 import planner_worlds as pw
-from kernels import search as ks
+from mdjax_kernels import search as ks
 from mdjax import collide as C
 from mdjax import planning as P
 from mdjax.cli import app

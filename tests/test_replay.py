@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from kernels import replay as R
+from mdjax_kernels import replay as R
 
 
 def frechet_reference(p, q):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from kernels import search as S
+from mdjax_kernels import search as S
 
 
 def random_graph(rng, num_nodes, num_edges, num_worlds, *, p_edge=0.85, p_goal=0.2, tree=False):

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import entropy
 
-from kernels import semantic
+from mdjax_kernels import semantic
 
 OBJECTS = tuple(range(1, 11))
 R, O = 5, 10
