@@ -18,8 +18,8 @@ import pytest
 import torch
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # read once, when huggingface_hub is first imported
-transformers = pytest.importorskip("transformers", reason="model backends need transformers (pip install -e ".[models]")")
-diffusers = pytest.importorskip("diffusers", reason="the outpainting backend needs diffusers (pip install -e ".[models]")")
+transformers = pytest.importorskip("transformers", reason="model backends need transformers (the 'models' extra)")
+diffusers = pytest.importorskip("diffusers", reason="the outpainting backend needs diffusers (the 'models' extra)")
 
 from mdjax.synthdoor.prior import PRIOR_PERCENT  # noqa: E402
 from mdjax.tasks import ROOMS  # noqa: E402

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
-pytest.importorskip("transformers", reason="model backends need transformers (pip install -e ".[models]")")
-pytest.importorskip("diffusers", reason="the outpainting backend needs diffusers (pip install -e ".[models]")")
+pytest.importorskip("transformers", reason="model backends need transformers (the 'models' extra)")
+pytest.importorskip("diffusers", reason="the outpainting backend needs diffusers (the 'models' extra)")
 
 from test_model_backends import (
     crop,
