@@ -8,10 +8,18 @@ One object per line::
      "score_region": [xmin, ymin, zmin, xmax, ymax, zmax],   # optional
      "search_volume": {"polygon": [[x, y], ...], "z": [zmin, zmax]},  # optional
      "split": "not_in_crop",             # optional
-     "start": [x, y, theta]}             # optional
+     "start": [x, y, theta],             # optional
+     "hidden_polygon": [[x, y], ...],    # optional: convex, the hidden floor region
+     "context": "c0007"}                 # optional: the context (view) the task belongs to
 
-``search_volume``, ``split`` and ``start`` are needed only by the computations
-that use them (coverage, baselines, planning); those call :meth:`Task.require`.
+``search_volume``, ``split``, ``start`` and ``hidden_polygon`` are needed only
+by the computations that use them (coverage, baselines, planning); those call
+:meth:`Task.require`. ``hidden_polygon`` is the floor part of the search region
+the observation does not see (x, y in metres, validated like
+``search_volume.polygon``: at least 3 vertices, convex, non-zero area; stored
+counter-clockwise); the uniform baselines draw their targets in it.
+``context`` names the group of tasks sharing a room, GT and start (SynthDoor:
+one context per doorway view); cluster-level intervals resample it.
 """
 
 from __future__ import annotations
@@ -86,6 +94,8 @@ class Task:
       search_volume: SearchVolume or None.
       split: visibility split or None.
       start: f32[3] robot start (x, y, θ) or None.
+      hidden_polygon: f32[Q 2] convex CCW hidden floor region, or None.
+      context: the task's context id, or None.
     """
 
     task_id: str
@@ -99,6 +109,8 @@ class Task:
     split: str | None = None
     start: np.ndarray | None = None
     gt_points_path: str | None = None
+    hidden_polygon: np.ndarray | None = None
+    context: str | None = None
 
     def require(self, *fields: str) -> None:
         """Raises ``ValueError`` if any of ``fields`` is missing for this task."""
@@ -119,6 +131,10 @@ class Task:
             obj["split"] = self.split
         if self.start is not None:
             obj["start"] = self.start.tolist()
+        if self.hidden_polygon is not None:
+            obj["hidden_polygon"] = self.hidden_polygon.tolist()
+        if self.context is not None:
+            obj["context"] = self.context
         return obj
 
 
@@ -131,7 +147,7 @@ def parse_task(obj: dict, *, base_dir: str | os.PathLike = ".", vocab: Vocabular
         if key not in obj:
             validate.fail(f"{where}.{key}", "a value (required field)", "missing")
     unknown = set(obj) - {"task_id", "room", "object", "gt_boxes", "gt_points", "score_region",
-                          "search_volume", "split", "start"}
+                          "search_volume", "split", "start", "hidden_polygon", "context"}
     if unknown:
         validate.fail(where, "only known fields", f"unknown fields {sorted(unknown)}")
     tid = str(obj["task_id"])
@@ -162,10 +178,17 @@ def parse_task(obj: dict, *, base_dir: str | os.PathLike = ".", vocab: Vocabular
         if start.shape != (3,) or not np.isfinite(start).all():
             validate.fail(f"{where}.start", "[x, y, theta] finite", obj["start"])
         start = start.astype(np.float32)
+    hidden = None
+    if obj.get("hidden_polygon") is not None:
+        hidden = validate.as_polygon(obj["hidden_polygon"], field=f"{where}.hidden_polygon")
+    context = obj.get("context")
+    if context is not None and not isinstance(context, (str, int)):
+        validate.fail(f"{where}.context", "a string id", context)
     return Task(task_id=tid, room=str(obj["room"]), object=vocab.names[label], label=label,
                 gt_boxes=boxes, gt_points=gt_points, score_region=region, search_volume=volume,
                 split=None if obj.get("split") is None else str(obj["split"]), start=start,
-                gt_points_path=gt_path)
+                gt_points_path=gt_path, hidden_polygon=hidden,
+                context=None if context is None else str(context))
 
 
 def load_gt_points(path: Path, *, field: str, vocab: Vocabulary = DEFAULT_VOCAB) -> np.ndarray:

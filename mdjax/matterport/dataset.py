@@ -26,8 +26,52 @@ from mdjax.tasks import SearchVolume, Task
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 
 
+def face_objects(mesh: RegionMesh, house: House, *, region: int | None = None,
+                 convention: str = "auto") -> tuple[np.ndarray, str]:
+    """i32[F] the ``.house`` object index of each face through its segment id, and the id convention used.
+
+    The per-face ``material_id`` (:attr:`RegionMesh.segment_ids`) names a segment; the
+    ``E`` record with that id gives the object (habitat-sim builds its semantic mesh this way:
+    ``Mp3dInstanceMeshData::saveSemMeshPLY`` maps ``materialId`` through the house's segment →
+    object table). House ids are ``region * 1e6 + local id``
+    (:data:`mdjax.matterport.house.SEGMENT_ID_STRIDE`).
+
+    Args:
+      mesh: a house or region mesh.
+      house: the parsed ``.house``.
+      region: the region a region mesh belongs to (needed for the ``"region"`` convention).
+      convention: ``"house"`` (material ids are ``E`` ids), ``"region"`` (material ids are
+        local, ``E`` id = ``region * 1e6 + material id``) or ``"auto"`` (the one that resolves
+        more faces; ``"house"`` on a tie).
+
+    Returns:
+      ``(object index per face, -1 where unresolved or no object; the convention used)``.
+    """
+    from mdjax.matterport.house import SEGMENT_ID_STRIDE
+
+    if convention not in ("auto", "house", "region"):
+        raise ValueError(f"face_objects.convention: expected 'auto', 'house' or 'region', got {convention!r}")
+    if convention == "region" and region is None:
+        raise ValueError("face_objects.region: the 'region' convention needs the region index, got None")
+    table = house.segment_objects
+    ids = np.asarray(mesh.segment_ids, np.int64)
+
+    def resolve(offset):
+        keys = np.where(ids >= 0, ids + offset, -1)
+        return np.array([table.get(int(k), -1) if k >= 0 else -1 for k in keys], np.int32), \
+            int(sum(int(k) in table for k in keys if k >= 0))
+
+    by_house, n_house = resolve(0)
+    if convention == "house" or (convention == "auto" and region is None):
+        return by_house, "house"
+    by_region, n_region = resolve(int(region) * SEGMENT_ID_STRIDE)
+    if convention == "region" or n_region > n_house:
+        return by_region, "region"
+    return by_house, "house"
+
+
 def face_labels(mesh: RegionMesh, *, house: House | None = None, mapping: Mapping[int, int] | None = None,
-                source: str = "category", vocab: Vocabulary = DEFAULT_VOCAB) -> np.ndarray:
+                source: str = "category", vocab: Vocabulary = DEFAULT_VOCAB, region: int | None = None) -> np.ndarray:
     """i32[F] our label per face.
 
     Args:
@@ -40,21 +84,29 @@ def face_labels(mesh: RegionMesh, *, house: House | None = None, mapping: Mappin
         ``category_mapping.tsv`` index (what the documentation says);
         ``"house_category"`` reads it as an index into the house's ``C``
         records instead; ``"object"`` follows the per-face object id into the
-        house's ``O`` and ``C`` records. Comparing them on real data shows
+        house's ``O`` and ``C`` records; ``"segment"`` follows the per-face
+        segment id through the ``E`` records to the object (habitat-sim's
+        route, :func:`face_objects`). Comparing them on real data shows
         which convention a file follows (:func:`label_agreement`).
+      region: the mesh's region index (``source="segment"`` on region meshes).
     """
     if source == "category":
         lut = label_lookup(mapping if mapping is not None else embedded_labels(vocab=vocab), vocab=vocab)
         return map_ids(mesh.category_ids, lut, other=vocab.other)
-    if source in ("object", "house_category"):
+    if source in ("object", "house_category", "segment"):
         if house is None:
             raise ValueError(f"face_labels: source={source!r} needs the house")
+        if source == "segment":
+            lut = np.array([object_label(house, o, vocab=vocab) for o in house.objects] + [vocab.other], np.int32)
+            obj, _ = face_objects(mesh, house, region=region)
+            return lut[obj]  # -1 → the appended "other"
         if source == "object":
             lut = np.array([object_label(house, o, vocab=vocab) for o in house.objects], np.int32)
             return map_ids(mesh.object_ids, lut, other=vocab.other)
         lut = np.array([label_of(c.mapping_name, c.mpcat40_name, vocab=vocab) for c in house.categories], np.int32)
         return map_ids(mesh.category_ids, lut, other=vocab.other)
-    raise ValueError(f"face_labels.source: expected 'category', 'house_category' or 'object', got {source!r}")
+    raise ValueError(f"face_labels.source: expected 'category', 'house_category', 'object' or 'segment', "
+                     f"got {source!r}")
 
 
 def label_agreement(mesh: RegionMesh, house: House, *, mapping: Mapping[int, int] | None = None,
@@ -71,6 +123,26 @@ def label_agreement(mesh: RegionMesh, house: House, *, mapping: Mapping[int, int
         lab = face_labels(mesh, house=house, mapping=mapping, source=src, vocab=vocab)
         out[src] = float((w * (lab == ref)).sum() / w.sum()) if w.sum() > 0 else float("nan")
     return out
+
+
+def object_id_agreement(mesh: RegionMesh, house: House, *, region: int | None = None) -> dict:
+    """Which id indexes the ``.house`` objects per face: ``face_segment`` directly, or the segment route.
+
+    Returns:
+      ``{"convention": the segment id convention of :func:`face_objects`, "resolved": area fraction of
+      faces whose segment id names an ``E`` record, "object_id_equal": area fraction of those faces
+      whose per-face object id (``segment_id`` / ``face_segment``) equals the ``E`` record's object
+      index}`` (NaN when nothing resolves). A value near 1 says the per-face object id is the house
+      object index; near 0 says it is a region-local instance id and only the segment route reaches
+      the house objects.
+    """
+    obj, conv = face_objects(mesh, house, region=region)
+    area = mesh.face_areas()
+    ok = obj >= 0
+    total = area.sum()
+    res = float(area[ok].sum() / total) if total > 0 else float("nan")
+    eq = float(area[ok & (mesh.object_ids == obj)].sum() / area[ok].sum()) if area[ok].sum() > 0 else float("nan")
+    return {"convention": conv, "resolved": res, "object_id_equal": eq}
 
 
 def object_label(house: House, obj: Object, *, vocab: Vocabulary = DEFAULT_VOCAB) -> int:
@@ -255,7 +327,8 @@ def build_tasks(house: House, meshes: Mapping[int, RegionMesh], *, points_per_re
             boxes = np.stack([box, *same]).astype(np.float32)
             tasks.append(Task(task_id=f"{hid}_r{reg.index}_o{i}", room=room, object=vocab.names[lab], label=lab,
                               gt_boxes=boxes, gt_points=gt_points, score_region=volume.bounds,
-                              search_volume=volume, start=start, gt_points_path=gt_path))
+                              search_volume=volume, start=start, gt_points_path=gt_path,
+                              context=f"{hid}_r{reg.index}"))
     return tasks, clouds
 
 

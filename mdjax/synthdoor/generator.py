@@ -320,7 +320,8 @@ def context_tasks(ctx: Context) -> list[Task]:
                               label=DEFAULT_VOCAB.label_of(name),
                               gt_boxes=np.array([ctx.instances[j].box for j in order], np.float32),
                               gt_points=ctx.gt_cloud, score_region=region, search_volume=ctx.search_volume,
-                              split=ctx.splits[i], start=ctx.start, gt_points_path=f"gt/{ctx.context_id}.npy"))
+                              split=ctx.splits[i], start=ctx.start, gt_points_path=f"gt/{ctx.context_id}.npy",
+                              hidden_polygon=np.asarray(ctx.hidden_polygon, np.float32), context=ctx.context_id))
     return tasks
 
 
