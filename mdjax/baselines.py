@@ -9,21 +9,41 @@ with spacing at most ``spacing`` on every axis (default 0.05 m, half the
 default 0.10 m instance voxel, so one rendered box is one 26-connected
 instance whose AABB is the box itself).
 
-"Target-sized" (paper): the box has the size of the task's GT box 0. Its
-vertical placement is ``height="gt"`` (default: the GT box's own z range, so
-the baselines differ only in floor placement) or ``height="volume"`` (the box
-is centred in the search volume's z range; the uniform baseline then draws
-its centre height uniformly among heights where the box fits, centred when it
-does not).
+"Target-sized" boxes, without GT leakage. No coordinate of the task's GT box
+enters any baseline (size, height or position); a baseline knows only the
+queried class, the search volume, the hidden polygon and the robot start.
+
+* **Size** (``size="class"``, the default): a class-typical size from
+  :data:`CLASS_SIZES` — the midpoints of the SynthDoor generator's size
+  ranges (:data:`mdjax.synthdoor.layout.SIZES`: width along the wall, depth,
+  height) laid out as an axis-aligned box whose square footprint has the
+  range-midpoint area (side ``sqrt(w·d)``; the orientation is unknown to a
+  baseline) and the midpoint height. ``size=(sx, sy, sz)`` gives an explicit
+  size. ``size="gt_leaky"`` copies GT box 0's size: it leaks GT information,
+  is used by default nowhere, and exists only to reproduce the old numbers.
+* **Height** (``height="rule"``, the default, the same rule for the uniform,
+  centroid and frontier boxes): classes in :data:`FLOOR_STANDING` rest on the
+  floor (``z_min = 0``, SPEC §2's floor-aligned frame); the others
+  (microwave, tv and any class not listed) are placed where the box lies in
+  the search volume's z range — the uniform baseline draws the box's bottom
+  uniformly in ``[z0, z1 − h]``, the one-hypothesis boxes take the middle of
+  that range; when the box is taller than the range it is centred in it.
+  ``height="volume"`` applies the in-volume rule to every class.
+  ``height="gt_leaky"`` uses GT box 0's z range (leaky, default nowhere).
+* **Position** of the uniform baseline: x, y uniform in the task's
+  ``hidden_polygon`` (the hidden part of the search region; the search
+  polygon when the task has none). The centroid and frontier boxes keep
+  their definitions on the search polygon (below).
 
 Baselines:
 
 * :func:`no_generation` — no points (all padding): p_det = 0, d = ∞.
 * :func:`uniform_random` — K = 100 target-sized boxes, xy centre uniform in
-  the search polygon (rejection sampling from its bounding rectangle), one
-  box per world; seeded. The paper averages over seeds: evaluate several
-  ``seed`` values (e.g. stacked as ``[S N M 4]``, one "task" per seed) and
-  average the metric.
+  the hidden polygon (rejection sampling from its bounding rectangle), one
+  box per world; seeded. Several seeds are independent draws of the same
+  law: pool them (:func:`pool_seeds` concatenates along the sample axis) and
+  compute one interval on the pooled sample, never an average of per-seed
+  interval endpoints.
 * :func:`centroid_box` — one target-sized box at the polygon's area centroid.
 * :func:`frontier_box` — the doorway-side frontier (Yamauchi 1997): the first
   hidden space the robot meets on entering. Definition used here: take the
@@ -40,8 +60,11 @@ Baselines:
   queried class; otherwise GT box 0 rendered with the queried label (plus the
   GT cloud, when given, as geometry).
 
-One-hypothesis controls return N = 1 (``num_samples`` tiles copies when a
-caller needs N; the paper does not count copies as independent samples).
+One-hypothesis controls (:data:`DETERMINISTIC`) return N = 1: evaluate them
+with ``GenConfig(deterministic=True)`` so that no Monte-Carlo interval, p_det
+over copies or copy-counted statistic is reported (``num_samples`` still
+tiles copies for callers that need a fixed shape; the paper does not count
+copies as independent samples).
 """
 
 from __future__ import annotations
@@ -57,7 +80,24 @@ from mdjax.worlds import pad_clouds
 
 BOX_SPACING = 0.05
 FILL_SPACING = 0.08
-HEIGHTS = ("gt", "volume")
+HEIGHTS = ("rule", "volume", "gt_leaky")
+SIZES = ("class", "gt_leaky")
+
+#: Baselines that are one hypothesis each (no Monte-Carlo interval).
+DETERMINISTIC = ("no_generation", "centroid_box", "frontier_box", "object_everywhere",
+                 "everything_everywhere", "gt_oracle")
+
+#: Midpoints of the SynthDoor size ranges (width along the wall, depth, height), metres.
+_RANGE_MIDPOINTS = {
+    "bed": (1.35, 2.00, 0.525), "cabinet": (1.10, 0.50, 0.95), "chair": (0.51, 0.525, 0.925),
+    "microwave": (0.50, 0.385, 0.29), "plant": (0.425, 0.425, 1.00), "refrigerator": (0.75, 0.70, 1.75),
+    "shelf": (0.90, 0.34, 1.50), "sink": (0.70, 0.525, 0.86), "table": (1.30, 0.80, 0.74),
+    "tv": (1.05, 0.09, 0.65),
+}
+#: Class-typical AABB size (sx, sy, sz) in metres: a square footprint of the midpoint area, midpoint height.
+CLASS_SIZES = {k: (math.sqrt(w * d), math.sqrt(w * d), h) for k, (w, d, h) in _RANGE_MIDPOINTS.items()}
+#: Classes whose box rests on the floor (z_min = 0) under ``height="rule"``.
+FLOOR_STANDING = ("bed", "cabinet", "chair", "plant", "refrigerator", "shelf", "sink", "table")
 
 
 # -- rendering --------------------------------------------------------------
@@ -139,6 +179,94 @@ def _check_height(height: str) -> str:
     return height
 
 
+def box_size(task: Task, size="class", *, vocab: Vocabulary = DEFAULT_VOCAB) -> np.ndarray:
+    """The baseline box size ``f64[3]`` (module docstring): class-typical, explicit, or ``"gt_leaky"``."""
+    if isinstance(size, str):
+        if size not in SIZES:
+            validate.fail("size", f"one of {SIZES} or (sx, sy, sz)", repr(size))
+        if size == "gt_leaky":
+            gt = task.gt_boxes[0].astype(np.float64)
+            return gt[3:] - gt[:3]
+        name = vocab.name_of(task.label)
+        if name not in CLASS_SIZES:
+            validate.fail("size", f"an explicit (sx, sy, sz) for class {name!r} (no class-typical size)", size)
+        return np.asarray(CLASS_SIZES[name], np.float64)
+    arr = validate.as_floats(size, field="size", minimum=0.0)
+    if len(arr) != 3 or min(arr) <= 0:
+        validate.fail("size", "three positive extents (sx, sy, sz)", size)
+    return np.asarray(arr, np.float64)
+
+
+def _z_bottom_range(task: Task, sz: float, height: str, vocab: Vocabulary) -> tuple[float, float]:
+    """``(lo, hi)`` of admissible box bottoms under the height rule (lo == hi: fixed)."""
+    if height == "gt_leaky":
+        z = float(task.gt_boxes[0, 2])
+        return z, z
+    if height == "rule" and vocab.name_of(task.label) in FLOOR_STANDING:
+        return 0.0, 0.0
+    _check_task(task, "search_volume")
+    z0, z1 = (float(v) for v in task.search_volume.z)
+    if z1 - z0 >= sz:
+        return z0, z1 - sz
+    mid = 0.5 * (z0 + z1) - 0.5 * sz
+    return mid, mid
+
+
+def box_at(centre_xy, size, z_bottom: float) -> np.ndarray:
+    """``f32[6]`` box of ``size`` with xy centre ``centre_xy`` and bottom at ``z_bottom``."""
+    s = np.asarray(size, np.float64)
+    lo = np.array([centre_xy[0] - s[0] / 2, centre_xy[1] - s[1] / 2, z_bottom])
+    return np.concatenate([lo, lo + s]).astype(np.float32)
+
+
+def target_box_at(task: Task, centre_xy, *, height: str = "rule", size="class", z_bottom: float | None = None,
+                  vocab: Vocabulary = DEFAULT_VOCAB) -> np.ndarray:
+    """The one-hypothesis baseline box with the given xy centre (module docstring for size and height).
+
+    Args:
+      task: the task (its class, search volume; GT box 0 only for the ``*_leaky`` options).
+      centre_xy: f[2] xy centre in metres.
+      height: ``"rule"`` | ``"volume"`` | ``"gt_leaky"``.
+      size: ``"class"`` | ``"gt_leaky"`` | (sx, sy, sz).
+      z_bottom: explicit bottom height (overrides ``height``).
+
+    Returns:
+      f32[6] box.
+    """
+    _check_height(height)
+    s = box_size(task, size, vocab=vocab)
+    if z_bottom is None:
+        lo, hi = _z_bottom_range(task, float(s[2]), height, vocab)
+        z_bottom = 0.5 * (lo + hi)
+    return box_at(centre_xy, s, z_bottom)
+
+
+def uniform_polygon(task: Task) -> np.ndarray:
+    """The polygon the uniform baseline draws in: ``hidden_polygon``, else the search polygon."""
+    hidden = getattr(task, "hidden_polygon", None)
+    if hidden is not None:
+        return np.asarray(hidden, np.float64)
+    _check_task(task, "search_volume")
+    return np.asarray(task.search_volume.polygon, np.float64)
+
+
+def pool_seeds(worlds) -> np.ndarray:
+    """Pools per-seed uniform-baseline worlds ``[f32[K_s M_s 4], ...]`` into one sample ``f32[ΣK M 4]``.
+
+    Draws of different seeds are independent draws of the same law, so the
+    pooled array is one i.i.d. sample of size ΣK: evaluate it once and report
+    the one interval on it (not the mean of per-seed endpoints).
+    """
+    worlds = [np.asarray(w, np.float32) for w in worlds]
+    if not worlds:
+        validate.fail("worlds", "at least one per-seed world array", "none")
+    for i, w in enumerate(worlds):
+        if w.ndim != 3 or w.shape[-1] != 4:
+            validate.fail(f"worlds[{i}]", "an array of shape [K, M, 4]", f"shape {w.shape}")
+    m = max(w.shape[1] for w in worlds)
+    return np.concatenate([pad_clouds(list(w), m) for w in worlds])
+
+
 def _pack(clouds, *, num_samples: int = 1, num_points: int | None = None,
           vocab: Vocabulary = DEFAULT_VOCAB) -> np.ndarray:
     """Pads clouds to ``f32[N M 4]``; a single (one-hypothesis) cloud is tiled ``num_samples`` times."""
@@ -153,30 +281,6 @@ def _pack(clouds, *, num_samples: int = 1, num_points: int | None = None,
         if num_points < m:
             validate.fail("num_points", f">= the largest baseline cloud ({m} points)", num_points)
     return pad_clouds(clouds, num_points, vocab)
-
-
-def target_box_at(task: Task, centre_xy, *, height: str = "gt", z_centre: float | None = None) -> np.ndarray:
-    """A target-sized box (size of GT box 0) with the given xy centre.
-
-    Args:
-      task: the task (GT box 0 gives the size and, for ``height="gt"``, the z range).
-      centre_xy: f[2] xy centre in metres.
-      height: ``"gt"`` or ``"volume"`` (module docstring).
-      z_centre: explicit z centre (overrides ``height``).
-
-    Returns:
-      f32[6] box.
-    """
-    gt = task.gt_boxes[0].astype(np.float64)
-    size = gt[3:] - gt[:3]
-    if z_centre is None:
-        if _check_height(height) == "gt":
-            z_centre = 0.5 * (gt[2] + gt[5])
-        else:
-            _check_task(task, "search_volume")
-            z_centre = float(np.mean(task.search_volume.z))
-    c = np.array([centre_xy[0], centre_xy[1], z_centre], np.float64)
-    return np.concatenate([c - size / 2, c + size / 2]).astype(np.float32)
 
 
 # -- the baselines ------------------------------------------------------------
@@ -204,16 +308,21 @@ def sample_in_polygon(polygon: np.ndarray, count: int, rng: np.random.Generator)
     return out[:count]
 
 
-def uniform_random(task: Task, *, num_samples: int = 100, seed: int = 0, height: str = "gt",
+def uniform_random(task: Task, *, num_samples: int = 100, seed: int = 0, height: str = "rule", size="class",
                    spacing: float = BOX_SPACING, num_points: int | None = None,
                    vocab: Vocabulary = DEFAULT_VOCAB) -> np.ndarray:
-    """Uniform-random search-volume baseline: one target-sized box per world.
+    """Uniform-random hidden-volume baseline: one class-sized box per world, no GT input.
+
+    xy centre uniform in :func:`uniform_polygon` (the hidden polygon, else the
+    search polygon); the box bottom by the height rule (module docstring),
+    drawn uniformly where the rule leaves a range.
 
     Args:
-      task: needs ``gt_boxes`` and ``search_volume``.
+      task: needs ``search_volume`` (and reads ``hidden_polygon`` when present).
       num_samples: K boxes / worlds (paper: 100).
       seed: numpy ``default_rng`` seed.
-      height: ``"gt"`` or ``"volume"``.
+      height: ``"rule"`` | ``"volume"`` | ``"gt_leaky"``.
+      size: ``"class"`` | ``"gt_leaky"`` | (sx, sy, sz).
       spacing: box rendering step.
       num_points: pad M to this (default: the largest cloud).
 
@@ -224,30 +333,25 @@ def uniform_random(task: Task, *, num_samples: int = 100, seed: int = 0, height:
     _check_height(height)
     k = validate.as_ints([num_samples], field="num_samples", minimum=1)[0]
     seed = validate.as_ints([seed], field="seed", minimum=0)[0]
+    s = box_size(task, size, vocab=vocab)
     rng = np.random.default_rng(seed)
-    xy = sample_in_polygon(task.search_volume.polygon, k, rng)
-    zc = [None] * k
-    if height == "volume":
-        gt = task.gt_boxes[0]
-        half = 0.5 * float(gt[5] - gt[2])
-        z0, z1 = (float(v) for v in task.search_volume.z)
-        lo, hi = z0 + half, z1 - half
-        zc = rng.uniform(lo, hi, size=k) if lo < hi else np.full(k, 0.5 * (z0 + z1))
-    clouds = [render_box(target_box_at(task, xy[i], height=height, z_centre=zc[i]), task.label, spacing=spacing)
-              for i in range(k)]
+    xy = sample_in_polygon(uniform_polygon(task), k, rng)
+    lo, hi = _z_bottom_range(task, float(s[2]), height, vocab)
+    zb = rng.uniform(lo, hi, size=k) if hi > lo else np.full(k, lo)
+    clouds = [render_box(box_at(xy[i], s, zb[i]), task.label, spacing=spacing) for i in range(k)]
     return _pack(clouds, num_points=num_points, vocab=vocab)
 
 
-def centroid_box(task: Task, *, height: str = "gt", spacing: float = BOX_SPACING, num_samples: int = 1,
+def centroid_box(task: Task, *, height: str = "rule", size="class", spacing: float = BOX_SPACING, num_samples: int = 1,
                  num_points: int | None = None, vocab: Vocabulary = DEFAULT_VOCAB) -> np.ndarray:
-    """Target-sized box at :attr:`SearchVolume.centroid` (polygon area centroid).
+    """Class-sized box at :attr:`SearchVolume.centroid` (polygon area centroid), height by the rule.
 
     Returns:
       f32[1 M 4] (or ``num_samples`` copies).
     """
     _check_task(task, "search_volume")
     c = task.search_volume.centroid
-    box = target_box_at(task, c[:2], height=height)
+    box = target_box_at(task, c[:2], height=height, size=size, vocab=vocab)
     return _pack([render_box(box, task.label, spacing=spacing)], num_samples=num_samples,
                  num_points=num_points, vocab=vocab)
 
@@ -271,13 +375,13 @@ def frontier_point(polygon: np.ndarray, doorway) -> tuple[np.ndarray, np.ndarray
     return q[j], n
 
 
-def frontier_box(task: Task, *, doorway=None, height: str = "gt", spacing: float = BOX_SPACING,
+def frontier_box(task: Task, *, doorway=None, height: str = "rule", size="class", spacing: float = BOX_SPACING,
                  num_samples: int = 1, num_points: int | None = None,
                  vocab: Vocabulary = DEFAULT_VOCAB) -> np.ndarray:
     """Doorway-side frontier box (module docstring for the definition).
 
     Args:
-      task: needs ``gt_boxes``, ``search_volume`` and (unless ``doorway``) ``start``.
+      task: needs ``search_volume`` and (unless ``doorway``) ``start``.
       doorway: f[2] doorway point; default ``task.start[:2]``.
 
     Returns:
@@ -291,10 +395,9 @@ def frontier_box(task: Task, *, doorway=None, height: str = "gt", spacing: float
     if d.shape not in ((2,), (3,)) or not np.isfinite(d).all():
         validate.fail("doorway", "a finite [x, y] point", doorway)
     q, n = frontier_point(task.search_volume.polygon, d)
-    gt = task.gt_boxes[0].astype(np.float64)
-    w = gt[3:5] - gt[:2]
+    w = box_size(task, size, vocab=vocab)[:2]
     h = 0.5 * (abs(n[0]) * w[0] + abs(n[1]) * w[1])
-    box = target_box_at(task, q + n * h, height=height)
+    box = target_box_at(task, q + n * h, height=height, size=size, vocab=vocab)
     return _pack([render_box(box, task.label, spacing=spacing)], num_samples=num_samples,
                  num_points=num_points, vocab=vocab)
 
@@ -341,6 +444,7 @@ def gt_oracle(task: Task, *, spacing: float = BOX_SPACING, num_samples: int = 1,
     return _pack([np.concatenate(parts)], num_samples=num_samples, num_points=num_points, vocab=vocab)
 
 
-__all__ = ["render_box", "fill_volume", "target_box_at", "sample_in_polygon", "frontier_point",
+__all__ = ["render_box", "fill_volume", "target_box_at", "box_size", "box_at", "uniform_polygon", "pool_seeds",
+           "CLASS_SIZES", "FLOOR_STANDING", "DETERMINISTIC", "sample_in_polygon", "frontier_point",
            "no_generation", "uniform_random", "centroid_box", "frontier_box", "object_everywhere",
            "everything_everywhere", "gt_oracle"]

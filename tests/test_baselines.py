@@ -53,12 +53,12 @@ def test_uniform_random_geometry_and_seeding():
     w = baselines.uniform_random(task, num_samples=100, seed=3)
     assert w.shape[0] == 100 and w.dtype == np.float32
     tri = Delaunay(np.array(POLY, float))
-    size = np.array(GT[3:]) - np.array(GT[:3])
+    size = np.array(baselines.CLASS_SIZES["bed"])          # class-typical, not the GT box's
     centres = []
     for world in w:
         b = aabb(valid(world))
         np.testing.assert_allclose(b[3:] - b[:3], size, atol=1e-5)
-        np.testing.assert_allclose(b[[2, 5]], [GT[2], GT[5]], atol=1e-6)   # height="gt"
+        assert b[2] == pytest.approx(0.0, abs=1e-6)          # a bed rests on the floor (height="rule")
         centres.append(0.5 * (b[:2] + b[3:5]))
         assert (valid(world)[:, 3] == task.label).all()
     centres = np.array(centres)
@@ -73,9 +73,71 @@ def test_uniform_random_geometry_and_seeding():
 
 def test_uniform_random_volume_height():
     w = baselines.uniform_random(make_task(), num_samples=20, seed=0, height="volume")
+    bottoms = []
     for world in w:
         b = aabb(valid(world))
         assert 0.0 - 1e-6 <= b[2] and b[5] <= 2.5 + 1e-6
+        bottoms.append(b[2])
+    assert np.ptp(bottoms) > 0.5                              # drawn, not fixed
+
+
+def test_non_floor_class_lies_in_the_volume_and_centroid_uses_the_same_rule():
+    task = make_task(object="tv", search_volume={"polygon": POLY, "z": [0.5, 2.5]})
+    h = baselines.CLASS_SIZES["tv"][2]
+    for world in baselines.uniform_random(task, num_samples=30, seed=1):
+        b = aabb(valid(world))
+        assert 0.5 - 1e-6 <= b[2] and b[5] <= 2.5 + 1e-6
+    b = aabb(valid(baselines.centroid_box(task)[0]))
+    assert b[2] == pytest.approx(0.5 + 0.5 * (2.0 - h), abs=1e-5)   # middle of the admissible bottoms
+    f = aabb(valid(baselines.frontier_box(task)[0]))
+    assert f[2] == pytest.approx(b[2], abs=1e-6)
+
+
+def test_uniform_draws_in_the_hidden_polygon():
+    hidden = [[2.5, 0.5], [4.0, 0.5], [4.0, 2.0], [2.5, 2.0]]
+    task = make_task(hidden_polygon=hidden)
+    w = baselines.uniform_random(task, num_samples=200, seed=0)
+    c = np.array([0.5 * (aabb(valid(x))[:2] + aabb(valid(x))[3:5]) for x in w])
+    assert (c[:, 0] >= 2.5 - 1e-5).all() and (c[:, 0] <= 4.0 + 1e-5).all()
+    assert (c[:, 1] >= 0.5 - 1e-5).all() and (c[:, 1] <= 2.0 + 1e-5).all()
+
+
+@pytest.mark.parametrize("obj", ["bed", "tv"])
+def test_no_gt_coordinate_enters_any_baseline(obj):
+    """Planted GT box far from every draw: moving or resizing it leaves every baseline bit-identical."""
+    near = make_task(object=obj)
+    far = make_task(object=obj, gt_boxes=[[500.0, -400.0, 30.0, 503.0, -399.0, 37.0]])
+    assert near.gt_boxes[0, 0] != far.gt_boxes[0, 0]
+    for fn, kw in [(baselines.uniform_random, dict(num_samples=50, seed=7)), (baselines.centroid_box, {}),
+                   (baselines.frontier_box, {}), (baselines.no_generation, {}),
+                   (baselines.object_everywhere, dict(spacing=0.5))]:
+        a, b = fn(near, **kw), fn(far, **kw)
+        assert a.tobytes() == b.tobytes(), fn.__name__
+        pts = valid(b[0]) if b.shape[1] > 1 else b[0, :0]
+        if len(pts):
+            assert np.abs(pts[:, 0]).max() < 100                     # nowhere near the planted box
+    # the explicitly leaky options do depend on it (so the test above can fail)
+    assert not np.array_equal(baselines.centroid_box(near, size="gt_leaky"), baselines.centroid_box(far, size="gt_leaky"))
+    assert not np.array_equal(baselines.uniform_random(near, num_samples=5, height="gt_leaky"),
+                              baselines.uniform_random(far, num_samples=5, height="gt_leaky"))
+
+
+def test_class_sizes_are_the_synthdoor_range_midpoints():
+    from mdjax.synthdoor.layout import SIZES
+
+    for name, ((w0, w1), (d0, d1), (h0, h1)) in SIZES.items():
+        sx, sy, sz = baselines.CLASS_SIZES[name]
+        assert sx * sy == pytest.approx(0.25 * (w0 + w1) * (d0 + d1)) and sx == sy
+        assert sz == pytest.approx(0.5 * (h0 + h1))
+
+
+def test_pool_seeds_is_one_sample():
+    task = make_task()
+    a = baselines.uniform_random(task, num_samples=4, seed=0)
+    b = baselines.uniform_random(task, num_samples=6, seed=1)
+    p = baselines.pool_seeds([a, b])
+    assert p.shape[0] == 10
+    np.testing.assert_array_equal(p[:4, : a.shape[1]], a)
 
 
 def test_centroid_box():
@@ -84,6 +146,7 @@ def test_centroid_box():
     np.testing.assert_allclose(0.5 * (b[:2] + b[3:5]), task.search_volume.centroid[:2], atol=1e-5)
     bv = aabb(valid(baselines.centroid_box(task, height="volume")[0]))
     assert 0.5 * (bv[2] + bv[5]) == pytest.approx(1.25, abs=1e-5)
+    assert b[2] == pytest.approx(0.0, abs=1e-6)                  # floor-standing class: on the floor
     assert baselines.centroid_box(task, num_samples=4).shape[0] == 4
 
 
@@ -92,7 +155,7 @@ def test_frontier_box_touches_the_doorway_edge():
     b = aabb(valid(baselines.frontier_box(task)[0]))
     assert b[1] == pytest.approx(0.0, abs=1e-6)                  # touches the edge from inside
     assert 0.5 * (b[0] + b[3]) == pytest.approx(2.0, abs=1e-5)   # at the closest point
-    np.testing.assert_allclose(b[3:] - b[:3], np.array(GT[3:]) - np.array(GT[:3]), atol=1e-5)
+    np.testing.assert_allclose(b[3:] - b[:3], baselines.CLASS_SIZES["bed"], atol=1e-5)
     # An explicit doorway near the left edge (from (−1, 2) to (0, 0)).
     q, n = baselines.frontier_point(task.search_volume.polygon, [-2.0, 0.0])
     assert n @ (np.array([2.0, 2.0]) - q) > 0                     # normal points inward
@@ -161,6 +224,9 @@ def test_same_metric_path_for_every_baseline():
     (lambda t: baselines.uniform_random(t, seed=-1), "seed"),
     (lambda t: baselines.centroid_box(t, height="floor"), "height"),
     (lambda t: baselines.centroid_box(t, spacing=0.0), "spacing"),
+    (lambda t: baselines.centroid_box(t, size="gt"), "size"),
+    (lambda t: baselines.centroid_box(t, size=(1.0, 0.0, 1.0)), "size"),
+    (lambda t: baselines.uniform_random(t, height="gt"), "height"),
     (lambda t: baselines.centroid_box(t, num_points=3), "num_points"),
     (lambda t: baselines.frontier_box(t, doorway=[np.nan, 0]), "doorway"),
     (lambda t: baselines.gt_oracle({"task_id": "x"}), "task"),
