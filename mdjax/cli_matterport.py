@@ -1,4 +1,4 @@
-"""``mdjax matterport tasks`` and ``mdjax matterport info`` (issue 4 §6)."""
+"""``mdjax matterport tasks`` and ``mdjax matterport info``."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def tasks(
     """Writes core-format tasks (one per target-class object instance in a room of the five types)."""
     import numpy as np
 
-    from mdjax.matterport import build_tasks, label_agreement, load_category_mapping, read_house
+    from mdjax.matterport import build_tasks, label_agreement, load_category_mapping, object_id_agreement, read_house
     from mdjax.matterport.dataset import read_region_meshes, write_tasks_and_clouds
 
     try:
@@ -39,6 +39,9 @@ def tasks(
             agree = [label_agreement(m, h, mapping=table) for m in meshes.values()]
             vals = {k: [a[k] for a in agree if not np.isnan(a[k])] for k in agree[0]}
             info["label_agreement"] = {k: float(np.mean(v)) if v else None for k, v in vals.items()}
+            ids = {str(k): object_id_agreement(m, h, region=k) for k, m in meshes.items()}
+            info["segment_ids"] = {"conventions": sorted({d["convention"] for d in ids.values()}),
+                                   "per_region": ids}
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)

@@ -1,4 +1,4 @@
-"""Matterport3D loaders (issue 4 §6) on small files written here from the format description."""
+"""Matterport3D loaders on small files written here from the format description."""
 
 from __future__ import annotations
 
@@ -590,3 +590,97 @@ def test_several_instances_of_a_class_share_their_boxes(tmp_path):
     np.testing.assert_allclose(beds[0].gt_boxes, [b0, b3], rtol=1e-6)
     np.testing.assert_allclose(beds[1].gt_boxes, [b3, b0], rtol=1e-6)
     assert beds[0].gt_points is None and beds[0].start is not None
+
+
+# --- segment ids, object ids, image poses (public conventions) ---------------------
+
+def _house_with_region_ids(tmp_path):
+    """E ids as habitat-sim documents them: region * 1e6 + id within the region."""
+    lines = house_lines(counts={"segments": 3})
+    k = max(i for i, ln in enumerate(lines) if ln.startswith("E "))
+    lines.insert(k + 1, fmt("E", 2, 2, 1_000_005, 0.7, 5.0, 1.0, 0.5, 4.8, 0.5, 0.0, 5.2, 1.5, 1.0, *Z5))
+    return mp.read_house(write_house(tmp_path, lines))
+
+
+def test_segment_ids_encode_the_region(tmp_path):
+    h = _house_with_region_ids(tmp_path)
+    assert [(s.region_of_id, s.local_id) for s in h.segments] == [(0, 17), (0, 18), (1, 5)]
+    assert h.segment_objects == {17: 0, 18: 1, 1_000_005: 2}
+    m = planted_mesh()  # region 0: local id == house id; faces 17, 18, 19 (19 has no E record)
+    obj, conv = mp.face_objects(m, h, region=0)
+    assert conv == "house" and obj.tolist() == [0, 1, -1]
+    # a region-1 mesh whose material ids are local (5) resolves only through region * 1e6 + id
+    m1 = dataclasses.replace(m, segment_ids=np.array([5, 5, -1], np.int32), object_ids=np.array([7, 7, -1], np.int32))
+    obj, conv = mp.face_objects(m1, h, region=1)
+    assert conv == "region" and obj.tolist() == [2, 2, -1]
+    assert mp.face_objects(m1, h, region=1, convention="house")[0].tolist() == [-1, -1, -1]
+    # the same mesh with house ids resolves under "house"
+    m2 = dataclasses.replace(m1, segment_ids=np.array([1_000_005, 1_000_005, -1], np.int32))
+    obj, conv = mp.face_objects(m2, h, region=1)
+    assert conv == "house" and obj.tolist() == [2, 2, -1]
+    # labels through the segment route: object 2 is a kitchen cabinet
+    assert [V.name_of(x) for x in mp.face_labels(m1, house=h, source="segment", region=1)] == \
+        ["cabinet", "cabinet", "other"]
+    # the per-face object id (7) is not the house object index (2): agreement 0, fully resolved area
+    ag = mp.object_id_agreement(m1, h, region=1)
+    assert ag["convention"] == "region" and ag["object_id_equal"] == 0.0
+    np.testing.assert_allclose(ag["resolved"], 1.5 / 2.5)
+    ag0 = mp.object_id_agreement(m, h, region=0)  # planted object ids 0, 1 equal the E objects
+    assert ag0["object_id_equal"] == 1.0
+    with pytest.raises(ValueError, match="face_objects.convention"):
+        mp.face_objects(m, h, convention="x")
+    with pytest.raises(ValueError, match="face_objects.region"):
+        mp.face_objects(m, h, convention="region")
+
+
+def test_habitat_vertex_layout_ply(tmp_path):
+    """The region/house PLY layout habitat-sim reads byte by byte (Mp3dInstanceMeshData::loadMp3dPLY):
+    x y z nx ny nz tu tv (float), red green blue (uchar); faces: uchar 3, 3 int, material_id, segment_id,
+    category_id (int)."""
+    m = planted_mesh()
+    head = ["ply", "format binary_little_endian 1.0", f"element vertex {len(m.vertices)}",
+            *[f"property float {n}" for n in ("x", "y", "z", "nx", "ny", "nz", "tu", "tv")],
+            "property uchar red", "property uchar green", "property uchar blue",
+            f"element face {len(m.faces)}", "property list uchar int vertex_indices", "property int material_id",
+            "property int segment_id", "property int category_id", "end_header"]
+    body = bytearray()
+    for i, p in enumerate(m.vertices):  # written with struct, one field at a time, as habitat reads them
+        import struct
+        body += struct.pack("<8f", *p, 0.0, 0.0, 1.0, 0.5, 0.25) + struct.pack("<3B", i, 2 * i, 3 * i)
+    for f, a, b, c in zip(m.faces, m.segment_ids, m.object_ids, m.category_ids):
+        body += struct.pack("<B3i3i", 3, *map(int, f), int(a), int(b), int(c))
+    p = tmp_path / "region0.ply"
+    p.write_bytes(("\n".join(head) + "\n").encode() + bytes(body))
+    got = mp.read_ply(p)
+    np.testing.assert_array_equal(got.vertices, m.vertices)
+    np.testing.assert_array_equal(got.faces, m.faces)
+    assert got.segment_ids.tolist() == [17, 18, 19] and got.object_ids.tolist() == [0, 1, -1]
+    assert got.category_ids.tolist() == [26, 87, 126]
+    np.testing.assert_array_equal(got.vertex_properties["green"], [0, 2, 4, 6, 8, 10])
+    np.testing.assert_allclose(got.vertex_properties["tu"], 0.5)
+
+
+def test_image_record_is_world_to_camera(tmp_path):
+    """I records hold extrinsics (world→camera); camera_to_world inverts them (mpview, data_organization.md)."""
+    yaw = 0.7
+    c, s = np.cos(yaw), np.sin(yaw)
+    # an OpenGL camera looking horizontally along (c, s, 0), up +z, at (5.1, 1.2, 1.5)
+    look, up = np.array([c, s, 0.0]), np.array([0.0, 0.0, 1.0])
+    R = np.stack([np.cross(look, up), up, -look], axis=1)  # columns: camera x, y, z in world
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, [5.1, 1.2, 1.5]
+    ext = np.linalg.inv(T)
+    lines = house_lines()
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("I "))
+    lines[k] = fmt("I", 0, 0, "0f37bd0737e349de9d536263a4bdd60d", 1, 2, *map(float, ext.ravel()), *INTR, 1280, 1024,
+                   5.1, 1.2, 1.5, *Z5)
+    img = mp.read_house(write_house(tmp_path, lines)).images[0]
+    np.testing.assert_allclose(img.camera_to_world, T, atol=1e-9)
+    np.testing.assert_allclose(img.camera_to_world[:3, 3], img.position, atol=1e-9)  # eye = the record's position
+    np.testing.assert_allclose(img.camera_to_world[:3, :3] @ [0, 0, -1], look, atol=1e-9)
+    # in OpenCV axes a point 2 m ahead projects onto the principal point
+    cv = mp.gl_to_cv(img.camera_to_world)
+    p_cam = np.linalg.inv(cv) @ np.r_[T[:3, 3] + 2 * look, 1.0]
+    K = img.intrinsics
+    uv = (K @ p_cam[:3])[:2] / p_cam[2]
+    np.testing.assert_allclose(uv, [K[0, 2], K[1, 2]], atol=1e-9)

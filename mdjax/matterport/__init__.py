@@ -1,4 +1,4 @@
-"""Matterport3D formats (issue 4 §6): ``.house`` files, region ``.ply`` meshes,
+"""Matterport3D formats: ``.house`` files, region ``.ply`` meshes,
 their ``fsegs``/``semseg`` side files, camera files, and the mpcat40 /
 raw-category mapping onto the mdjax vocabulary.
 
@@ -26,7 +26,9 @@ from mdjax.matterport.dataset import (
     clip_volume,
     door_start,
     face_labels,
+    face_objects,
     label_agreement,
+    object_id_agreement,
     object_label,
     portal_door,
     read_region_meshes,
@@ -38,6 +40,7 @@ from mdjax.matterport.dataset import (
 from mdjax.matterport.house import (
     REGION_LABELS,
     ROOM_BINS,
+    SEGMENT_ID_STRIDE,
     Category,
     House,
     Image,
@@ -68,12 +71,13 @@ from mdjax.matterport.ply import RegionMesh, read_ply, write_ply
 from mdjax.matterport.segmentation import SegGroup, face_labels_from_semseg, read_fsegs, read_semseg
 
 __all__ = [
-    "MPCAT40_TO_CLASS", "REGION_LABELS", "ROOM_BINS", "CameraConf", "Category", "CategoryMapping", "Door", "House",
-    "Image", "Intrinsics", "Level", "Object", "Panorama", "Portal", "Region", "RegionMesh", "ScanFrame", "SegGroup",
-    "Segment", "Surface", "Vertex", "backproject", "build_tasks", "class_name_of", "clip_volume", "depth_to_metres", "distort",
-    "door_start", "embedded_labels", "face_labels", "face_labels_from_semseg", "gl_to_cv", "label_agreement", "label_lookup",
-    "label_of", "load_category_mapping", "map_ids", "obb_aabb", "obb_axes", "obb_corners", "object_label",
-    "parse_image_name", "portal_door", "read_cam", "read_conf", "read_fsegs", "read_house", "read_intrinsics",
-    "read_ply", "read_pose", "read_region_meshes", "read_semseg", "region_objects", "region_volume",
-    "sample_surface", "write_ply", "write_tasks_and_clouds",
+    "CameraConf", "Category", "CategoryMapping", "Door", "House", "Image", "Intrinsics", "Level",
+    "MPCAT40_TO_CLASS", "Object", "Panorama", "Portal", "REGION_LABELS", "ROOM_BINS", "Region", "RegionMesh",
+    "SEGMENT_ID_STRIDE", "ScanFrame", "SegGroup", "Segment", "Surface", "Vertex", "backproject", "build_tasks",
+    "class_name_of", "clip_volume", "depth_to_metres", "distort", "door_start", "embedded_labels",
+    "face_labels", "face_labels_from_semseg", "face_objects", "gl_to_cv", "label_agreement", "label_lookup",
+    "label_of", "load_category_mapping", "map_ids", "obb_aabb", "obb_axes", "obb_corners",
+    "object_id_agreement", "object_label", "parse_image_name", "portal_door", "read_cam", "read_conf",
+    "read_fsegs", "read_house", "read_intrinsics", "read_ply", "read_pose", "read_region_meshes", "read_semseg",
+    "region_objects", "region_volume", "sample_surface", "write_ply", "write_tasks_and_clouds",
 ]

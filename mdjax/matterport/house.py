@@ -119,11 +119,34 @@ class Image:
     name: str
     camera_index: int
     yaw_index: int
-    extrinsics: np.ndarray  # f64[4 4], e00..e33 row-major, as stored
+    extrinsics: np.ndarray  # f64[4 4], e00..e33 row-major, as stored (world-to-camera; see camera_to_world)
     intrinsics: np.ndarray  # f64[3 3], i00..i22 row-major
     width: int
     height: int
     position: np.ndarray  # f64[3]
+
+    @property
+    def camera_to_world(self) -> np.ndarray:
+        """f64[4 4] the inverse of the stored extrinsics, OpenGL camera axes (−z look, +y up).
+
+        Matterport's ``mpview`` (``niessner/Matterport`` ``code/gaps/apps/mpview/mp.cpp``) hands the
+        ``I`` record's 16 values to ``RGBDImage::SetExtrinsics`` and, in ``MPImage::DrawCamera`` (a
+        disabled ``#if 0`` branch), takes ``extrinsics.Inverse()`` as camera-to-world with the view
+        along its −z axis and up along +y; ``data_organization.md`` calls the ``.conf`` matrix
+        camera-to-world, "the inverse of a typical extrinsics matrix". So the ``I`` record is read as
+        world-to-camera (an assumption no released file has checked here).
+        """
+        return np.linalg.inv(self.extrinsics)
+
+
+SEGMENT_ID_STRIDE = 1_000_000
+"""``E`` record ids of a house encode ``region index * 1e6 + segment id within the region``
+(habitat-sim ``src/esp/scene/Mp3dSemanticScene.cpp``, ``loadMp3dHouse``: "segmentId =
+regionIndex * 1000000 + segmentId"). The house mesh's per-face ``material_id`` uses these ids
+(``mpview`` ``MPHouse::ReadMeshFile`` matches ``FaceMaterial`` to the segment ``id``; habitat-sim
+``Mp3dInstanceMeshData::saveSemMeshPLY``: "The materialId corresponds to the segmentId from the
+.house file"); a region mesh may carry either the house id or the region-local one
+(:func:`mdjax.matterport.dataset.face_objects` tells them apart)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,10 +185,20 @@ class Object:
 class Segment:
     index: int
     object: int
-    id: int  # matches the per-face segment id (material_id) of the .ply
+    id: int  # matches the per-face segment id (material_id) of the house .ply; see SEGMENT_ID_STRIDE
     area: float
     position: np.ndarray  # f64[3]
     bbox: np.ndarray  # f64[6]
+
+    @property
+    def region_of_id(self) -> int:
+        """The region index the id encodes (``id // SEGMENT_ID_STRIDE``)."""
+        return self.id // SEGMENT_ID_STRIDE
+
+    @property
+    def local_id(self) -> int:
+        """The segment id within its region (``id % SEGMENT_ID_STRIDE``)."""
+        return self.id % SEGMENT_ID_STRIDE
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,6 +237,11 @@ class House:
     def floor_polygon(self, region: int) -> np.ndarray:
         """f64[P 3] vertices of the region's surfaces (counter-clockwise per surface), in file order."""
         return np.asarray(self._vertices_by_region.get(region, []), np.float64).reshape(-1, 3)
+
+    @functools.cached_property
+    def segment_objects(self) -> dict[int, int]:
+        """``{E record id: object index}`` (-1 for a segment of no object)."""
+        return {s.id: s.object for s in self.segments}
 
     def object_category(self, obj: Object) -> Category | None:
         return self.categories[obj.category] if 0 <= obj.category < len(self.categories) else None
