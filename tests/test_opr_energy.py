@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 import scoringrules as sr
 from hypothesis import given, strategies as st
 
@@ -117,3 +118,39 @@ def test_energy_gradient_finite_at_coincident_centres():
     c = jnp.zeros((4, 3))
     g = jax.grad(lambda x: placement_energy(x, jnp.ones(4, bool), jnp.zeros(3)))(c)
     assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_energy_fair_matches_scoringrules_fair():
+    rng = np.random.default_rng(5)
+    for n in (2, 3, 9, 40):
+        c = rng.normal(size=(n, 3)).astype(np.float32)
+        y = rng.normal(size=3).astype(np.float32)
+        ours = float(placement_energy(jnp.asarray(c), jnp.ones(n, bool), jnp.asarray(y), estimator="fair"))
+        ref = float(sr.energy_score(y.astype(np.float64), c.astype(np.float64), estimator="fair", backend="numpy"))
+        np.testing.assert_allclose(ours, ref, rtol=1e-5, atol=1e-6)
+    one = np.zeros(4, bool)
+    one[1] = True
+    assert np.isnan(float(placement_energy(jnp.zeros((4, 3)), jnp.asarray(one), jnp.ones(3), estimator="fair")))
+    with pytest.raises(ValueError, match="^estimator"):
+        placement_energy(jnp.zeros((4, 3)), jnp.asarray(one), jnp.ones(3), estimator="u")
+
+
+def test_energy_fair_budget_is_unbiased_across_n_and_nrg_is_not():
+    """E[fair] does not depend on N; E[nrg] grows as N shrinks (why V-values are not comparable across N)."""
+    rng = np.random.default_rng(6)
+    reps, nmax = 4000, 16
+    c = rng.normal(size=(reps, nmax, 3)).astype(np.float32)
+    y = np.zeros(3, np.float32)
+    ks = jnp.asarray([2, 16])
+    det = jnp.ones(nmax, bool)
+    f = jax.vmap(lambda x: placement_energy_budget(x, det, jnp.asarray(y), ks, estimator="fair"))(jnp.asarray(c))
+    v = jax.vmap(lambda x: placement_energy_budget(x, det, jnp.asarray(y), ks))(jnp.asarray(c))
+    f, v = np.asarray(f).mean(0), np.asarray(v).mean(0)
+    assert abs(f[0] - f[1]) < 0.03
+    assert v[0] - v[1] > 0.3
+    for j, k in enumerate([2, 16]):
+        ref = np.mean([sr.energy_score(y.astype(np.float64), c[r, :k].astype(np.float64), estimator="fair",
+                                       backend="numpy") for r in range(50)])
+        got = np.asarray(jax.vmap(lambda x: placement_energy_budget(x, det, jnp.asarray(y), ks, estimator="fair"))(
+            jnp.asarray(c[:50])))[:, j].mean()
+        np.testing.assert_allclose(got, ref, rtol=1e-4)
