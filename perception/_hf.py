@@ -15,7 +15,7 @@ def require_transformers():
     try:
         import transformers  # noqa: F401
     except ImportError as e:
-        raise ImportError("the model backends need `transformers` (pip install transformers); "
+        raise ImportError("the model backends need `transformers` (pip install 'mdjax[perception]'); "
                           "the geometry stages do not") from e
     return transformers
 
@@ -42,9 +42,7 @@ def from_pretrained_local(cls, path, *, field: str):
     p = check_model_dir(path, field=field)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     try:
-        # use_kernels=False: transformers 5.x would otherwise require the hub `kernels` package,
-        # whose top-level name clashes with this project's `kernels` package.
-        model = cls.from_pretrained(str(p), local_files_only=True, use_kernels=False)
+        model = cls.from_pretrained(str(p), local_files_only=True)
     except (OSError, ValueError) as e:
         raise ValueError(f"{field}: could not load {cls.__name__} from {p}: {e}") from None
     return model.eval()

@@ -223,20 +223,15 @@ class FluxOutpainter:
         p = check_pipeline_dir(self.model_dir, field="models.outpaint", text_encoders=self.text_encoders)
         # Offline: local_files_only below; HF_HUB_OFFLINE only counts if set before huggingface_hub's first import.
         os.environ.setdefault("HF_HUB_OFFLINE", "1")
-        # transformers' from_pretrained (CLIP, T5 inside the pipeline) would otherwise ask for the hub `kernels`
-        # package, which is not installed (its import name clashes with this project's kernels/). Read per call.
-        os.environ.setdefault("USE_HUB_KERNELS", "NO")
         try:
             import diffusers
         except ImportError as e:
-            raise ImportError("the outpainting backend needs `diffusers` (scripts/install_models.sh)") from e
+            raise ImportError("the outpainting backend needs `diffusers` (pip install 'mdjax[perception]')") from e
         skip = {} if self.text_encoders else {k: None for k in ("text_encoder", "text_encoder_2", "tokenizer", "tokenizer_2")}
         try:
             pipe = diffusers.FluxFillPipeline.from_pretrained(str(p), local_files_only=True, dtype=self.dtype, **skip)
         except (OSError, ValueError) as e:
-            hint = (" (USE_HUB_KERNELS must be NO: the hub `kernels` package is deliberately not installed, "
-                    "see scripts/install_models.sh)") if "Kernels are not available" in str(e) else ""
-            raise ValueError(f"models.outpaint: could not load FluxFillPipeline from {p}: {e}{hint}") from None
+            raise ValueError(f"models.outpaint: could not load FluxFillPipeline from {p}: {e}") from None
         pipe = pipe.to(self.device)
         self.pipe = self.pipeline_hook(pipe) if self.pipeline_hook is not None else pipe
 
