@@ -38,6 +38,11 @@ Pure array functions. Conventions, stated once:
 - Paired bootstrap over tasks: resample task indices with replacement
   (``B`` resamples, vmapped), the statistic is the mean paired delta
   ``a − b`` over tasks where both are defined (``mask``); percentile interval.
+- Cluster bootstrap (:func:`cluster_bootstrap_means`): tasks nested in
+  clusters (SynthDoor: contexts sharing room, GT and start) are resampled a
+  whole cluster at a time; the statistic is the ratio of resampled sums (mean
+  over the defined tasks kept). Resample counts are a ``B × C`` matrix, so
+  every column of a ``T × M`` table is resampled with the same draws.
 """
 
 from __future__ import annotations
@@ -277,3 +282,50 @@ def paired_counts(ours: ReplayMetrics, base: ReplayMetrics) -> PairedCounts:
         higher_c_f=cnt(ours.c_f > base.c_f), avoid_coll=cnt(b_c & ~o_c), new_coll=cnt(~b_c & o_c),
         gain_tgt=cnt(~b_r & o_r), lose_tgt=cnt(b_r & ~o_r), gain_safe=cnt(~b_s & o_s), lose_safe=cnt(b_s & ~o_s),
         num_tasks=jnp.int32(ours.p_tgt.shape[0]))
+
+
+def cluster_resample_counts(key, num_clusters: int, num_resamples: int):
+    """i32[B C] how often each cluster is drawn in each of ``B`` resamples of ``C`` clusters.
+
+    Resample ``b`` draws ``C`` cluster indices uniformly with replacement
+    (:func:`bootstrap_indices`); row ``b`` counts them.
+    """
+    idx = bootstrap_indices(key, num_clusters, num_resamples)
+    return jax.vmap(lambda ix: jnp.bincount(ix, length=num_clusters))(idx).astype(jnp.int32)
+
+
+@functools.partial(jax.jit, static_argnames=("num_clusters", "num_resamples"))
+def cluster_bootstrap_means(key, values, mask, cluster, *, num_clusters, num_resamples=10_000):
+    """Cluster bootstrap of per-column means over tasks (vmapped over resamples).
+
+    Tasks are grouped into clusters; a resample draws ``C`` clusters with
+    replacement and keeps every task of each drawn cluster (as often as the
+    cluster was drawn). The statistic of column ``m`` is the mean over the
+    kept tasks where ``mask[:, m]`` holds: ``Σ_c n_bc S_cm / Σ_c n_bc W_cm``
+    with ``S_cm`` the column's sum and ``W_cm`` its defined count in cluster
+    ``c`` and ``n_bc`` the draw counts (:func:`cluster_resample_counts`).
+    With one task per cluster this is the ordinary (task) bootstrap.
+
+    Args:
+      key: PRNG key.
+      values: f32[T M] per-task values (e.g. paired deltas, one column per metric).
+      mask: bool[T M] where a value is defined.
+      cluster: i32[T] cluster index in ``[0, C)`` of each task.
+      num_clusters: C (static).
+      num_resamples: B (static).
+
+    Returns:
+      ``(point f32[M], means f32[B M])``: the full-sample means and the
+      resampled means; NaN where no defined task was drawn (or exists).
+    """
+    w = mask.astype(jnp.float32)
+    v = jnp.where(mask, values, 0.0)
+    s_c = jax.ops.segment_sum(v, cluster, num_segments=num_clusters)   # [C M]
+    w_c = jax.ops.segment_sum(w, cluster, num_segments=num_clusters)   # [C M]
+    counts = cluster_resample_counts(key, num_clusters, num_resamples).astype(jnp.float32)  # [B C]
+    num = counts @ s_c
+    den = counts @ w_c
+    means = jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), jnp.nan)
+    tot = jnp.sum(w, axis=0)
+    point = jnp.where(tot > 0, jnp.sum(v, axis=0) / jnp.where(tot > 0, tot, 1.0), jnp.nan)
+    return point, means

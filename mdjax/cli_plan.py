@@ -21,12 +21,26 @@ Output (``--out``, JSON, written atomically; undefined values are null)::
     {"config": {...}, "gt_format": "...",
      "tasks": [{"task_id", "num_worlds", "p_det", "roadmap": {num_nodes, num_edges},
                 "runtime_s": {"roadmap_build", <method>: {occupancy_cspace, edge_checks, search}},
-                "methods": {<method>: {"found", "path", "poses", "count", "p_plan",
-                                       "p_plan_holdout", "metrics", ...}}}, ...],
-     "summary": {"means", "paired": {"ours_vs_uniform": {"bootstrap", "counts", "transitions"}, ...}}}
+                "methods": {<method>: {"path_found", "path", "poses", "count", "p_plan_in_sample",
+                                       "p_plan_heldout", "metrics", ...}}}, ...],
+     "summary": {"means", "task_intervals", "means_with_path", "p_plan_heldout",
+                 "paired": {"ours_vs_uniform": {"bootstrap", "counts", "transitions"}, ...},
+                 "paired_family", "cluster", "covers"}}
 
 Methods: ``uniform``, ``one_sample``, ``ours``, ``gt_oracle`` (see
 :mod:`mdjax.planning`).
+
+What each number is (also printed): ``p_plan_in_sample`` is **optimistic**
+(the path was chosen to maximise it on the same worlds; no interval);
+``p_plan_heldout`` is the chosen-on-the-planning-part path's success on
+held-out worlds (``--holdout``), with Hoeffding / Clopper–Pearson intervals
+that cover Monte-Carlo error over worlds (``mc_worlds``). Every ``[lo, hi]``
+in the summary carries ``covers``: ``mc_worlds``, ``tasks`` (cluster
+bootstrap over tasks; ``--cluster`` names the task field, default
+``context``) or ``family_wise`` (Bonferroni over the stated family of paired
+differences). The printed table shows means over **all tasks** (a method
+without a path scores p_coll 0, χ 1) and, on a second line, over the tasks
+where that method found a path.
 """
 
 from __future__ import annotations
@@ -62,7 +76,12 @@ def eval_plan(
     goal_radius: float = typer.Option(0.25, help="Planning reach radius (m)."),
     threshold: float = typer.Option(1.0, help="GT replay success distance (m)."),
     delta: float = typer.Option(0.05, help="Hoeffding interval miss probability."),
-    holdout: float = typer.Option(0.5, help="Fraction of worlds held out for p_plan_holdout (0: off)."),
+    holdout: float = typer.Option(0.5, help="Fraction of worlds held out for p_plan_heldout (0: off); split "
+                                            "before any roadmap is built."),
+    roadmap: str = typer.Option("shared", help="shared (paper: one roadmap in Ours' C_F) | per_prior (each "
+                                               "prior samples its own C_F roadmap, same seed and parameters)."),
+    cluster: str = typer.Option("context", help="Task field whose values are resampled as whole clusters in "
+                                                "the bootstrap (tasks without it: one cluster each)."),
     search: str = typer.Option("greedy", help="greedy | exact (small instances only)."),
     refine: int = typer.Option(2, help="Greedy goal-masked refinement passes."),
     length: float = typer.Option(0.34, help="Footprint length (m)."),
@@ -87,7 +106,8 @@ def eval_plan(
         robot = C.RobotConfig(length=length, width=width, height=height, clearance=clearance)
         cfg = P.PlanConfig(robot=robot, grid=C.GridConfig(voxel=voxel, goal_radius=max(goal_radius, 0.25)),
                            num_nodes=num_nodes, k=k, seed=seed, goal_radius=goal_radius,
-                           success_threshold=threshold, delta=delta, holdout=holdout, search=search, refine=refine)
+                           success_threshold=threshold, delta=delta, holdout=holdout, roadmap=roadmap,
+                           search=search, refine=refine)
         if resamples < 1:
             raise ValueError(f"--resamples: expected a positive integer, got {resamples}")
         task_list = read_tasks(tasks)
@@ -110,21 +130,58 @@ def eval_plan(
             else:
                 raise ValueError(f"task {task.task_id!r}: no GT world (give --gt or gt_points in the tasks file)")
             try:
-                results.append(P.plan_task(task, w[wi], gt_world, visible=visible, config=cfg, task_index=i,
-                                           vocab=w.vocab))
+                r = P.plan_task(task, w[wi], gt_world, visible=visible, config=cfg, task_index=i, vocab=w.vocab)
+                r.update(room=task.room, object=task.object, split=task.split)
+                results.append(r)
             except (ValueError, LabelBudgetExceeded) as e:
                 raise type(e)(f"task {task.task_id!r}: {e}") from None
-        summary = P.summarize(results, num_resamples=resamples)
+        summary = P.summarize(results, num_resamples=resamples, cluster=cluster, delta=delta)
     except (ValueError, LabelBudgetExceeded) as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)
     write_json(out, {"config": _config_json(cfg), "gt_format": GT_FORMAT, "tasks": results, "summary": summary})
-    for m, row in summary["means"].items():
-        def fmt(x):
-            return "n/a" if x is None else f"{x:.3f}"
-        typer.echo(f"{m:11s} p_tgt {fmt(row['p_tgt'])}  p_coll {fmt(row['p_coll'])}  d_tgt {fmt(row['d_tgt'])}  "
-                   f"chi {fmt(row['chi_gt'])}  C_f {fmt(row['c_f'])}  p_plan {fmt(row['p_plan'])}")
+    for line in format_table(summary):
+        typer.echo(line)
     typer.echo(f"wrote {out}")
+
+
+def format_table(summary: dict) -> list[str]:
+    """The printed planning table; every interval says what it covers."""
+    def fmt(x):
+        return "n/a" if x is None else f"{x:.3f}"
+
+    def ivs(d):
+        return f"{fmt(d['value'])} [{fmt(d['lo'])}, {fmt(d['hi'])}]"
+
+    cl = summary["cluster"]
+    lines = [f"planning: {summary['num_tasks']} tasks, {cl['num_clusters']} clusters (field {cl['field']!r}); "
+             f"[lo, hi] = {round(100 * summary['level'])} % interval over tasks (cluster bootstrap)",
+             "means over ALL tasks (no path = robot stays at start: p_coll 0, chi 1); "
+             "p_plan_in_sample is OPTIMISTIC (path selected on the same worlds)"]
+    for m, row in summary["means"].items():
+        ti = summary["task_intervals"][m]
+        lines.append(f"  {m:11s} path_found {fmt(row['path_found'])}  p_tgt {ivs(ti['p_tgt'])}  "
+                     f"p_coll {ivs(ti['p_coll'])}  d_tgt {fmt(row['d_tgt'])}  chi {ivs(ti['chi_gt'])}  "
+                     f"C_f {fmt(row['c_f'])}  p_plan_in_sample(optimistic) {fmt(row['p_plan_in_sample'])}")
+    lines.append("means over tasks WITH A PATH (per method)")
+    for m, row in summary["means_with_path"].items():
+        lines.append(f"  {m:11s} tasks {row['num_tasks']}  p_tgt {ivs(row['p_tgt'])}  p_coll {ivs(row['p_coll'])}  "
+                     f"chi {ivs(row['chi_gt'])}  C_f {ivs(row['c_f'])}")
+    for m, h in summary["p_plan_heldout"].items():
+        s = h["all_tasks_simultaneous"]
+        lines.append(f"  {m:11s} p_plan_heldout {ivs(h['mean'])} (tasks); replayed p_tgt {ivs(h['replayed_p_tgt'])} "
+                     f"(tasks); per task ± {s['half_width']:.3f} for all {s['num_hypotheses']} tasks at once "
+                     f"(family_wise, Hoeffding, delta {s['delta']})")
+    fam = summary["paired_family"]
+    lines.append(f"paired deltas ours − baseline: [lo, hi] over tasks; {{lo, hi}} family-wise "
+                 f"(Bonferroni over the {fam['size']} paired differences)")
+    for pair, d in summary["paired"].items():
+        for f in ("p_tgt", "p_coll", "chi_gt"):
+            e = d["bootstrap"][f]
+            bf = e.get("bonferroni") or {"lo": None, "hi": None}
+            lines.append(f"  {pair:20s} {f:7s} {fmt(e['mean_delta'])} [{fmt(e['lo'])}, {fmt(e['hi'])}] "
+                         f"{{{fmt(bf['lo'])}, {fmt(bf['hi'])}}}  p_holm {fmt(e.get('p_holm'))}")
+    return lines
 
 
 def _config_json(cfg) -> dict:

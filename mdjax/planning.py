@@ -5,39 +5,63 @@ Pipeline per task::
     occupancy / C-space (N worlds)  ->  PRM roadmap + all-edge × all-world bits
     -> max-success search (kernels.search)  ->  replay against GT (kernels.replay)
 
-Methods (SPEC §5), all on **one roadmap** (same robot, seed, nodes, edges and
-interpolation), differing only in "the edge and goal weights induced by the
-selected prior" (paper appendix C): the roadmap is built once on the Ours
-C-space and re-scored with :func:`mdjax.collide.recheck_roadmap` for each
-other prior.
+Methods (SPEC §5). Default (``roadmap="shared"``, the paper's reading): all
+methods share **one roadmap** (same robot, seed, nodes, edges and
+interpolation), built in the Ours C_F (sampled floors clipped to the search
+footprint) and re-scored with :func:`mdjax.collide.recheck_roadmap` for each
+other prior ("the edge and goal weights induced by the selected prior",
+paper appendix C). Named option ``roadmap="per_prior"``: each prior samples
+its own C_F roadmap with the same sampler, seed and parameters (a prior
+whose C_F is empty, or whose start pose collides, finds no path); the option
+is recorded in the output's config.
 
 - ``uniform``: the visible scene plus one target location drawn uniformly in
-  the search polygon (rejection sampling, seeded by ``seed`` and the task
-  index). The target is a column of target-labelled points *above* the
-  robot's height band, so it marks goal cells without adding an obstacle: the
-  uniform prior knows nothing about hidden occupancy.
+  the task's *hidden search region* (SPEC §5; paper "Uniform"): the
+  intersection of ``hidden_polygon`` with the search polygon, by rejection
+  sampling seeded by ``seed + task index``. A task without ``hidden_polygon``
+  falls back to the whole search polygon; the region used is recorded per
+  task (``uniform_region``). The target is a column of target-labelled points
+  *above* the robot's height band, so it marks goal cells without adding an
+  obstacle: the uniform prior knows nothing about hidden occupancy.
 - ``one_sample``: the first sampled world (fused with the visible scene).
 - ``ours``: all N sampled worlds (fused with the visible scene).
 - ``gt_oracle``: the GT world.
 
 Search: :func:`kernels.search.greedy_search` (default; ``refine`` goal-masked
 passes) or :func:`kernels.search.exact_search`. Start worlds: the worlds in
-which the start pose is free. p_plan is ``count / N`` with a Hoeffding
-interval (:func:`mdjax.bounds.interval`); it is optimistic for the chosen
-path (the path was selected on the same worlds). ``p_plan_holdout``: the
-worlds are split by a seeded permutation into a planning part (``1 −
-holdout``) and a held-out part; a second search on the planning part only
-gives a path whose success rate on the held-out worlds is an unbiased
-estimate with a valid Hoeffding interval. Undefined when N < 2.
+which the start pose is free.
+
+p_plan. ``p_plan_in_sample = count / N`` is the success fraction of the
+chosen path on the worlds it was selected on: **optimistic** (the path
+maximises it, a winner's curse), so no interval is given for it. The valid
+estimate is ``p_plan_heldout``: the N worlds are split by a seeded
+permutation *before anything is built* into a planning part (``1 −
+holdout``) and a held-out part; a second pipeline (C-space, C_F, roadmap,
+search) sees only the planning part, and its path is checked on the held-out
+worlds (every checked pose free and the terminal reaching that world's
+target). Its success count over the ``n_h`` held-out worlds is Binomial
+given the planning part, so Hoeffding and Clopper–Pearson intervals are valid
+(``covers: "mc_worlds"``: Monte-Carlo over worlds, for this task and this
+path). The held-out path is also replayed against GT (``heldout.metrics``),
+so the estimate can be compared with real success. Undefined (null) for
+N < 2 or ``holdout = 0``.
 
 No path: when no path succeeds in any planning world the method returns
-``found = False`` and p_plan = 0; for replay the robot stays at the start (a
-one-pose trajectory), so every replay metric stays defined.
+``path_found = False`` and p_plan = 0; for replay the robot stays at the
+start (a one-pose trajectory), so every replay metric stays defined — but
+such a robot scores p_coll = 0, χ_GT = C_f = 1, so :func:`summarize` reports
+those both over all tasks and over the tasks with a path.
 
 Replay (:mod:`kernels.replay`): the planned path's checked poses
 (:func:`mdjax.collide.path_poses`) are checked against the GT world's
 C-space; d_traj is the discrete Fréchet distance to the GT-oracle path
 (NaN when GT has no path); SPL uses the GT-oracle path length.
+
+Summary intervals (:func:`summarize`), each labelled with what it covers:
+``mc_worlds`` (Monte-Carlo over the worlds of one task), ``tasks`` (a
+cluster bootstrap over tasks: whole clusters — by default the ``context``
+field, else each task alone — are resampled) and ``family_wise``
+(Bonferroni-simultaneous over a stated family).
 """
 
 from __future__ import annotations
@@ -61,6 +85,11 @@ from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 METHODS = ("uniform", "one_sample", "ours", "gt_oracle")
 BASELINES = ("uniform", "one_sample")
 PAIRED_METRICS = ("p_tgt", "p_coll", "safe_reach", "d_tgt", "chi_gt", "c_f", "spl", "d_traj")
+ROADMAP_MODES = ("shared", "per_prior")
+#: What each reported interval covers (the ``covers`` field of every interval).
+COVERS = {"mc_worlds": "Monte-Carlo over the worlds of one task (fixed task, fixed path)",
+          "tasks": "between-task: cluster bootstrap over tasks (percentile, 95 %)",
+          "family_wise": "simultaneous over the stated family (Bonferroni)"}
 #: Replay pose buffers are padded to a multiple of this (bounded recompiles).
 POSE_BUCKET = 256
 
@@ -75,8 +104,14 @@ class PlanConfig:
       trans_step, rot_step: edge interpolation (0.05 m, 0.10 rad).
       goal_radius: planning reach radius (0.25 m).
       success_threshold: GT replay success distance (1.0 m).
-      delta: miss probability of the Hoeffding intervals.
-      holdout: fraction of the worlds held out for ``p_plan_holdout``.
+      delta: miss probability of the per-task p_plan intervals.
+      holdout: fraction of the worlds held out for ``p_plan_heldout`` (0: off).
+        Default 0.5: an even split; the planning part keeps half the
+        worlds and the held-out Hoeffding half-width at N = 100 is
+        sqrt(log(2/δ)/100) ≈ 0.19.
+      roadmap: ``"shared"`` (default, the paper: one roadmap in the Ours
+        C_F, re-scored per prior) or ``"per_prior"`` (each prior samples its
+        own C_F roadmap with the same sampler, seed and parameters).
       search: ``"greedy"`` or ``"exact"``.
       refine: greedy goal-masked refinement passes.
       max_labels: exact search label budget.
@@ -93,6 +128,7 @@ class PlanConfig:
     success_threshold: float = 1.0
     delta: float = 0.05
     holdout: float = 0.5
+    roadmap: str = "shared"
     search: str = "greedy"
     refine: int = 2
     max_labels: int = 200_000
@@ -105,6 +141,8 @@ class PlanConfig:
         validate.as_delta(self.delta)
         if not 0.0 <= float(self.holdout) < 1.0:
             validate.fail("holdout", "a fraction in [0, 1)", self.holdout)
+        if self.roadmap not in ROADMAP_MODES:
+            validate.fail("roadmap", f"one of {ROADMAP_MODES}", self.roadmap)
         if self.search not in ("greedy", "exact"):
             validate.fail("search", "'greedy' or 'exact'", self.search)
         validate.as_ints([self.refine], field="refine", minimum=0)
@@ -115,25 +153,40 @@ class PlanConfig:
         return d
 
 
+def _no_path(num_worlds: int) -> ks.PathResult:
+    words = -(-max(num_worlds, 1) // 32)
+    return ks.PathResult(nodes=np.zeros(0, np.int32), edges=np.zeros(0, np.int32),
+                         bits=np.zeros(words, np.uint32), count=0, length=0.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class MethodPlan:
-    """One method's plan on the shared roadmap.
+    """One method's plan.
 
     Attributes:
-      path: the :class:`kernels.search.PathResult`.
+      path: the :class:`kernels.search.PathResult` (no path: empty nodes, count 0).
+      roadmap: the roadmap the path lives on (None: no roadmap could be built,
+        e.g. an empty C_F under ``roadmap="per_prior"``).
       num_worlds: N of the method's prior.
-      p_plan: :class:`mdjax.bounds.Estimate` (same-worlds, optimistic).
-      p_plan_holdout: Estimate on held-out worlds, or None (N < 2 or holdout 0).
       success: bool[N] worlds in which the path succeeds.
-      timings: seconds ``occupancy_cspace``, ``edge_checks``, ``search``.
+      timings: seconds ``occupancy_cspace``, ``edge_checks``, ``search`` (and
+        ``roadmap_build`` for a per-prior roadmap).
+      no_path_reason: why there is no path (None when one was found).
     """
 
     path: ks.PathResult
+    roadmap: C.Roadmap | None
     num_worlds: int
-    p_plan: bounds.Estimate
-    p_plan_holdout: bounds.Estimate | None
     success: np.ndarray
     timings: dict
+    no_path_reason: str | None = None
+
+    @property
+    def p_plan_in_sample(self) -> dict:
+        """The optimistic same-worlds success fraction (no interval: the path was selected on these worlds)."""
+        return {"value": float(self.success.sum()) / self.num_worlds, "count": int(self.success.sum()),
+                "n": int(self.num_worlds), "optimistic": True,
+                "note": "in-sample: the path maximises this count on the same worlds (upward biased, no interval)"}
 
 
 def _sync(x):
@@ -168,70 +221,158 @@ def search_roadmap(rm: C.Roadmap, start_free: np.ndarray, *, config: PlanConfig 
     return ks.greedy_search(nbr, eid, ebits, elen, goal, init, start=0, refine=config.refine)
 
 
-def _holdout_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray] | None:
-    k = int(round(n * fraction))
+def holdout_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(plan_idx, hold_idx)`` sorted world indices, or None (``n < 2`` or ``fraction = 0``).
+
+    A seeded permutation holds out ``round(n · fraction)`` worlds (at least 1,
+    at most ``n − 1``). Drawn before any occupancy or roadmap is built.
+    """
     if fraction <= 0 or n < 2:
         return None
-    k = min(max(k, 1), n - 1)
+    k = min(max(int(round(n * fraction)), 1), n - 1)
     perm = np.random.default_rng(seed).permutation(n)
-    hold = np.zeros(n, bool)
-    hold[perm[:k]] = True
-    return ~hold, hold
+    return np.sort(perm[k:]), np.sort(perm[:k])
+
+
+def start_free_worlds(cs: C.CSpace, start) -> np.ndarray:
+    """bool[N] worlds of ``cs`` in which the start pose is free."""
+    words = np.asarray(C.collision_words(np.asarray(start, np.float32)[None], cs, field="start"))
+    return ~ks.unpack_bits_np(words, num_worlds=cs.num_worlds)[0]
 
 
 def plan_method(rm: C.Roadmap, cs: C.CSpace, start, *, config: PlanConfig = PlanConfig(),
                 timings: dict | None = None) -> MethodPlan:
-    """Searches one prior's roadmap and estimates p_plan (same worlds and held out)."""
+    """Searches one prior's roadmap (its in-sample success set included)."""
     timings = {} if timings is None else timings
     n = rm.num_worlds
-    words = np.asarray(C.collision_words(np.asarray(start, np.float32)[None], cs, field="start"))
-    start_free = ~ks.unpack_bits_np(words, num_worlds=n)[0]
+    start_free = start_free_worlds(cs, start)
     t0 = time.perf_counter()
     res = search_roadmap(rm, start_free, config=config)
     timings["search"] = time.perf_counter() - t0
     success = ks.unpack_bits_np(res.bits, num_worlds=n)
-    p_plan = bounds.interval(int(success.sum()), n, method="hoeffding", delta=config.delta)
-    held = None
-    split = _holdout_split(n, config.holdout, config.seed)
-    if split is not None:
-        plan_mask, hold_mask = split
-        res_h = search_roadmap(rm, start_free, config=config, world_mask=plan_mask)
-        if res_h.found:
-            bits = ks.path_bits(res_h.edges, int(res_h.nodes[-1]), np.asarray(rm.edge_free), np.asarray(rm.goal),
-                                ks.pack_bits_np(start_free & hold_mask))
-            k = int(ks.unpack_bits_np(bits, num_worlds=n).sum())
-        else:
-            k = 0
-        held = bounds.interval(k, int(hold_mask.sum()), method="hoeffding", delta=config.delta)
-    return MethodPlan(res, n, p_plan, held, success, timings)
+    return MethodPlan(res, rm, n, success, timings, None if res.found else "no path succeeds in any world")
+
+
+def _roadmap_kwargs(config: PlanConfig) -> dict:
+    return dict(num_nodes=config.num_nodes, k=min(config.k, config.num_nodes - 1), seed=config.seed,
+                radius=config.goal_radius, trans_step=config.trans_step, rot_step=config.rot_step)
+
+
+def own_roadmap(cs: C.CSpace, start, *, config: PlanConfig = PlanConfig(),
+                timings: dict | None = None) -> tuple[C.Roadmap | None, str | None]:
+    """A roadmap in this C-space's own C_F (same sampler, seed and parameters as Ours').
+
+    Returns ``(roadmap, None)``, or ``(None, reason)`` when none can be built:
+    an empty C_F or a start pose that collides in every world.
+    """
+    if not bool(np.asarray(cs.free_floor).any()):
+        return None, "empty C_F (no floor of this prior inside the search polygon)"
+    if not start_free_worlds(cs, start).any():
+        return None, "the start pose collides in every world of this prior"
+    tm: dict = {}
+    rm = C.build_roadmap(cs, start, **_roadmap_kwargs(config), timings=tm)
+    if timings is not None:
+        timings.update(tm)
+    return rm, None
+
+
+def path_success(rm: C.Roadmap, nodes, cs: C.CSpace, *, radius: float = 0.25,
+                 index: dict | None = None) -> np.ndarray:
+    """bool[N] worlds of ``cs`` in which a fixed path succeeds.
+
+    Success in world n: every checked pose of the path (start included) is
+    free and the terminal node reaches world n's target within ``radius``
+    (:func:`kernels.roadmap.goal_words`) — the planner's objective, evaluated
+    on worlds the path was not chosen on.
+    """
+    from mdjax_kernels import roadmap as krm
+
+    poses = C.path_poses(rm, nodes, index=index)
+    hit = C.collides(poses, cs, check_volume=False)                    # bool[P N]
+    window = int(math.ceil(radius / cs.grid.voxel)) + 1
+    term = jnp.asarray(np.asarray(rm.nodes)[int(nodes[-1])][None])
+    goal = krm.goal_words(term, cs.target, cs.origin, radius=radius, voxel=cs.grid.voxel, window=window)
+    reach = ks.unpack_bits_np(np.asarray(goal), num_worlds=cs.num_worlds)[0]
+    return ~hit.any(0) & reach
+
+
+def _clip_convex(poly: np.ndarray, clip: np.ndarray) -> np.ndarray:
+    """Intersection of two convex CCW polygons (Sutherland–Hodgman); f64[Q 2], maybe empty."""
+    out = np.asarray(poly, np.float64)
+    c = np.asarray(clip, np.float64)
+    for a, b in zip(c, np.roll(c, -1, axis=0)):
+        if len(out) == 0:
+            break
+        e = b - a
+        s = e[0] * (out[:, 1] - a[1]) - e[1] * (out[:, 0] - a[0])  # >= 0: inside (left of a -> b)
+        res = []
+        for i in range(len(out)):
+            j = (i + 1) % len(out)
+            if s[i] >= 0:
+                res.append(out[i])
+            if (s[i] >= 0) != (s[j] >= 0):
+                t = s[i] / (s[i] - s[j])
+                res.append(out[i] + t * (out[j] - out[i]))
+        out = np.asarray(res, np.float64).reshape(-1, 2)
+    return out
+
+
+def _area(poly: np.ndarray) -> float:
+    if len(poly) < 3:
+        return 0.0
+    q = np.roll(poly, -1, axis=0)
+    return float(0.5 * np.sum(poly[:, 0] * q[:, 1] - q[:, 0] * poly[:, 1]))
 
 
 def _inside_convex(xy: np.ndarray, poly: np.ndarray) -> bool:
     """Point in a counter-clockwise convex polygon (boundary included)."""
     a, b = poly, np.roll(poly, -1, axis=0)
     cross = (b[:, 0] - a[:, 0]) * (xy[1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (xy[0] - a[:, 0])
-    return bool((cross >= 0).all())
+    return bool((cross >= -1e-12).all())
+
+
+def uniform_region(volume: SearchVolume, hidden: np.ndarray | None, *,
+                   field: str = "hidden_polygon") -> tuple[np.ndarray, str]:
+    """The Uniform prior's draw region: ``(f64[Q 2] convex CCW polygon, name)``.
+
+    ``hidden_polygon ∩ search polygon`` when the task has a hidden polygon
+    (name ``"hidden_polygon"``), else the search polygon (``"search_volume"``).
+
+    Raises:
+      ValueError: the hidden polygon does not overlap the search polygon.
+    """
+    poly = volume.polygon.astype(np.float64)
+    if hidden is None:
+        return poly, "search_volume"
+    inter = _clip_convex(np.asarray(hidden, np.float64), poly)
+    if _area(inter) <= 1e-6:
+        validate.fail(field, "a polygon overlapping the search polygon (positive area)",
+                      np.asarray(hidden).tolist())
+    return inter, "hidden_polygon"
+
+
+def uniform_target_xy(region: np.ndarray, seed: int) -> np.ndarray:
+    """f64[2] a point uniform in a convex polygon (rejection sampling in its AABB, seeded)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = region.min(0), region.max(0)
+    for _ in range(10_000):
+        cand = rng.uniform(lo, hi)
+        if _inside_convex(cand, region):
+            return cand
+    return region.mean(0)  # degenerate sliver: its vertex mean (inside, convex)
 
 
 def uniform_world(volume: SearchVolume, label: int, visible: np.ndarray | None, *, robot: C.RobotConfig,
-                  seed: int) -> np.ndarray:
+                  seed: int, hidden: np.ndarray | None = None) -> np.ndarray:
     """f32[M 4] the Uniform prior's world: visible cloud + one uniform target.
 
     The target is a 3×3 grid of points, 4 cm apart, at ``z = robot.height +
     0.05`` (above the band: a goal marker, not an obstacle) around an ``(x, y)``
-    drawn uniformly in the polygon by rejection sampling.
+    drawn uniformly in :func:`uniform_region` (the hidden search region when
+    ``hidden`` is given).
     """
-    rng = np.random.default_rng(seed)
-    poly = volume.polygon.astype(np.float64)
-    lo, hi = poly.min(0), poly.max(0)
-    xy = None
-    for _ in range(10_000):
-        cand = rng.uniform(lo, hi)
-        if _inside_convex(cand, poly):
-            xy = cand
-            break
-    if xy is None:  # degenerate sliver: its centroid
-        xy = poly.mean(0)
+    region, _ = uniform_region(volume, hidden)
+    xy = uniform_target_xy(region, seed)
     g = np.array([-0.04, 0.0, 0.04])
     off = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
     z = float(robot.height) + 0.05
@@ -273,13 +414,66 @@ def _num(x):
     return x if math.isfinite(x) else None
 
 
+def _interval_json(est: bounds.Estimate, covers: str) -> dict:
+    return {**est.to_json(), "covers": covers}
+
+
+def _heldout(task: Task, pts: np.ndarray, split, *, config: PlanConfig, kw: dict) -> tuple[dict, dict]:
+    """Plans Ours on the planning part only and checks the path on the held-out part.
+
+    Returns ``(record, extra)``: the JSON record and ``{"roadmap", "nodes"}``
+    for the GT replay of the held-out path.
+    """
+    plan_idx, hold_idx = split
+    vol, label = task.search_volume, task.label
+    tm: dict = {}
+    t0 = time.perf_counter()
+    cs_p = _sync(C.build_cspace(pts[plan_idx], vol, label=label, require_floor=False, **kw))
+    tm["occupancy_cspace"] = time.perf_counter() - t0
+    rm_p, reason = own_roadmap(cs_p, task.start, config=config, timings=tm)
+    res, nodes = None, np.zeros(0, np.int32)
+    count_p = 0
+    if rm_p is not None:
+        t0 = time.perf_counter()
+        res = search_roadmap(rm_p, start_free_worlds(cs_p, task.start), config=config)
+        tm["search"] = time.perf_counter() - t0
+        count_p = int(res.count)
+        if res.found:
+            nodes = np.asarray(res.nodes)
+        else:
+            reason = "no path succeeds in any planning world"
+    n_h = len(hold_idx)
+    t0 = time.perf_counter()
+    if len(nodes):
+        cs_h = _sync(C.build_cspace(pts[hold_idx], vol, label=label, require_floor=False, **kw))
+        succ = path_success(rm_p, nodes, cs_h, radius=config.goal_radius)
+    else:
+        succ = np.zeros(n_h, bool)
+    tm["heldout_check"] = time.perf_counter() - t0
+    k = int(succ.sum())
+    rec = {
+        "path_found": bool(len(nodes)), "no_path_reason": None if len(nodes) else reason,
+        "n_plan": int(len(plan_idx)), "n_heldout": int(n_h), "holdout": float(config.holdout),
+        "heldout_worlds": [int(i) for i in hold_idx],
+        "count": k, "value": k / n_h,
+        "hoeffding": _interval_json(bounds.interval(k, n_h, method="hoeffding", delta=config.delta), "mc_worlds"),
+        "clopper_pearson": _interval_json(bounds.interval(k, n_h, method="clopper_pearson", delta=config.delta),
+                                          "mc_worlds"),
+        "planning_part_in_sample": {"value": count_p / len(plan_idx), "count": count_p, "n": int(len(plan_idx)),
+                                    "optimistic": True},
+        "path": nodes.tolist(), "runtime_s": tm,
+    }
+    return rec, {"roadmap": rm_p, "nodes": nodes}
+
+
 def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray | None = None,
               config: PlanConfig = PlanConfig(), task_index: int = 0, vocab: Vocabulary = DEFAULT_VOCAB,
               methods: Sequence[str] = METHODS) -> dict:
     """Plans one task with every method and replays each path against GT.
 
     Args:
-      task: the task (needs ``search_volume`` and ``start``).
+      task: the task (needs ``search_volume`` and ``start``; ``hidden_polygon``
+        is the Uniform prior's draw region when present).
       worlds: :class:`mdjax.worlds.Worlds` or f32[N M 4] sampled worlds, the
         visible scene already fused (see :func:`mdjax.io.load_worlds`).
       gt_points: f32[P 4] the GT room cloud.
@@ -289,12 +483,14 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
       methods: subset of :data:`METHODS` (``ours`` and ``gt_oracle`` are always run).
 
     Returns:
-      A JSON-ready dict: ``task_id``, ``num_worlds``, ``p_det``, ``roadmap``
-      (size), ``runtime_s`` (``roadmap_build`` shared, then per method
+      A JSON-ready dict: ``task_id``, ``context``, ``num_worlds``, ``p_det``,
+      ``roadmap`` (``mode`` and Ours' size), ``uniform_region``,
+      ``runtime_s`` (``roadmap_build`` shared, then per method
       ``occupancy_cspace``, ``edge_checks``, ``search``), ``methods`` (per
-      method: ``found``, ``path`` node ids, ``poses``, ``count``, ``p_plan``,
-      ``p_plan_holdout``, replay ``metrics`` and ``d_traj``). Undefined
-      values are ``None``.
+      method: ``path_found`` (``found`` is the same), ``no_path_reason``,
+      ``path`` node ids, ``poses``, ``count``, ``p_plan_in_sample``
+      (optimistic), ``p_plan_heldout`` (Ours when N ≥ 2 and holdout > 0, else
+      null), replay ``metrics`` and ``d_traj``). Undefined values are ``None``.
     """
     task.require("search_volume", "start")
     for m in methods:
@@ -306,6 +502,9 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     gt = validate.as_points(gt_points, field=f"task {task.task_id!r} gt_points", ranks=(2,), vocab=vocab)
     n = pts.shape[0]
     vol, label = task.search_volume, task.label
+    region, region_name = uniform_region(vol, task.hidden_polygon, field=f"task {task.task_id!r}.hidden_polygon")
+    # The held-out split is drawn before anything is built.
+    split = holdout_split(n, config.holdout, config.seed)
     kw = dict(robot=config.robot, grid=config.grid, vocab=vocab)
     timings: dict = {}
     # Ours: C-space of all N worlds, the shared roadmap.
@@ -313,94 +512,242 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     cs_ours = _sync(C.build_cspace(pts, vol, label=label, **kw))
     t_ours_cs = time.perf_counter() - t0
     rm_t: dict = {}
-    rm = C.build_roadmap(cs_ours, task.start, num_nodes=config.num_nodes, k=min(config.k, config.num_nodes - 1),
-                         seed=config.seed, radius=config.goal_radius, trans_step=config.trans_step,
-                         rot_step=config.rot_step, timings=rm_t)
+    rm = C.build_roadmap(cs_ours, task.start, **_roadmap_kwargs(config), timings=rm_t)
     timings["roadmap_build"] = rm_t["roadmap_build"]
-    index = C.edge_index(rm)
-    priors = {"ours": (cs_ours, rm, {"occupancy_cspace": t_ours_cs, "edge_checks": rm_t["edge_checks"]})}
+    priors = {"ours": (cs_ours, rm, {"occupancy_cspace": t_ours_cs, "edge_checks": rm_t["edge_checks"]}, None)}
+    xy = uniform_target_xy(region, config.seed + task_index)
     world_of = {"one_sample": pts[:1], "gt_oracle": gt[None],
-                "uniform": uniform_world(vol, label, visible, robot=config.robot,
-                                         seed=config.seed + task_index)[None]}
+                "uniform": uniform_world(vol, label, visible, robot=config.robot, seed=config.seed + task_index,
+                                         hidden=task.hidden_polygon)[None]}
     for m in methods:
         if m == "ours":
             continue
         t0 = time.perf_counter()
         cs = _sync(C.build_cspace(world_of[m], vol, label=label, require_floor=False, **kw))
-        t1 = time.perf_counter()
-        rmm = _sync(C.recheck_roadmap(rm, cs, radius=config.goal_radius))
-        priors[m] = (cs, rmm, {"occupancy_cspace": t1 - t0, "edge_checks": time.perf_counter() - t1})
+        tm = {"occupancy_cspace": time.perf_counter() - t0}
+        if config.roadmap == "shared":
+            t1 = time.perf_counter()
+            rmm, reason = _sync(C.recheck_roadmap(rm, cs, radius=config.goal_radius)), None
+            tm["edge_checks"] = time.perf_counter() - t1
+        else:
+            rmm, reason = own_roadmap(cs, task.start, config=config, timings=tm)
+            tm.setdefault("roadmap_build", 0.0)
+            tm.setdefault("edge_checks", 0.0)
+        priors[m] = (cs, rmm, tm, reason)
     plans = {}
     for m in methods:
-        cs, rmm, tm = priors[m]
-        plans[m] = plan_method(rmm, cs, task.start, config=config, timings=tm)
+        cs, rmm, tm, reason = priors[m]
+        if rmm is None:
+            tm["search"] = 0.0
+            plans[m] = MethodPlan(_no_path(cs.num_worlds), None, cs.num_worlds, np.zeros(cs.num_worlds, bool),
+                                  tm, reason)
+        else:
+            plans[m] = plan_method(rmm, cs, task.start, config=config, timings=tm)
+    held, held_extra = None, None
+    if split is not None:
+        held, held_extra = _heldout(task, pts, split, config=config, kw=kw)
     # Replay against GT.
     gt_cs = priors["gt_oracle"][0]
     start = np.asarray(task.start, np.float32)[None]
 
-    def poses_of(plan):
-        return C.path_poses(rm, plan.path.nodes, index=index) if plan.path.found else start
+    def poses_of(roadmap, nodes):
+        return C.path_poses(roadmap, nodes) if len(nodes) else start
 
     oracle = plans["gt_oracle"]
     oracle_len = oracle.path.length if oracle.path.found else math.nan
-    oracle_poses = poses_of(oracle)
-    out_methods = {}
-    for m in methods:
-        plan = plans[m]
-        poses = poses_of(plan)
+    oracle_poses = poses_of(oracle.roadmap, oracle.path.nodes)
+
+    def replay(poses):
         met, pp, k = _replay(poses, gt_cs, task, oracle_len, config.success_threshold)
         d_traj = _frechet(poses, k, oracle_poses, oracle_poses.shape[0]) if oracle.path.found else math.nan
         metrics = {f: _num(getattr(met, f)) for f in kr.ReplayMetrics._fields if f != "category"}
         metrics["category"] = kr.CATEGORIES[int(met.category)]
         metrics["d_traj"] = _num(d_traj)
+        return metrics
+
+    out_methods = {}
+    for m in methods:
+        plan = plans[m]
+        poses = poses_of(plan.roadmap, plan.path.nodes)
+        found = bool(plan.path.found)
         out_methods[m] = {
-            "found": bool(plan.path.found), "path": plan.path.nodes.tolist(),
+            "path_found": found, "found": found, "no_path_reason": plan.no_path_reason,
+            "path": np.asarray(plan.path.nodes).tolist(),
             "poses": np.round(poses, 5).tolist(), "num_worlds": plan.num_worlds, "count": int(plan.path.count),
             "planned_length": _num(plan.path.length),
-            "p_plan": plan.p_plan.to_json(),
-            "p_plan_holdout": None if plan.p_plan_holdout is None else plan.p_plan_holdout.to_json(),
-            "metrics": metrics, "runtime_s": dict(plan.timings),
+            "p_plan_in_sample": plan.p_plan_in_sample,
+            "p_plan_heldout": None,
+            "p_plan_heldout_undefined": "N < 2 or holdout = 0" if (m != "ours" or held is None) else None,
+            "metrics": replay(poses), "runtime_s": dict(plan.timings),
         }
+    if held is not None:
+        held["metrics"] = replay(poses_of(held_extra["roadmap"], held_extra["nodes"]))
+        out_methods["ours"]["p_plan_heldout"] = held
     p_det = float(np.mean([(np.round(w[:, 3]) == label).any() for w in pts]))
     return {
-        "task_id": task.task_id, "num_worlds": n, "p_det": p_det,
-        "roadmap": {"num_nodes": int(rm.num_nodes), "num_edges": int(rm.num_edges)},
+        "task_id": task.task_id, "context": task.context, "num_worlds": n, "p_det": p_det,
+        "roadmap": {"mode": config.roadmap, "num_nodes": int(rm.num_nodes), "num_edges": int(rm.num_edges)},
+        "uniform_region": region_name, "uniform_target_xy": [float(v) for v in xy],
         "runtime_s": {"roadmap_build": timings["roadmap_build"],
-                      **{m: dict(plans[m].timings) for m in methods}},
+                      **{m: dict(plans[m].timings) for m in methods},
+                      **({"ours_heldout": dict(held["runtime_s"])} if held is not None else {})},
         "methods": out_methods,
     }
 
 
-def summarize(results: Sequence[dict], *, key=None, num_resamples: int = 10_000) -> dict:
-    """Method means, paired bootstrap intervals, paired counts and outcome
-    transitions of Ours against each baseline over tasks.
+#: Metrics reported over all tasks and over the tasks with a path.
+MEAN_METRICS = PAIRED_METRICS + ("length",)
+
+
+def cluster_ids(results: Sequence[dict], field: str = "context") -> tuple[np.ndarray, int, int]:
+    """``(i32[T] cluster index, C, number of tasks that fell back to their own cluster)``.
+
+    ``field`` names a key of each result (e.g. ``context``, ``room``;
+    ``task_id``: every task alone). A task without the field is its own
+    cluster.
+    """
+    keys, fallback = [], 0
+    for r in results:
+        v = r.get(field)
+        if v is None:
+            fallback += 1
+            keys.append(("task", r["task_id"]))
+        else:
+            keys.append(("c", str(v)))
+    uniq = {k: i for i, k in enumerate(dict.fromkeys(keys))}
+    return np.array([uniq[k] for k in keys], np.int32), len(uniq), fallback
+
+
+def holm_adjust(p: np.ndarray) -> np.ndarray:
+    """Holm (1979) step-down adjusted p-values (same order as ``p``)."""
+    p = np.asarray(p, np.float64)
+    order = np.argsort(p)
+    m = len(p)
+    adj = np.empty(m)
+    run = 0.0
+    for rank, i in enumerate(order):
+        run = max(run, min(1.0, (m - rank) * p[i]))
+        adj[i] = run
+    return adj
+
+
+def _percentile(means: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
+    a = (1.0 - level) / 2.0
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return np.nanquantile(means, a, axis=0), np.nanquantile(means, 1.0 - a, axis=0)
+
+
+def summarize(results: Sequence[dict], *, key=None, num_resamples: int = 10_000, cluster: str = "context",
+              level: float = 0.95, delta: float = 0.05) -> dict:
+    """Method means with between-task intervals, held-out p_plan, paired
+    cluster-bootstrap differences of Ours against each baseline (with
+    family-wise intervals), paired counts and outcome transitions.
 
     Args:
       results: :func:`plan_task` outputs.
       key: PRNG key for the bootstrap (default ``jax.random.key(0)``).
       num_resamples: bootstrap resamples.
+      cluster: result field naming the cluster that is resampled as a whole
+        (default ``context``; tasks without it, or ``"task_id"``: one task
+        per cluster).
+      level: coverage of the bootstrap intervals (0.95).
+      delta: miss probability of the simultaneous per-task held-out statement.
+
+    Every interval carries ``covers`` (:data:`COVERS`).
     """
+    if not results:
+        validate.fail("results", "at least one plan_task result", "none")
+    validate.as_ints([num_resamples], field="num_resamples", minimum=1)
+    if not 0.0 < float(level) < 1.0:
+        validate.fail("level", "a coverage in (0, 1)", level)
+    validate.as_delta(delta)
     key = jax.random.key(0) if key is None else key
     methods = [m for m in METHODS if all(m in r["methods"] for r in results)]
+    cid, num_clusters, fallback = cluster_ids(results, cluster)
+    t = len(results)
 
     def col(m, f):
         return np.array([np.nan if r["methods"][m]["metrics"][f] is None else r["methods"][m]["metrics"][f]
                          for r in results], np.float32)
 
-    means = {}
-    for m in methods:
-        means[m] = {f: _num(np.nanmean(col(m, f))) if np.isfinite(col(m, f)).any() else None
-                    for f in PAIRED_METRICS + ("length",)}
-        means[m]["p_plan"] = float(np.mean([r["methods"][m]["p_plan"]["value"] for r in results]))
-    paired = {}
-    for b in (x for x in BASELINES if x in methods):
-        boot = {}
-        for i, f in enumerate(PAIRED_METRICS):
-            a, c = col("ours", f), col(b, f)
-            mask = np.isfinite(a) & np.isfinite(c)
-            pt, lo, hi = kr.paired_bootstrap(jax.random.fold_in(key, i), jnp.asarray(a), jnp.asarray(c),
-                                             jnp.asarray(mask), num_resamples=num_resamples)
-            boot[f] = {"mean_delta": _num(pt), "lo": _num(lo), "hi": _num(hi), "num_tasks": int(mask.sum())}
+    def found_of(m):
+        return np.array([bool(r["methods"][m].get("path_found", r["methods"][m].get("found"))) for r in results])
+
+    def boot(k, values, mask):
+        point, means = kr.cluster_bootstrap_means(k, jnp.asarray(values, jnp.float32), jnp.asarray(mask),
+                                                  jnp.asarray(cid), num_clusters=num_clusters,
+                                                  num_resamples=num_resamples)
+        return np.asarray(point), np.asarray(means)
+
+    def iv(point, lo, hi, n_tasks):
+        return {"value": _num(point), "lo": _num(lo), "hi": _num(hi), "num_tasks": int(n_tasks),
+                "covers": "tasks", "level": level}
+
+    means, with_path, task_iv, heldout = {}, {}, {}, {}
+    for mi, m in enumerate(methods):
+        found = found_of(m)
+        table = np.stack([col(m, f) for f in MEAN_METRICS], 1)                     # [T F]
+        p_in = np.array([r["methods"][m]["p_plan_in_sample"]["value"] for r in results], np.float32)
+        table = np.concatenate([table, found[:, None].astype(np.float32), p_in[:, None]], 1)
+        names = MEAN_METRICS + ("path_found", "p_plan_in_sample")
+        fin = np.isfinite(table)
+        k_m = jax.random.fold_in(key, 1000 + mi)
+        pt, bm = boot(k_m, table, fin)
+        lo, hi = _percentile(bm, level)
+        means[m] = {f: _num(pt[j]) for j, f in enumerate(names)}
+        means[m]["p_plan"] = means[m]["p_plan_in_sample"]  # legacy alias: in-sample, optimistic
+        task_iv[m] = {f: iv(pt[j], lo[j], hi[j], fin[:, j].sum()) for j, f in enumerate(names)}
+        task_iv[m]["p_plan_in_sample"]["optimistic"] = True
+        sub = np.stack([col(m, f) for f in MEAN_METRICS], 1)
+        fin2 = np.isfinite(sub) & found[:, None]
+        pt2, bm2 = boot(jax.random.fold_in(key, 2000 + mi), sub, fin2)
+        lo2, hi2 = _percentile(bm2, level)
+        with_path[m] = {"num_tasks": int(found.sum()),
+                        **{f: iv(pt2[j], lo2[j], hi2[j], fin2[:, j].sum()) for j, f in enumerate(MEAN_METRICS)}}
+        hv = [r["methods"][m].get("p_plan_heldout") for r in results]
+        ok = np.array([h is not None for h in hv])
+        if ok.any():
+            val = np.array([h["value"] if h is not None else np.nan for h in hv], np.float32)
+            pth = np.array([h["metrics"]["p_tgt"] if h is not None and h.get("metrics") else np.nan for h in hv],
+                           np.float32)
+            srh = np.array([h["metrics"]["safe_reach"] if h is not None and h.get("metrics") else np.nan
+                            for h in hv], np.float32)
+            tab = np.stack([val, pth, srh], 1)
+            pt3, bm3 = boot(jax.random.fold_in(key, 3000 + mi), tab, np.isfinite(tab))
+            lo3, hi3 = _percentile(bm3, level)
+            n_h = np.array([h["n_heldout"] for h in hv if h is not None])
+            h_fw = int(ok.sum())
+            eps = bounds.hoeffding_eps(int(n_h.min()), delta, num_hypotheses=h_fw)
+            heldout[m] = {
+                "mean": iv(pt3[0], lo3[0], hi3[0], ok.sum()),
+                "replayed_p_tgt": iv(pt3[1], lo3[1], hi3[1], np.isfinite(pth).sum()),
+                "replayed_safe_reach": iv(pt3[2], lo3[2], hi3[2], np.isfinite(srh).sum()),
+                "all_tasks_simultaneous": {
+                    "statement": "with probability >= 1 - delta, for every task at once, |p_plan_heldout - "
+                                 "p_true(held-out path)| <= half_width (Hoeffding, union bound over tasks)",
+                    "method": "hoeffding", "delta": delta, "num_hypotheses": h_fw,
+                    "n_heldout_min": int(n_h.min()), "half_width": float(eps), "covers": "family_wise"},
+            }
+    # Paired differences: Ours − baseline, cluster bootstrap with one set of draws per baseline.
+    paired, family = {}, []
+    for bi, b in enumerate(x for x in BASELINES if x in methods):
+        a_tab = np.stack([col("ours", f) for f in PAIRED_METRICS], 1)
+        b_tab = np.stack([col(b, f) for f in PAIRED_METRICS], 1)
+        mask = np.isfinite(a_tab) & np.isfinite(b_tab)
+        pt, bm = boot(jax.random.fold_in(key, bi), np.where(mask, a_tab - b_tab, 0.0), mask)
+        lo, hi = _percentile(bm, level)
+        bs = {}
+        for j, f in enumerate(PAIRED_METRICS):
+            bs[f] = {"mean_delta": _num(pt[j]), "lo": _num(lo[j]), "hi": _num(hi[j]),
+                     "num_tasks": int(mask[:, j].sum()), "covers": "tasks", "level": level}
+            if mask[:, j].any():
+                col_b = bm[:, j][np.isfinite(bm[:, j])]
+                p = min(1.0, 2.0 * min(np.mean(col_b <= 0), np.mean(col_b >= 0))) if len(col_b) else 1.0
+                family.append((f"ours_vs_{b}", f, bm[:, j], float(p)))
 
         def metrics_of(m):
             cat = np.array([kr.CATEGORIES.index(r["methods"][m]["metrics"]["category"]) for r in results], np.int32)
@@ -413,9 +760,28 @@ def summarize(results: Sequence[dict], *, key=None, num_resamples: int = 10_000)
         counts = kr.paired_counts(mo, mb)
         table = np.asarray(kr.transition_table(jnp.asarray(cb), jnp.asarray(co)))
         paired[f"ours_vs_{b}"] = {
-            "bootstrap": boot, "counts": {k: int(v) for k, v in counts._asdict().items()},
+            "bootstrap": bs, "counts": {k: int(v) for k, v in counts._asdict().items()},
             "transitions": {"rows": f"{b} category", "cols": "ours category", "labels": list(kr.CATEGORIES),
                             "table": table.tolist()},
         }
-    return {"num_tasks": len(results), "means": means, "paired": paired, "level": 0.95,
-            "num_resamples": num_resamples}
+    size = len(family)
+    if size:
+        holm = holm_adjust(np.array([p for *_, p in family]))
+        fw_level = 1.0 - (1.0 - level) / size
+        for (pair, f, bm_j, p), ph in zip(family, holm):
+            lo, hi = _percentile(bm_j[:, None], fw_level)
+            e = paired[pair]["bootstrap"][f]
+            e["bonferroni"] = {"lo": _num(lo[0]), "hi": _num(hi[0]), "level_each": fw_level,
+                               "covers": "family_wise"}
+            e["p_value"] = p
+            e["p_holm"] = float(ph)
+    fam = {"members": [f"{pair}.{f}" for pair, f, *_ in family], "size": size,
+           "family_wise_level": level, "method": "Bonferroni simultaneous percentile intervals (each at level "
+           "1 - (1 - level)/size); Holm step-down adjusted bootstrap p-values for H0: mean delta = 0"}
+    return {"num_tasks": t, "level": level, "num_resamples": num_resamples, "covers": COVERS,
+            "cluster": {"field": cluster, "num_clusters": num_clusters, "tasks_without_field": fallback,
+                        "note": "whole clusters are resampled; a task without the field is its own cluster"},
+            "means": means, "means_over": "all tasks (a method without a path stays at the start: p_coll 0, "
+                                          "chi_gt = c_f = 1)",
+            "task_intervals": task_iv, "means_with_path": with_path, "p_plan_heldout": heldout,
+            "paired": paired, "paired_family": fam}
