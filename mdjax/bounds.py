@@ -39,6 +39,20 @@ Methods (``method=``):
   ``[0, 1]`` variables; tighter than Hoeffding when V is small.
 
 Here ``δ' = δ / num_hypotheses``.
+
+Beyond fixed-N intervals:
+
+* :func:`betting_cs` — an anytime-valid confidence sequence for the mean of
+  i.i.d. ``[0, 1]`` variables (Waudby-Smith & Ramdas 2023, JRSS-B, Thm 3,
+  hedged capital with the predictable plug-in bets of their eq. (26)): the
+  intervals after every sample hold *simultaneously* with probability
+  ``≥ 1 − δ``, so "stop when the width ≤ ε" (:func:`stopping_time`) is a
+  valid rule. A fixed-N interval re-checked after every sample is not.
+* :func:`cluster_bootstrap` — a between-task interval: percentile bootstrap
+  of a statistic of per-task values, resampling clusters (e.g. contexts) with
+  replacement, vectorised over resamples.
+* :func:`family` — the record of a family of intervals reported together
+  (name, size, how simultaneous coverage is obtained).
 """
 
 from __future__ import annotations
@@ -416,7 +430,222 @@ def _make(method, mean, var, k, n, delta, h, tv) -> Estimate:
                     delta=delta, num_hypotheses=h, tv=tv, mc_lo=lo, mc_hi=hi)
 
 
+# -- anytime-valid confidence sequences ------------------------------------
+def _cs_chunk(x, log_inv_delta, log2_delta, m, c, theta):
+    """Lower/upper CS ends for x: f64[B N] on the grid m: f64[G] (no running intersection)."""
+    b, n = x.shape
+    t = np.arange(1, n + 1, dtype=np.float64)
+    csum = np.cumsum(x, axis=1)
+    mu = (0.5 + csum) / (t + 1.0)                                  # μ̂_t
+    mu_prev = np.concatenate([np.full((b, 1), 0.5), mu[:, :-1]], axis=1)   # μ̂_{t-1}
+    sq = np.cumsum((x - mu) ** 2, axis=1)
+    var = (0.25 + sq) / (t + 1.0)                                  # σ̂²_t
+    var_prev = np.concatenate([np.full((b, 1), 0.25), var[:, :-1]], axis=1)
+    del mu_prev
+    lam = np.sqrt(2.0 * log2_delta / (var_prev * t * np.log1p(t)))  # λ_t, predictable: [B N]
+    lam_p = np.minimum(lam[..., None], c / m)                      # [B N G]
+    lam_m = np.minimum(lam[..., None], c / (1.0 - m))
+    dev = x[..., None] - m                                          # [B N G]
+    log_kp = np.cumsum(np.log1p(lam_p * dev), axis=1)
+    log_km = np.cumsum(np.log1p(-lam_m * dev), axis=1)
+    log_k = np.maximum(np.log(theta) + log_kp, np.log(1.0 - theta) + log_km)
+    accept = log_k < log_inv_delta                                  # [B N G]
+    anyacc = accept.any(axis=2)
+    g = m.shape[0]
+    lo_i = np.argmax(accept, axis=2)
+    hi_i = g - 1 - np.argmax(accept[..., ::-1], axis=2)
+    step = 1.0 / g
+    lo = np.where(anyacc, np.clip(m[lo_i] - step, 0.0, 1.0), 0.0)
+    hi = np.where(anyacc, np.clip(m[hi_i] + step, 0.0, 1.0), 1.0)
+    return lo, hi
+
+
+def betting_cs(x, delta: float = 0.05, *, grid: int = 1000, c: float = 0.5, theta: float = 0.5,
+               running_intersection: bool = True):
+    """Anytime-valid confidence sequence for the mean of i.i.d. ``[0, 1]`` variables (hedged capital).
+
+    Waudby-Smith & Ramdas (2023), Thm 3. For a candidate mean m the two
+    capital processes are ``K⁺_t(m) = Π_{i≤t} (1 + λ⁺_i(m)(x_i − m))`` and
+    ``K⁻_t(m) = Π_{i≤t} (1 − λ⁻_i(m)(x_i − m))`` with predictable bets
+    ``λ_i = sqrt(2 log(2/δ) / (σ̂²_{i−1} i log(1 + i)))``,
+    ``λ⁺_i(m) = min(λ_i, c/m)``, ``λ⁻_i(m) = min(λ_i, c/(1 − m))`` and
+    ``μ̂_t = (1/2 + Σ_{i≤t} x_i)/(t + 1)``,
+    ``σ̂²_t = (1/4 + Σ_{i≤t} (x_i − μ̂_i)²)/(t + 1)``; the hedged capital
+    ``K^±_t = max(θ K⁺_t, (1 − θ) K⁻_t)`` is a non-negative martingale under
+    m = μ, so by Ville's inequality ``C_t = {m : K^±_t(m) < 1/δ}`` covers μ at
+    every t simultaneously with probability ``≥ 1 − δ``.
+
+    The set is evaluated on ``grid`` midpoints ``(j + ½)/grid`` of (0, 1) and
+    reported as the hull of the accepted points widened by one grid step on
+    each side (a superset of the exact set, so still valid); ``[0, 1]`` if no
+    grid point is accepted. With ``running_intersection`` the intervals are
+    intersected over time (still valid, and nested).
+
+    Args:
+      x: f[N] or f[B N] observations in [0, 1], in sample order (B independent streams).
+      delta: total miss probability over all t (per stream).
+      grid: number of candidate means.
+      c: bet truncation in (0, 1) (WSR use 1/2 or 3/4).
+      theta: hedging weight in (0, 1).
+      running_intersection: intersect the intervals over t.
+
+    Returns:
+      ``(lo, hi)`` f64 arrays shaped like ``x``: the interval after 1..N samples.
+    """
+    arr = _check_unit(x, "x")
+    if arr.ndim not in (1, 2):
+        _fail("x", "a 1-D stream or a 2-D [B, N] batch of streams in [0, 1]", f"shape {arr.shape}")
+    d = float(_check_delta(delta))
+    g = int(_check_n(grid, "grid", minimum=2))
+    for name, v in (("c", c), ("theta", theta)):
+        if not (isinstance(v, (int, float)) and 0 < v < 1):
+            _fail(name, "a number in (0, 1)", v)
+    x2 = np.atleast_2d(arr)
+    m = (np.arange(g, dtype=np.float64) + 0.5) / g
+    rows = max(1, int(4e6 // max(1, x2.shape[1] * g)))
+    los, his = [], []
+    for i in range(0, x2.shape[0], rows):
+        lo, hi = _cs_chunk(x2[i:i + rows], math.log(1.0 / d), math.log(2.0 / d), m, float(c), float(theta))
+        los.append(lo)
+        his.append(hi)
+    lo, hi = np.concatenate(los), np.concatenate(his)
+    if running_intersection:
+        lo, hi = np.maximum.accumulate(lo, axis=1), np.minimum.accumulate(hi, axis=1)
+        hi = np.maximum(hi, lo)
+    return (lo[0], hi[0]) if arr.ndim == 1 else (lo, hi)
+
+
+def stopping_time(lo, hi, eps):
+    """The rule "stop at the first N with ``hi − lo ≤ eps``" applied to a confidence sequence.
+
+    Args:
+      lo, hi: f[N] or f[B N] from :func:`betting_cs`.
+      eps: target full width (> 0).
+
+    Returns:
+      ``(n_stop, lo_stop, hi_stop)``: i64[B] (or int) the 1-based stopping N,
+      0 when the width never reached ``eps`` within the stream (then the
+      interval is the last one), and the interval at the stop.
+    """
+    e = float(_check_eps(eps))
+    lo2, hi2 = np.atleast_2d(np.asarray(lo, np.float64)), np.atleast_2d(np.asarray(hi, np.float64))
+    if lo2.shape != hi2.shape:
+        _fail("hi", f"the shape of lo {lo2.shape}", hi2.shape)
+    ok = (hi2 - lo2) <= e
+    hit = ok.any(axis=1)
+    idx = np.where(hit, np.argmax(ok, axis=1), lo2.shape[1] - 1)
+    r = np.arange(lo2.shape[0])
+    n_stop = np.where(hit, idx + 1, 0).astype(np.int64)
+    out = n_stop, lo2[r, idx], hi2[r, idx]
+    if np.ndim(lo) == 1:
+        return int(out[0][0]), float(out[1][0]), float(out[2][0])
+    return out
+
+
+# -- between-task intervals ---------------------------------------------------
+def cluster_ids(labels) -> tuple[np.ndarray, int]:
+    """``(i64[T] cluster index per task, number of clusters)`` from per-task cluster labels."""
+    _, inv = np.unique(np.asarray([str(v) for v in labels]), return_inverse=True)
+    return inv.astype(np.int64), int(inv.max()) + 1 if len(inv) else 0
+
+
+def cluster_bootstrap(values=None, clusters=None, *, statistic=None, num_tasks: int | None = None,
+                      delta: float = 0.05, num_resamples: int = 2000, seed: int = 0) -> dict:
+    """Percentile bootstrap interval over tasks, resampling clusters with replacement.
+
+    Each resample draws C clusters with replacement out of the C clusters
+    (counts ``~ Multinomial(C, 1/C)``); a task's weight is its cluster's
+    count. The default statistic is the weighted mean of the finite per-task
+    values (NaN values — undefined tasks — are left out, as in the point
+    estimate). A custom ``statistic(w)`` maps weights ``f64[B T]`` to
+    ``f[B]`` (vectorised over resamples) and must give the point estimate at
+    ``w = 1``. With every task its own cluster this is the ordinary
+    (i.i.d.) bootstrap over tasks.
+
+    Args:
+      values: f[T] or f[T ...] per-task values (default statistic), or None with ``statistic``.
+      clusters: length-T cluster labels (None: each task its own cluster).
+      statistic: optional callable ``w f64[B T] -> f[B ...]``.
+      num_tasks: T when ``values`` is None.
+      delta: two-sided miss probability.
+      num_resamples: B.
+      seed: numpy seed.
+
+    Returns:
+      JSON-ready dict ``{"value", "lo", "hi", "covers": "tasks", "method",
+      "num_clusters", "num_tasks", "num_resamples", "delta"}`` (lists for
+      array statistics; None where undefined).
+    """
+    d = float(_check_delta(delta))
+    b = int(_check_n(num_resamples, "num_resamples", minimum=10))
+    if values is not None:
+        v = np.asarray(values, np.float64)
+        t = v.shape[0] if v.ndim else 0
+    else:
+        if statistic is None:
+            _fail("values", "per-task values or a statistic", None)
+        t = int(_check_n(num_tasks, "num_tasks"))
+    if t < 1:
+        _fail("values", "at least one task", t)
+    if clusters is None:
+        cid, nc = np.arange(t), t
+    else:
+        if len(clusters) != t:
+            _fail("clusters", f"one label per task ({t})", len(clusters))
+        cid, nc = cluster_ids(clusters)
+    if statistic is None:
+        flat = v.reshape(t, -1)
+        ok = np.isfinite(flat)
+        x0 = np.where(ok, flat, 0.0)
+
+        def statistic(w):
+            num = w @ x0
+            den = w @ ok.astype(np.float64)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                out = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
+            return out.reshape((w.shape[0],) + v.shape[1:])
+    rng = np.random.default_rng(seed)
+    counts = rng.multinomial(nc, np.full(nc, 1.0 / nc), size=b).astype(np.float64)   # [B C]
+    w = counts[:, cid]                                                               # [B T]
+    point = np.asarray(statistic(np.ones((1, t))), np.float64)[0]
+    reps = np.asarray(statistic(w), np.float64)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lo = np.nanquantile(reps, d / 2.0, axis=0)
+            hi = np.nanquantile(reps, 1.0 - d / 2.0, axis=0)
+    lo = np.where(np.isfinite(point), lo, np.nan)
+    hi = np.where(np.isfinite(point), hi, np.nan)
+
+    def js(a):
+        a = np.asarray(a)
+        return _json_number(a) if a.ndim == 0 else [js(x) for x in a]
+
+    return {"value": js(point), "lo": js(lo), "hi": js(hi), "covers": "tasks",
+            "method": "cluster_bootstrap_percentile" if clusters is not None else "bootstrap_percentile",
+            "num_clusters": int(nc), "num_tasks": int(t), "num_resamples": b, "delta": d}
+
+
+def family(name: str, size: int, *, delta: float, method: str = "bonferroni") -> dict:
+    """The record of a family of intervals reported together.
+
+    ``method="bonferroni"``: each member uses ``delta / size`` (the union
+    bound, ``num_hypotheses = size``), so all members hold simultaneously with
+    probability ``≥ 1 − delta``; ``"none"``: each member holds with ``1 − delta``
+    on its own (no statement about all at once).
+    """
+    if method not in ("bonferroni", "none"):
+        _fail("family", "'bonferroni' or 'none'", repr(method))
+    size = int(_check_n(size, "size"))
+    return {"family": name, "size": size, "method": method, "delta": float(_check_delta(delta)),
+            "covers": "family_wise" if method == "bonferroni" else "each_member",
+            "per_member_delta": float(delta) / size if method == "bonferroni" else float(delta)}
+
+
 __all__ = [
+    "betting_cs", "stopping_time", "cluster_bootstrap", "cluster_ids", "family",
     "METHODS", "Estimate", "interval", "hoeffding_eps", "hoeffding_n", "hoeffding_interval",
     "wilson_interval", "clopper_pearson_interval", "bernstein_eps", "bernstein_interval",
 ]
