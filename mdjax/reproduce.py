@@ -258,9 +258,9 @@ def method_worlds(method: str, task: Task, rec: dict, t: int, cfg: ReproduceConf
     elif method == "noisy_oracle":
         ws = S.noisy_oracle_worlds(rec, n, rng)
     elif method == "perception":
-        from mdjax.synthdoor.perception_sampler import perception_worlds
+        from mdjax.sources import SOURCES
 
-        ws = perception_worlds(rec, task.object, n, rng)
+        return SOURCES.worlds("perception", task, rec, n, rng, max_points=cfg.max_points)
     elif method == "no_generation":
         return [np.zeros((0, 4), np.float32)]
     elif method == "uniform":

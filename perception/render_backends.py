@@ -46,7 +46,7 @@ Each class follows the runner's backend protocol (:class:`perception.runner.Back
 ``name``, ``config()``, ``load()``, ``release()``, ``run(query, inputs)``), with
 array-level methods (:meth:`RenderOutpainter.outpaint`,
 :meth:`NoisyRenderedDepth.predict`, :meth:`NoisyRenderedSegmentation.segment`)
-that :mod:`mdjax.synthdoor.perception_sampler` calls directly. In the runner
+that :mod:`perception.synthdoor_sampler` calls directly. In the runner
 a query's ``extra`` carries ``bench`` (benchmark directory) and ``context``
 (its id); sample ``k`` draws from ``numpy.random.default_rng(seed_k)`` with the
 query's seeds (41 + 4k).
@@ -451,9 +451,9 @@ def observed_view(rec, bench_dir=None):
             return z["rgb"], z["depth"].astype(np.float32), z["label"]
     from mdjax.synthdoor import layout as L
     from mdjax.synthdoor import render as R
-    from mdjax.synthdoor.sampler import _shell
+    from mdjax.synthdoor.sampler import shell_of
 
-    shell = _shell(rec)
+    shell = shell_of(rec)
     sb = L.shell_boxes(shell)
     boxes = [b for b, _, _ in sb] + [p for i in _field(rec, "instances") for p in i["parts"]]
     labels = [lab for _, lab, _ in sb] + [int(i["label"]) for i in rec["instances"] for _ in i["parts"]]

@@ -1,4 +1,7 @@
-"""The perception-backed SynthDoor sampler (issue 5 §3): render-backed model stages + the real lifting chain.
+"""The perception-backed SynthDoor sampler: render-backed model stages + the real lifting chain.
+
+Registered as the world source ``perception`` (:data:`mdjax.sources.SOURCES`, announced through
+the ``mdjax.sources`` entry point): ``mdjax reproduce`` and ``mdjax synthdoor sample`` find it by name.
 
 Per task, :func:`perception_batch`:
 
@@ -32,8 +35,8 @@ Per task, :func:`perception_batch`:
    between the fitted normal and the true up, ``height_error`` of the fitted
    camera height) — both ≈ 0 when depth and floor labels are exact.
 5. *Fusion*: the visible observed cloud, deduplicated on the room-prior
-   sampler's 0.10 m grid, is appended to every world (as
-   :func:`.sampler.room_prior_worlds` does).
+   sampler's 0.10 m grid, is appended to every world (the registry's
+   ``fuse_visible``, as for :func:`mdjax.synthdoor.sampler.room_prior_worlds`).
 
 Default lift settings (:data:`LIFT`): every pixel (``pixel_stride=1``; the
 SynthDoor render is ~1/4 of the paper's resolution per axis), the chain's
@@ -50,6 +53,7 @@ import numpy as np
 from mdjax.synthdoor.generator import voxel_dedup
 from mdjax.synthdoor.prior import room_posterior
 from mdjax.synthdoor.sampler import VISIBLE_VOXEL, seen_classes
+from mdjax.sources import SOURCES
 from mdjax.validate import fail
 from mdjax.vocab import DEFAULT_CLASSES
 from perception.camera import Intrinsics
@@ -240,9 +244,21 @@ def perception_batch(rec, target: str | None, num_samples: int, rng: np.random.G
 def perception_worlds(rec, target: str, num_samples: int, rng: np.random.Generator, **kw) -> list[np.ndarray]:
     """``num_samples`` perception-backed worlds (each f32[M_i 4], the visible cloud fused) for one task.
 
-    Same contract as :func:`.sampler.room_prior_worlds`; keyword arguments go to :func:`perception_batch`.
+    Same contract as :func:`mdjax.synthdoor.sampler.room_prior_worlds`; keyword arguments go to
+    :func:`perception_batch`.
     """
     return perception_batch(rec, target, num_samples, rng, **kw).worlds
 
 
-__all__ = ["LIFT", "PerceptionBatch", "perception_batch", "perception_worlds", "to_world_frame"]
+@SOURCES.register("perception", scene=True, fuse_visible=True)
+def perception_source(task, context, num_worlds, rng, **params):
+    """Render-backed perception chain (outpaint, depth, segmentation, lifting) on the room prior.
+
+    The observation is the benchmark's stored image when the record knows its directory
+    (``context["bench_dir"]``, set by :func:`mdjax.synthdoor.sampler.load_benchmark`), else
+    re-rendered (identical depth and labels: ray casting is deterministic)."""
+    params.setdefault("bench_dir", context.get("bench_dir"))
+    return perception_batch(context, task.object, num_worlds, rng, **params).lifted
+
+
+__all__ = ["LIFT", "PerceptionBatch", "perception_batch", "perception_worlds", "perception_source", "to_world_frame"]

@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 from mdjax.synthdoor import generator as G
 from mdjax.synthdoor import render as R
 from mdjax.synthdoor import sampler as S
-from mdjax.synthdoor.perception_sampler import perception_batch, perception_worlds
+from perception.synthdoor_sampler import perception_batch, perception_worlds
 from mdjax.vocab import DEFAULT_VOCAB
 from perception import render_backends as RB
 

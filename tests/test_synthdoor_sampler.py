@@ -9,6 +9,7 @@ import pytest
 from mdjax import baselines
 from mdjax.generative import GenConfig, evaluate_gen
 from mdjax.io import load_worlds
+from mdjax.sources import SOURCES
 from mdjax.synthdoor import generator as G
 from mdjax.synthdoor import layout as L
 from mdjax.synthdoor import sampler as S
@@ -33,7 +34,7 @@ def _rows(a):
     return {tuple(r) for r in np.asarray(a, np.float32).tolist()}
 
 
-@pytest.mark.parametrize("method", S.METHODS)
+@pytest.mark.parametrize("method", [n for n in SOURCES.names() if SOURCES.get(n).fuse_visible])
 def test_worlds_valid_with_visible_fused(bench, loaded, method):
     tasks, contexts = loaded
     points, ids = S.sample_benchmark(bench, method, num_samples=3, seed=0, progress=False)
@@ -93,7 +94,7 @@ def test_noisy_oracle_statistics(loaded):
     _, contexts = loaded
     rec = next(iter(contexts.values()))
     inst = S.gt_instances(rec)
-    shell = S._shell(rec)
+    shell = S.shell_of(rec)
     miss, jitter, n = 0.25, 0.4, 4000
     keep, offset, layouts = S.noisy_oracle_layouts(inst, shell, n, np.random.default_rng(7), miss=miss, jitter=jitter)
     k = len(inst)

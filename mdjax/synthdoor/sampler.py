@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from mdjax.synthdoor import layout as L
-from mdjax.synthdoor.generator import hidden_polygon, voxel_dedup
+from mdjax.synthdoor.generator import hidden_polygon
 from mdjax.synthdoor.prior import prior_matrix, room_posterior
 from mdjax.tasks import ROOMS, read_tasks
 from mdjax.vocab import DEFAULT_VOCAB
@@ -54,7 +54,6 @@ OBJECT_DENSITY = 80.0
 STRUCTURE_DENSITY = 12.0
 VISIBLE_VOXEL = 0.10
 MIN_SEEN = 10
-METHODS = ("room_prior", "noisy_oracle", "perception")
 
 
 # -- rendering --------------------------------------------------------------
@@ -118,7 +117,8 @@ def load_benchmark(bench_dir):
 
     Returns:
       ``(tasks, contexts)``: the tasks (GT clouds loaded) and a dict
-      context id -> record (``contexts.jsonl``) with ``visible`` loaded as f32[V 4].
+      context id -> record (``contexts.jsonl``) with ``visible`` loaded as f32[V 4]
+      (``visible_points``) and ``bench_dir`` the directory it was read from.
     """
     d = Path(bench_dir)
     for f in ("tasks.jsonl", "contexts.jsonl"):
@@ -131,11 +131,13 @@ def load_benchmark(bench_dir):
             if line.strip():
                 rec = json.loads(line)
                 rec["visible_points"] = np.load(d / rec["visible"]).astype(np.float32)
+                rec["bench_dir"] = str(d)
                 contexts[rec["context"]] = rec
     return tasks, contexts
 
 
-def _shell(rec) -> L.Shell:
+def shell_of(rec) -> L.Shell:
+    """The GT room shell of a context record."""
     s = rec["shell"]
     return L.Shell(s["width"], s["depth"], s["height"], s["thickness"], tuple(s["door"]))
 
@@ -221,16 +223,21 @@ def room_prior_sample(rec, target: str | None, rng: np.random.Generator, *, post
     return pts, instances, west, shell
 
 
+def room_prior_hypotheses(rec, target: str, num_samples: int, rng: np.random.Generator, *,
+                          conditioned: bool = True) -> list[np.ndarray]:
+    """``num_samples`` room-prior hypotheses (each f32[P_i 4], without the visible cloud) for one task."""
+    post = room_posterior(seen_classes(rec["visible_points"]))
+    return [room_prior_sample(rec, target, rng, posterior=post, conditioned=conditioned)[0]
+            for _ in range(num_samples)]
+
+
 def room_prior_worlds(rec, target: str, num_samples: int, rng: np.random.Generator, *,
                       conditioned: bool = True) -> list[np.ndarray]:
-    """``num_samples`` worlds (each f32[P_i 4], the visible cloud fused) for one task."""
-    visible = voxel_dedup(rec["visible_points"], VISIBLE_VOXEL)
-    post = room_posterior(seen_classes(rec["visible_points"]))
-    out = []
-    for _ in range(num_samples):
-        pts, _, _, _ = room_prior_sample(rec, target, rng, posterior=post, conditioned=conditioned)
-        out.append(np.concatenate([pts, visible]))
-    return out
+    """``num_samples`` worlds (each f32[P_i 4], the visible cloud fused) for one task: the
+    registered source ``room_prior`` (:data:`mdjax.sources.SOURCES`)."""
+    from mdjax.sources import SOURCES
+
+    return SOURCES.worlds("room_prior", None, rec, num_samples, rng, conditioned=conditioned)
 
 
 # -- noisy oracle ---------------------------------------------------------------
@@ -277,48 +284,46 @@ def noisy_oracle_layouts(instances, shell: L.Shell, num_samples: int, rng: np.ra
     return keep, offset, layouts
 
 
-def noisy_oracle_worlds(rec, num_samples: int, rng: np.random.Generator, *, miss: float = 0.2,
-                        jitter: float = 0.3) -> list[np.ndarray]:
-    """``num_samples`` noisy-oracle worlds (each f32[P_i 4], the visible cloud fused)."""
-    shell = _shell(rec)
-    visible = voxel_dedup(rec["visible_points"], VISIBLE_VOXEL)
+def noisy_oracle_hypotheses(rec, num_samples: int, rng: np.random.Generator, *, miss: float = 0.2,
+                            jitter: float = 0.3) -> list[np.ndarray]:
+    """``num_samples`` noisy-oracle hypotheses (each f32[P_i 4], without the visible cloud)."""
+    shell = shell_of(rec)
     sb, sl = structure_boxes(shell)
     _, _, layouts = noisy_oracle_layouts(gt_instances(rec), shell, num_samples, rng, miss=miss, jitter=jitter)
-    return [np.concatenate([box_surface_points(sb, sl, STRUCTURE_DENSITY, rng), instances_points(lay, rng), visible])
+    return [np.concatenate([box_surface_points(sb, sl, STRUCTURE_DENSITY, rng), instances_points(lay, rng)])
             for lay in layouts]
 
 
+def noisy_oracle_worlds(rec, num_samples: int, rng: np.random.Generator, *, miss: float = 0.2,
+                        jitter: float = 0.3) -> list[np.ndarray]:
+    """``num_samples`` noisy-oracle worlds (each f32[P_i 4], the visible cloud fused): the registered
+    source ``noisy_oracle``."""
+    from mdjax.sources import SOURCES
+
+    return SOURCES.worlds("noisy_oracle", None, rec, num_samples, rng, miss=miss, jitter=jitter)
+
+
 # -- whole benchmark ------------------------------------------------------------
-def _cap(world: np.ndarray, num_visible: int, max_points: int, rng) -> np.ndarray:
-    if len(world) <= max_points:
-        return world
-    hyp = len(world) - num_visible
-    room = max_points - num_visible
-    if room < 0:
-        raise ValueError(f"max_points: {max_points} is below the visible cloud's {num_visible} points")
-    keep = np.sort(rng.choice(hyp, size=room, replace=False))
-    return np.concatenate([world[:hyp][keep], world[hyp:]])
-
-
 def sample_benchmark(bench_dir, method: str, *, num_samples: int = 100, seed: int = 0, max_points: int | None = None,
-                     miss: float = 0.2, jitter: float = 0.3, conditioned: bool = True, progress: bool = True):
-    """Runs a sampler over every task of a benchmark.
+                     progress: bool = True, **params):
+    """Runs a registered world source (:data:`mdjax.sources.SOURCES`) over every task of a benchmark.
 
     Args:
       bench_dir: a directory written by :func:`.generator.write_benchmark`.
-      method: ``room_prior``, ``noisy_oracle`` or ``perception`` (:mod:`.perception_sampler`).
-      num_samples: N worlds per task (>= 1).
+      method: a source name (``SOURCES.names()``: ``room_prior``, ``noisy_oracle``, the baselines,
+        ``perception`` when the perception package is installed).
+      num_samples: N worlds per task (>= 1); a deterministic source (one hypothesis) writes N = 1.
       seed: sampler seed (task t draws from ``SeedSequence([seed, t])``).
-      max_points: optional cap M on points per world.
-      miss, jitter: noisy-oracle parameters.
-      conditioned: room prior: force the queried object into the hidden part.
+      max_points: optional cap M on points per world (:func:`mdjax.sources.cap_world`).
+      **params: the source's own keywords (noisy oracle ``miss``, ``jitter``; room prior ``conditioned``).
 
     Returns:
       ``(points f32[T N M 4], task_ids list[T])``.
     """
-    if method not in METHODS:
-        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-    if not isinstance(num_samples, int) or num_samples < 1:
+    from mdjax.sources import SOURCES
+
+    SOURCES.get(method)
+    if isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1:
         raise ValueError(f"num_samples: expected an int >= 1, got {num_samples!r}")
     tasks, contexts = load_benchmark(bench_dir)
     it = list(enumerate(tasks))
@@ -332,18 +337,7 @@ def sample_benchmark(bench_dir, method: str, *, num_samples: int = 100, seed: in
         if rec is None:
             raise ValueError(f"task {task.task_id!r}: no context {_context_of(task.task_id)!r} in contexts.jsonl")
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), t]))
-        if method == "room_prior":
-            worlds = room_prior_worlds(rec, task.object, num_samples, rng, conditioned=conditioned)
-        elif method == "perception":  # render-backed perception stages + the lifting chain
-            from mdjax.synthdoor.perception_sampler import perception_worlds
-
-            worlds = perception_worlds(rec, task.object, num_samples, rng, bench_dir=bench_dir, conditioned=conditioned)
-        else:
-            worlds = noisy_oracle_worlds(rec, num_samples, rng, miss=miss, jitter=jitter)
-        if max_points is not None:
-            nv = len(voxel_dedup(rec["visible_points"], VISIBLE_VOXEL))
-            worlds = [_cap(w, nv, max_points, rng) for w in worlds]
-        per_task.append(worlds)
+        per_task.append(SOURCES.worlds(method, task, rec, num_samples, rng, max_points=max_points, **params))
     m = max(len(w) for ws in per_task for w in ws)
     m = max_points if max_points is not None else bucket_size(m)
     points = np.stack([pad_clouds(ws, m) for ws in per_task])
@@ -359,5 +353,6 @@ def write_samples(bench_dir, method: str, out, **kwargs) -> dict:
     return {"worlds": str(out), "method": method, "shape": list(points.shape), "bytes": int(points.nbytes)}
 
 
-__all__ = ["box_surface_points", "load_benchmark", "seen_classes", "room_prior_sample", "room_prior_worlds",
-           "noisy_oracle_layouts", "noisy_oracle_worlds", "sample_benchmark", "write_samples", "METHODS"]
+__all__ = ["box_surface_points", "load_benchmark", "seen_classes", "shell_of", "room_prior_sample",
+           "room_prior_hypotheses", "room_prior_worlds", "noisy_oracle_layouts", "noisy_oracle_hypotheses",
+           "noisy_oracle_worlds", "sample_benchmark", "write_samples"]
