@@ -1,8 +1,10 @@
 """Generative evaluation: every SPEC §4 metric for all tasks and samples (the jit boundary).
 
 ``evaluate_gen`` validates everything eagerly, then walks the tasks in
-fixed-size chunks (the last chunk padded by repeating a task, so shapes and
-jit compiles stay bounded), and per chunk runs one jitted call each for
+fixed-size chunks (at most two shapes, so two compiles: the last chunk holds
+only the remaining tasks, padded by repeating one only up to a multiple of
+the device count; a chunk whose estimated memory exceeds the machine's is
+shrunk first, see :mod:`mdjax.resources`), and per chunk runs one jitted call each for
 
 * placement (:mod:`kernels.instances`): ``d``, the attaining centre and the
   instance count per sample, with host-side retry when a buffer overflowed;
@@ -16,15 +18,13 @@ the mOPR/bOPR grid over all K × τ (:mod:`kernels.opr`), the placement energy
 (:mod:`kernels.coverage`) and D_sem. Undefined values are ``None`` in the
 JSON (never 0). With ``checkpoint_dir`` the per-chunk statistics are saved
 with orbax after every chunk; a rerun with the same inputs and settings
-resumes after the last saved chunk.
+(every byte, see :mod:`mdjax.checkpoint`) resumes after the last saved chunk.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
-import json
 import math
 import sys
 from typing import Sequence
@@ -227,20 +227,6 @@ def _gt_cloud_array(tasks: Sequence[Task], vocab: Vocabulary, size: int | None =
     return out
 
 
-def _fingerprint(tasks, points_shape, cfg: GenConfig, metric_names, data_digest: str) -> str:
-    blob = json.dumps({"tasks": [t.to_json() for t in tasks], "shape": list(points_shape),
-                       "config": dataclasses.asdict(cfg), "metrics": metric_names, "data": data_digest},
-                      sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()
-
-
-def _data_digest(points: np.ndarray) -> str:
-    """A cheap digest of the worlds (strided sample of the bytes)."""
-    flat = points.reshape(-1)
-    step = max(1, flat.size // 65536)
-    return hashlib.sha256(np.ascontiguousarray(flat[::step]).tobytes()).hexdigest()
-
-
 # -- the evaluation -----------------------------------------------------------------
 
 
@@ -261,9 +247,15 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
     gt_all = _gt_cloud_array(tasks, vocab, gt_size) if cfg.chamfer != "none" else None
     object_labels = vocab.object_labels
     size = cfg.task_batch
-    if mesh is not None:
-        ndev = mesh.devices.size
-        size = int(math.ceil(size / ndev) * ndev)
+    ndev = 1 if mesh is None else mesh.devices.size
+    size = int(math.ceil(size / ndev) * ndev)
+    # the memory a chunk needs, estimated before it runs: a smaller chunk when it would not fit
+    from mdjax.resources import fit_gen_chunk
+
+    fitted = fit_gen_chunk(size, n, points_all.shape[2], 0 if gt_all is None else gt_all.shape[1], multiple=ndev)
+    if fitted < size:
+        print(f"eval gen: chunks of {fitted} tasks instead of {size} (estimated memory)", file=sys.stderr)
+        size = fitted
     state = {
         "d": np.full((t_total, n), np.inf, np.float32),
         "centre": np.full((t_total, n, 3), np.nan, np.float32),
@@ -274,29 +266,28 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
         **{f"metric/{m.name}": np.zeros((t_total, n) if m.level == "world" else (t_total,), np.float32)
            for m in metrics},
     }
-    start_chunk = 0
+    start_task = 0
     ckpt = None
     if checkpoint_dir is not None:
-        from mdjax.checkpoint import ChunkCheckpoint
+        from mdjax.checkpoint import ChunkCheckpoint, gen_fingerprint
 
-        fp = _fingerprint(tasks, points_all.shape, cfg, [m.name for m in metrics], _data_digest(np.asarray(points_all)))
-        ckpt = ChunkCheckpoint(checkpoint_dir, fp)
+        fp = gen_fingerprint(tasks, points_all, cfg, metrics, vocab=vocab, gt_size=gt_size, presorted=presorted)
+        ckpt = ChunkCheckpoint(checkpoint_dir, fp, field="checkpoint_dir (--checkpoint)")
         restored = ckpt.restore(state)
         if restored is not None:
-            start_chunk, state = restored
-            print(f"resuming from checkpoint {ckpt.dir}: {start_chunk} chunks done", file=sys.stderr)
+            start_task, state = restored  # orbax step = tasks done (independent of the chunk size)
+            print(f"resuming from checkpoint {ckpt.dir}: {start_task} tasks done", file=sys.stderr)
     buffers = _Buffers(points_all, ctx_all.label, jnp.float32(cfg.voxel))
-    chunks = list(_chunks(t_total, size))
+    chunks = [(start_task + lo, start_task + hi) for lo, hi in _chunks(t_total - start_task, size)]
     sharding = None
     if mesh is not None:
         from jax.sharding import NamedSharding, PartitionSpec
 
         sharding = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
-    bar = tqdm(total=len(chunks), initial=start_chunk, desc="eval gen", unit="chunk", disable=not progress,
-               leave=False)
-    for ci in range(start_chunk, len(chunks)):
-        lo, hi = chunks[ci]
-        idx = _pad_index(lo, hi, size)
+    bar = tqdm(total=len(chunks), desc="eval gen", unit="chunk", disable=not progress, leave=False)
+    for lo, hi in chunks:
+        # the last chunk is padded only to a multiple of the device count, never to the full size
+        idx = _pad_index(lo, hi, int(math.ceil((hi - lo) / ndev) * ndev))
         pts = points_all[idx]
         ctx = jax.tree_util.tree_map(lambda a: a[idx], ctx_all)
         if sharding is not None:
@@ -319,10 +310,10 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
                 pts, gt, region=ctx.score_region, mode=cfg.chamfer, voxel=cfg.chamfer_voxel,
                 form=cfg.chamfer_form))[:k]
         if ckpt is not None:
-            ckpt.save(ci + 1, state)
+            ckpt.save(hi, state)
         bar.update(1)
     bar.close()
-    state["_chunks_run"] = len(chunks) - start_chunk
+    state["_chunks_run"] = len(chunks)
     if ckpt is not None:
         ckpt.close()
     return state

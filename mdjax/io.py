@@ -4,7 +4,9 @@ Worlds ``.npz`` (issue 2 §6): ``points`` f32[T N M 4] with ``task_ids`` [T]
 (strings), or ``points`` f32[N M 4] for one task (``task_ids`` optional, one
 entry); optional ``visible`` f32[V 4] (the observed cloud, fused on load when
 asked). Every write goes to a temporary file in the target directory and is
-renamed into place, so a reader never sees a half-written file.
+renamed into place, so a reader never sees a half-written file; the file
+gets the mode a plain ``open(path, "w")`` would (``0666`` less the umask),
+not ``mkstemp``'s private ``0600``.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import contextlib
 import json
 import os
 import tempfile
+import threading
 import zipfile
 from pathlib import Path
 from typing import Sequence
@@ -24,15 +27,33 @@ from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 from mdjax.worlds import Worlds
 
 
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process umask (read by setting and restoring it, under a lock)."""
+    with _UMASK_LOCK:
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = ""):
-    """Yields a temporary path beside ``path``; renames it over ``path`` on success."""
+    """Yields a temporary path beside ``path``; renames it over ``path`` on success.
+
+    The renamed file has mode ``0666 & ~umask`` (like any newly created file).
+    """
     path = Path(path)
+    if path.is_dir():
+        validate.fail("output", "a file path", f"an existing directory {path}")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix or path.suffix)
     os.close(fd)
     try:
         yield Path(tmp)
+        if os.path.exists(tmp):
+            os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -80,7 +101,11 @@ def load_worlds(path: str | os.PathLike, *, vocab: Vocabulary = DEFAULT_VOCAB, f
     if not path.is_file():
         validate.fail("worlds", "an existing .npz file", str(path))
     try:
-        with np.load(path, allow_pickle=False) as z:
+        loaded = np.load(path, allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            validate.fail("worlds", "an .npz archive with a 'points' array (np.savez)",
+                          f"a plain .npy array of shape {getattr(loaded, 'shape', '?')} in {path}")
+        with loaded as z:
             files = set(z.files)
             if "points" not in files:
                 validate.fail("worlds", "an npz with a 'points' array", f"keys {sorted(files)} in {path}")

@@ -1,20 +1,47 @@
 """Eager, host-side validation. Every check raises ``ValueError`` naming the field.
 
 These run before any jit boundary: kernels never check values.
+
+Coordinates (points, boxes, polygons, poses) must be finite and within
+``±COORD_LIMIT`` metres of the origin: a building-scale bound that keeps
+float32 resolution at about a millimetre and every grid index in range. A
+value beyond it is a unit or export error, refused with its index rather
+than computed into an overflow or a silently dropped number.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import NoReturn, Sequence
 
 import numpy as np
 
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 
 
-def fail(field: str, expected: str, actual) -> None:
+#: Largest accepted |coordinate| in metres (see the module docstring).
+COORD_LIMIT = 1.0e4
+
+
+def fail(field: str, expected: str, actual) -> NoReturn:
+    """Raises ``ValueError("<field>: expected <expected>, got <actual>")``."""
     raise ValueError(f"{field}: expected {expected}, got {actual}")
+
+
+def _float_array(values, field: str, expected: str) -> np.ndarray:
+    """``np.asarray(values, float64)``, with a bad entry (a string, a ragged list) refused by name."""
+    try:
+        return np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        fail(field, expected, f"{values!r:.200} ({e})")
+
+
+def _check_bound(arr: np.ndarray, field: str) -> None:
+    far = np.abs(arr) > COORD_LIMIT
+    if far.any():
+        idx = tuple(int(i) for i in np.argwhere(far)[0])
+        fail(field, f"coordinates within +-{COORD_LIMIT:g} m (validate.COORD_LIMIT)",
+             f"{float(arr[idx]):g} at index {idx}")
 
 
 def as_points(points, *, field: str = "points", ranks: Sequence[int] = (2, 3, 4),
@@ -44,6 +71,8 @@ def as_points(points, *, field: str = "points", ranks: Sequence[int] = (2, 3, 4)
         idx = tuple(int(i) for i in np.argwhere(~finite)[0])
         fail(field, "finite coordinates and labels", f"{arr[idx]} at index {idx}")
     lab = arr[..., 3]
+    real = lab != vocab.pad
+    _check_bound(np.where(real[..., None], arr[..., :3], 0.0), field)
     if not np.all(lab == np.round(lab)):
         idx = tuple(int(i) for i in np.argwhere(lab != np.round(lab))[0])
         fail(f"{field}[..., 3] (label)", "integer labels", f"{lab[idx]} at index {idx}")
@@ -57,13 +86,14 @@ def as_points(points, *, field: str = "points", ranks: Sequence[int] = (2, 3, 4)
 
 def as_boxes(boxes, *, field: str = "gt_boxes") -> np.ndarray:
     """``[G 6]`` AABBs ``(xmin, ymin, zmin, xmax, ymax, zmax)`` with min ≤ max, finite."""
-    arr = np.asarray(boxes, dtype=np.float64)
+    arr = _float_array(boxes, field, "[xmin, ymin, zmin, xmax, ymax, zmax] numbers")
     if arr.ndim == 1:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[-1] != 6 or arr.shape[0] == 0:
         fail(field, "a non-empty list of [xmin, ymin, zmin, xmax, ymax, zmax]", f"shape {arr.shape}")
     if not np.isfinite(arr).all():
         fail(field, "finite box coordinates", arr.tolist())
+    _check_bound(arr, field)
     bad = arr[:, :3] > arr[:, 3:]
     if bad.any():
         g, a = (int(i) for i in np.argwhere(bad)[0])
@@ -72,30 +102,50 @@ def as_boxes(boxes, *, field: str = "gt_boxes") -> np.ndarray:
 
 
 def as_polygon(polygon, *, field: str = "search_volume.polygon") -> np.ndarray:
-    """A convex polygon ``[P 2]`` (P ≥ 3), returned counter-clockwise."""
-    arr = np.asarray(polygon, dtype=np.float64)
+    """A convex polygon ``[P 2]`` (P ≥ 3), returned counter-clockwise.
+
+    Convex means: a *simple* polygon (no two non-adjacent edges meet; this
+    refuses a pentagram, whose turns all have one sign) whose turns all have
+    the same direction (collinear vertices allowed).
+    """
+    arr = _float_array(polygon, field, "[[x, y], ...] numbers")
     if arr.ndim != 2 or arr.shape[-1] != 2 or arr.shape[0] < 3:
         fail(field, "at least 3 [x, y] vertices", f"shape {arr.shape}")
     if not np.isfinite(arr).all():
         fail(field, "finite vertices", arr.tolist())
+    _check_bound(arr, field)
     nxt = np.roll(arr, -1, axis=0)
     area2 = float(np.sum(arr[:, 0] * nxt[:, 1] - nxt[:, 0] * arr[:, 1]))
     if abs(area2) < 1e-12:
         fail(field, "a polygon with non-zero area", arr.tolist())
     if area2 < 0:
         arr = arr[::-1].copy()
+    p = len(arr)
+    scale = max(float(np.abs(arr).max()), 1.0)
     e1 = np.roll(arr, -1, axis=0) - arr
+    if (np.hypot(e1[:, 0], e1[:, 1]) <= 1e-12 * scale).any():
+        i = int(np.argmax(np.hypot(e1[:, 0], e1[:, 1]) <= 1e-12 * scale))
+        fail(field, "distinct consecutive vertices", f"vertex {i} repeated at {arr[i].tolist()}")
     e2 = np.roll(e1, -1, axis=0)
     cross = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    if (cross < -1e-9).any():
-        fail(field, "a convex polygon", f"a reflex vertex at {arr[(int(np.argmax(cross < -1e-9)) + 1) % len(arr)].tolist()}")
+    tol = 1e-9 * scale * scale
+    if (cross < -tol).any():
+        fail(field, "a convex polygon", f"a reflex vertex at {arr[(int(np.argmax(cross < -tol)) + 1) % p].tolist()}")
+    # all turns left also holds for a star (a pentagram turns 4*pi in total): a simple
+    # polygon with no right turn turns exactly 2*pi (a 180-degree spike adds pi)
+    dot = e1[:, 0] * e2[:, 0] + e1[:, 1] * e2[:, 1]
+    turning = float(np.sum(np.arctan2(cross, dot)))
+    if abs(turning - 2 * math.pi) > 1e-6:
+        fail(field, "a simple convex polygon (no self-intersection; total turn 360 degrees)",
+             f"a polygon turning {math.degrees(turning):.0f} degrees: {arr.tolist()}")
     return arr.astype(np.float32)
 
 
 def as_z_range(z, *, field: str = "search_volume.z") -> np.ndarray:
-    arr = np.asarray(z, dtype=np.float64)
+    arr = _float_array(z, field, "[zmin, zmax] numbers")
     if arr.shape != (2,) or not np.isfinite(arr).all() or arr[0] > arr[1]:
         fail(field, "[zmin, zmax] with zmin <= zmax", z)
+    _check_bound(arr, field)
     return arr.astype(np.float32)
 
 
