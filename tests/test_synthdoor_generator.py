@@ -66,7 +66,10 @@ def test_ranges(contexts):
         u0, v0, u1, v1 = ctx.crop
         frac = (u1 - u0) * (v1 - v0) / (CFG.width * CFG.height)
         assert 0.08 <= frac <= 0.6
-        assert 0 < ctx.start[1] < L.DOOR_ZONE_DEPTH and ctx.shell.door[0] < ctx.start[0] < ctx.shell.door[1]
+        # synthdoor-3: the start is in the doorway (middle of the wall thickness), inside the search footprint
+        assert -ctx.shell.thickness < ctx.start[1] < 0 and ctx.shell.door[0] < ctx.start[0] < ctx.shell.door[1]
+        from matplotlib.path import Path as MPath
+        assert MPath(ctx.search_volume.polygon).contains_point(ctx.start[:2])
         # completion side: the hidden polygon lies beyond the jamb on that side
         jamb = ctx.shell.door[1] if ctx.side == "right" else ctx.shell.door[0]
         xs = ctx.hidden_polygon[:, 0]
@@ -171,7 +174,7 @@ def test_visible_cloud(contexts):
 
 def test_write_benchmark_files(tmp_path):
     m = G.write_benchmark(tmp_path, contexts=3, seed=5, config=CFG, progress=False)
-    assert m["queries"] == 30
+    assert m["queries"] == 30 and m["generator"] == "synthdoor-3"
     tasks = read_tasks(tmp_path / "tasks.jsonl")
     assert len(tasks) == m["tasks"]
     queries = [json.loads(line) for line in open(tmp_path / "queries.jsonl")]
@@ -200,3 +203,88 @@ def test_write_benchmark_files(tmp_path):
 def test_bad_input(call, field):
     with pytest.raises(ValueError, match=field):
         call()
+
+
+# --- synthdoor-3 rules ------------------------------------------------------------
+
+def test_crop_fraction_vs_dense_grid_and_task_rule(contexts):
+    """crop_fraction against a dense grid over the projected 2-D box; > 50 % inside → no task."""
+    g = np.linspace(0, 1, 201)
+    n_checked = 0
+    for ctx in contexts:
+        for i, inst in enumerate(ctx.instances):
+            uv, z = R.project(R.box_corners(inst.box), ctx.K, ctx.cam_to_world)
+            uv = uv[z > 0]
+            lo, hi = uv.min(0), uv.max(0)
+            gu, gv = np.meshgrid(lo[0] + g * (hi[0] - lo[0]), lo[1] + g * (hi[1] - lo[1]))
+            u0, v0, u1, v1 = ctx.crop
+            inside = ((gu >= u0) & (gu <= u1) & (gv >= v0) & (gv <= v1)).mean()
+            assert abs(ctx.crop_fractions[i] - inside) < 0.02
+            n_checked += 1
+        task_boxes = [tuple(t.gt_boxes[0]) for t in G.context_tasks(ctx)]
+        for i, inst in enumerate(ctx.instances):
+            if inst.name not in DEFAULT_VOCAB.names[1:11]:
+                continue
+            made = tuple(np.float32(inst.box)) in task_boxes
+            assert made == (ctx.crop_fractions[i] <= 0.5)
+    assert n_checked > 30
+
+
+def test_room_mix_follows_matterdoor():
+    from mdjax.synthdoor import prior as P
+
+    assert G.room_counts(100) == {"bathroom": 4, "bedroom": 25, "kitchen": 18, "living_room": 37, "office": 16}
+    for n in (1, 7, 10, 33):
+        c = G.room_counts(n)
+        assert sum(c.values()) == n
+        assert all(abs(c[r] - n * m) < 1 for r, m in zip(ROOMS, P.room_mix()))
+    sched = G.room_schedule(100, 3)
+    assert {r: sched.count(r) for r in ROOMS} == G.room_counts(100)
+
+
+def test_presence_is_the_scaled_table():
+    from mdjax.synthdoor import prior as P
+
+    pi = P.prior_matrix()
+    for j, r in enumerate(ROOMS):
+        n_ctx, n_q, _ = P.MATTERDOOR_ROOMS[r]
+        alpha = P.PRESENCE_CORRECTION[r] * (n_q / n_ctx) / pi[:, j].sum()
+        np.testing.assert_allclose(P.presence_probabilities(pi, r), np.clip(alpha * pi[:, j], 0, 1))
+    # empirical presence frequency of a class under sample_layout vs the table (no placement failure for tv)
+    rng = np.random.default_rng(0)
+    shell = L.Shell(6.0, 5.0, 2.6, 0.1, (0.5, 1.4, 2.1))
+    hits = [any(i.name == "table" for i in L.sample_layout(shell, "living_room", rng, prior=pi)) for _ in range(300)]
+    p = P.presence_probabilities(pi, "living_room")[DEFAULT_VOCAB.names[1:11].index("table")]
+    assert abs(np.mean(hits) - p) < 4 * np.sqrt(p * (1 - p) / 300)
+
+
+def test_room_dims_and_l_shapes():
+    rng = np.random.default_rng(1)
+    areas = {r: [] for r in ROOMS}
+    n_l = 0
+    for k in range(400):
+        r = ROOMS[k % 5]
+        a, w, d, fill = L.sample_room_dims(r, rng)
+        lo, hi = L.ROOM_AREA[r]
+        assert lo <= a <= hi and w >= L.MIN_SIDE - 1e-9 and d >= L.MIN_SIDE - 1e-9
+        (w0, w1), (d0, d1) = L.ROOM_SIZES[r]
+        assert w0 <= w <= w1 and d0 <= d <= d1
+        assert fill == 1.0 or L.L_SHAPE["fill"][0] <= fill <= L.L_SHAPE["fill"][1]
+        n_l += fill < 1
+        areas[r].append(a)
+    assert abs(n_l / 400 - L.L_SHAPE["probability"]) < 0.08
+    shells = [L.sample_shell(ROOMS[k % 5], ("left", "right")[k % 2], rng) for k in range(200)]
+    notched = [s for s in shells if s.notch is not None]
+    assert len(notched) > 20
+    for s in notched:
+        x0, y0, x1, y1 = s.notch
+        assert y1 == s.depth and (x0 == 0.0 or x1 == s.width) and y0 >= L.DOOR_ZONE_DEPTH + 0.3 - 1e-9
+        assert L.L_SHAPE["fill"][0] - 1e-6 <= s.floor_area / (s.width * s.depth) < 1
+        assert any(np.allclose(b[[0, 1, 3, 4]], [x0, y0, x1, y1]) for b, _, _ in L.shell_boxes(s))
+    # furniture never enters the block
+    for s in notched[:15]:
+        for inst in L.sample_layout(s, "living_room", rng, prior=__import__("mdjax.synthdoor.prior",
+                                                                            fromlist=["x"]).prior_matrix()):
+            fp = L.footprint(inst.parts)
+            x0, y0, x1, y1 = s.notch
+            assert fp[2] <= x0 + 1e-9 or fp[0] >= x1 - 1e-9 or fp[3] <= y0 + 1e-9

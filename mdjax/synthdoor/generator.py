@@ -1,4 +1,4 @@
-"""SynthDoor: a procedural doorway benchmark with MatterDoor's structure (issue 4 §1).
+"""SynthDoor: a procedural doorway benchmark built by MatterDoor's dataset rules.
 
 A *context* is one house view: a target room of one of the five types seen
 from a corridor through a doorway; the completion side (left/right) is the
@@ -8,13 +8,36 @@ plausibility π(o | r), and one task per GT-present instance.
 
 Everything is seeded and deterministic: context ``i`` of a benchmark with
 seed ``s`` draws from ``numpy.random.default_rng(SeedSequence([s, i]))``, so
-contexts do not depend on how many others are generated. Room types cycle
-through a seeded permutation so that every type appears ``n/5`` times.
+contexts do not depend on how many others are generated. Room types follow
+MatterDoor's mix (:func:`room_schedule`: bathroom 4 %, bedroom 25 %, kitchen
+18 %, living room 37 %, office 16 %; paper appendix table
+``tab:app_room_generation_accounting``, contexts = queries / 10), allocated
+by largest remainder and shuffled with a seeded permutation.
+
+``synthdoor-3`` (the paper's rules; what moved from ``synthdoor-2``):
+
+* an instance whose projected 2-D box lies more than 50 % inside the crop
+  (:func:`crop_fraction` > :data:`MAX_CROP_FRACTION`) is not a task (paper,
+  "Scene--Object Pairs": such targets are mostly visible); it stays in the
+  room and counts in the query's ``visible_instances``; a query is GT-present
+  when at least one instance of its class is a task;
+* object presence ``α_r π(o | r)`` (:func:`.prior.presence_probabilities`):
+  MatterDoor's GT-present queries per context (bathroom 1.25, bedroom 1.24,
+  kitchen 2.28, living room 1.16, office 1.50; same table) instead of π,
+  which gave 2.2–4.7 present classes per context;
+* room areas, aspect ratios and L-shaped rooms from the ProcTHOR house and
+  the Rent3D++ plan (:mod:`.layout`), up to 40 m² (was 4–30 m² boxes);
+* the robot starts in the doorway (:data:`START_IN_DOOR`: on the opening's
+  centre line, in the middle of the wall's thickness, facing in), not
+  0.35 m inside; the search footprint is the room rectangle extended by
+  the doorway opening (its convex hull), so the start lies in it;
+* 10 queries per context (one per class) as before; instances per
+  GT-present query follow from the layout (chairs 1–4).
 
 **The generator's parameters are fixed.** Every number (room, door,
 furniture sizes in :mod:`.layout`, the prior in :mod:`.prior`, camera ranges
 below) was set from the cited references before any sampler or baseline was
-scored, and none may be tuned to make a sampler win (issue 4 §2).
+scored, and none may be tuned to make a sampler win.
 
 Camera (:data:`CAMERA`): height 1.38–1.54 m above the floor (the paper's
 MatterDoor camera heights, appendix "Floor estimation"); 2.2–3.2 m outside
@@ -31,9 +54,11 @@ Per context, in the frame of :mod:`.layout`:
 * ``hidden_polygon``: the room's floor part beyond the ray from the camera
   through the doorway's jamb on the completion side (CCW, convex) — what the
   doorway view cannot see on that side;
-* ``search_volume``: the room interior (convex rectangle, inset 0.02 m) ×
-  ``[0, H]``;
-* ``start``: the robot start, 0.6 m outside the doorway, facing in (+y);
+* ``search_volume``: the convex hull of the room interior (rectangle, inset
+  0.02 m) and the doorway opening ``[x0, x1] × [−t, 0]``, × ``[0, H]``;
+* ``start``: the robot start in the doorway (:data:`START_IN_DOOR`), facing in (+y);
+* ``crop_fractions`` per instance: the share of its projected 2-D box inside
+  the crop (:func:`crop_fraction`);
 * ``split`` per instance: ``partially_in_crop`` when the convex hull of its
   AABB's projected corners meets the crop box, else ``not_in_crop``
   (occlusion ignored, as in the paper's "GT box projected into the crop");
@@ -70,11 +95,11 @@ from mdjax.baselines import render_box
 from mdjax.io import atomic_path, atomic_write_text, write_json
 from mdjax.synthdoor import layout as L
 from mdjax.synthdoor import render as R
-from mdjax.synthdoor.prior import PRIOR_SOURCE, prior_matrix
+from mdjax.synthdoor.prior import MATTERDOOR_SOURCE, PRIOR_SOURCE, prior_matrix
 from mdjax.tasks import ROOMS, SearchVolume, Task, write_tasks
 from mdjax.vocab import DEFAULT_CLASSES, DEFAULT_VOCAB
 
-GENERATOR_VERSION = "synthdoor-2"
+GENERATOR_VERSION = "synthdoor-3"
 
 #: Camera placement ranges (module docstring).
 CAMERA = {"height": (1.38, 1.54), "distance": (2.2, 3.2), "lateral": 0.3, "yaw_noise_deg": 4.0,
@@ -82,11 +107,11 @@ CAMERA = {"height": (1.38, 1.54), "distance": (2.2, 3.2), "lateral": 0.3, "yaw_n
 GT_DENSITY = 120.0       # GT cloud points per m² of structure surface (floor, walls, ceiling)
 GT_PART_SPACING = 0.08   # GT furniture parts: regular surface grid, corners included (< the 0.10 m instance voxel)
 VISIBLE_VOXEL = 0.05     # dedup voxel of the observed cloud (m)
-#: Robot start: on the doorway's centre line, this far inside the room (m). The planner's
-#: configurations live in the search volume's convex floor footprint (SPEC §5), so the start
-#: is the first pose past the threshold — inside the door keep-out zone (layout.DOOR_ZONE_DEPTH),
-#: hence always free — rather than the camera position outside.
-START_INSIDE = 0.35
+#: Robot start: on the doorway's centre line at this fraction of the wall thickness from the
+#: room side (0.5: the middle of the opening), facing into the room (the paper's setting).
+START_IN_DOOR = 0.5
+#: Instances more than this share of whose projected 2-D box lies inside the crop are not tasks.
+MAX_CROP_FRACTION = 0.5
 SPLITS = ("partially_in_crop", "not_in_crop")
 
 
@@ -151,6 +176,7 @@ class Context:
     search_volume: SearchVolume
     start: np.ndarray
     splits: list
+    crop_fractions: list = dataclasses.field(default_factory=list)
 
 
 def clip_halfplane(poly: np.ndarray, a: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -201,6 +227,35 @@ def visibility_split(box, K, cam_to_world, crop) -> str:
         return SPLITS[1]
     uv = uv[z > 0]
     return SPLITS[0] if R.polygon_hits_rect(uv, crop) else SPLITS[1]
+
+
+def crop_fraction(box, K, cam_to_world, crop) -> float:
+    """Share of the AABB's projected 2-D box (bounding rectangle of its corners in front of the
+    camera, not clipped to the image) that lies inside the crop box; 0 when it is behind the camera."""
+    uv, z = R.project(R.box_corners(box), K, cam_to_world)
+    if np.all(z <= 0):
+        return 0.0
+    uv = uv[z > 0]
+    u0, v0 = uv.min(0)
+    u1, v1 = uv.max(0)
+    area = (u1 - u0) * (v1 - v0)
+    if area <= 0:
+        return 0.0
+    cu0, cv0, cu1, cv1 = (float(c) for c in crop)
+    iw = max(0.0, min(u1, cu1) - max(u0, cu0))
+    ih = max(0.0, min(v1, cv1) - max(v0, cv0))
+    return float(iw * ih / area)
+
+
+def search_polygon(shell: L.Shell, inset: float = 0.02) -> np.ndarray:
+    """f64[Q 2] CCW convex hull of the room rectangle (inset) and the doorway opening."""
+    from scipy.spatial import ConvexHull
+
+    w, d, t = shell.width, shell.depth, shell.thickness
+    x0, x1, _ = shell.door
+    pts = np.array([[inset, inset], [w - inset, inset], [w - inset, d - inset], [inset, d - inset],
+                    [x0, -t], [x1, -t], [x0, 0.0], [x1, 0.0]], np.float64)
+    return pts[ConvexHull(pts).vertices]
 
 
 def sample_cloud(boxes, labels, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -288,33 +343,52 @@ def generate_context(index: int, *, seed: int = 0, room: str, side: str | None =
              for p, lab in zip(boxes[len(shell_b):], labels[len(shell_b):])]
     cloud = np.concatenate([cloud] + parts).astype(np.float32)
 
-    poly = np.array([[0.02, 0.02], [shell.width - 0.02, 0.02], [shell.width - 0.02, shell.depth - 0.02],
-                     [0.02, shell.depth - 0.02]], np.float32)
+    poly = search_polygon(shell).astype(np.float32)
     volume = SearchVolume(poly, np.array([0.0, shell.height], np.float32))
-    start = np.array([0.5 * (x0 + x1), START_INSIDE, np.pi / 2], np.float32)
+    start = np.array([0.5 * (x0 + x1), -START_IN_DOOR * shell.thickness, np.pi / 2], np.float32)
     splits = [visibility_split(inst.box, K, pose, crop) for inst in instances]
+    fracs = [crop_fraction(inst.box, K, pose, crop) for inst in instances]
     return Context(context_id=f"c{index:03d}", seed=[int(seed), int(index)], room=room, side=side, shell=shell,
                    instances=instances, K=K, cam_to_world=pose, crop=crop, rgb=rgb, depth=depth, label=lab,
                    visible=visible, gt_cloud=cloud, hidden_polygon=hidden_polygon(shell, side, (cx, cy)),
-                   search_volume=volume, start=start, splits=splits)
+                   search_volume=volume, start=start, splits=splits, crop_fractions=fracs)
+
+
+def room_counts(num: int) -> dict[str, int]:
+    """Contexts per room type for ``num`` contexts: MatterDoor's mix (:func:`.prior.room_mix`)
+    by largest remainder (ties to the earlier room in ``ROOMS``)."""
+    from mdjax.synthdoor.prior import room_mix
+
+    share = room_mix() * num
+    n = np.floor(share).astype(int)
+    order = sorted(range(len(ROOMS)), key=lambda i: (-(share[i] - n[i]), i))
+    for i in order[: num - int(n.sum())]:
+        n[i] += 1
+    return {r: int(k) for r, k in zip(ROOMS, n)}
 
 
 def room_schedule(num: int, seed: int) -> list[str]:
-    """Room type per context: a seeded permutation of a balanced list."""
+    """Room type per context: a seeded permutation of the :func:`room_counts` list."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 2**31 - 1]))
-    rooms = [ROOMS[i % len(ROOMS)] for i in range(num)]
+    rooms = [r for r, k in room_counts(num).items() for _ in range(k)]
     return [rooms[i] for i in rng.permutation(num)]
 
 
+def is_task(ctx: Context, i: int) -> bool:
+    """Whether instance ``i`` is a task: not more than :data:`MAX_CROP_FRACTION` inside the crop."""
+    fr = ctx.crop_fractions[i] if ctx.crop_fractions else 0.0
+    return fr <= MAX_CROP_FRACTION
+
+
 def context_tasks(ctx: Context) -> list[Task]:
-    """One task per GT-present instance of the ten classes (box 0 = the instance, then the
-    class's other instances)."""
+    """One task per instance of the ten classes that is not mostly inside the crop
+    (:func:`is_task`; box 0 = the instance, then the class's other instances, all of them)."""
     tasks = []
     w, d, h = ctx.shell.width, ctx.shell.depth, ctx.shell.height
     region = np.array([0.0, 0.0, 0.0, w, d, h - 0.05], np.float32)  # Chamfer: the room below the ceiling
     for name in DEFAULT_CLASSES:
         idx = [i for i, inst in enumerate(ctx.instances) if inst.name == name]
-        for k, i in enumerate(idx):
+        for k, i in enumerate(i for i in idx if is_task(ctx, i)):
             order = [i] + [j for j in idx if j != i]
             tasks.append(Task(task_id=f"{ctx.context_id}_{name}_{k}", room=ctx.room, object=name,
                               label=DEFAULT_VOCAB.label_of(name),
@@ -326,7 +400,8 @@ def context_tasks(ctx: Context) -> list[Task]:
 
 
 def context_queries(ctx: Context, tasks: list[Task]) -> list[dict]:
-    """The 10 queries of a context: GT presence, plausibility π(o | r), task ids."""
+    """The 10 queries of a context: GT presence (a task exists), plausibility π(o | r), task ids,
+    and ``visible_instances``: instances of the class not made tasks (mostly inside the crop)."""
     pi = prior_matrix()[:, ROOMS.index(ctx.room)]
     out = []
     for c, name in enumerate(DEFAULT_CLASSES):
@@ -334,6 +409,8 @@ def context_queries(ctx: Context, tasks: list[Task]) -> list[dict]:
         out.append({"query_id": f"{ctx.context_id}_{name}", "context": ctx.context_id, "room": ctx.room,
                     "side": ctx.side, "object": name, "gt_present": bool(ids), "plausibility": float(pi[c]),
                     "num_instances": len(ids), "task_ids": ids,
+                    "visible_instances": sum(1 for i, inst in enumerate(ctx.instances)
+                                             if inst.name == name and not is_task(ctx, i)),
                     "splits": [t.split for t in tasks if t.object == name]})
     return out
 
@@ -343,14 +420,15 @@ def context_record(ctx: Context) -> dict:
     s = ctx.shell
     return {"context": ctx.context_id, "seed": ctx.seed, "room": ctx.room, "side": ctx.side,
             "shell": {"width": s.width, "depth": s.depth, "height": s.height, "thickness": s.thickness,
-                      "door": list(s.door)},
+                      "door": list(s.door), "notch": None if s.notch is None else list(s.notch)},
             "camera": {"K": ctx.K.tolist(), "cam_to_world": ctx.cam_to_world.tolist(),
                        "width": int(ctx.rgb.shape[1]), "height": int(ctx.rgb.shape[0]),
                        "convention": "opencv (x right, y down, z forward); depth = z-depth in m"},
             "crop": [int(v) for v in ctx.crop], "hidden_polygon": ctx.hidden_polygon.tolist(),
             "search_volume": ctx.search_volume.to_json(), "start": ctx.start.tolist(),
             "instances": [{"name": i.name, "label": int(i.label), "box": i.box.tolist(), "parts": i.parts.tolist(),
-                           "wall": i.wall, "split": sp} for i, sp in zip(ctx.instances, ctx.splits)],
+                           "wall": i.wall, "split": sp, "crop_fraction": fr}
+                          for i, sp, fr in zip(ctx.instances, ctx.splits, ctx.crop_fractions)],
             "gt_points": f"gt/{ctx.context_id}.npy", "visible": f"visible/{ctx.context_id}.npy",
             "images": f"images/{ctx.context_id}.npz"}
 
@@ -404,6 +482,8 @@ def write_benchmark(out_dir, *, contexts: int = 100, seed: int = 0, config: Gene
     atomic_write_text(out / "queries.jsonl", "".join(json.dumps(q) + "\n" for q in queries))
     atomic_write_text(out / "contexts.jsonl", "".join(json.dumps(r) + "\n" for r in records))
     manifest = {"generator": GENERATOR_VERSION, "seed": int(seed), "contexts": contexts, "queries": len(queries),
+                "rooms": room_counts(contexts), "composition_source": MATTERDOOR_SOURCE,
+                "visible_instances_dropped": int(sum(q["visible_instances"] for q in queries)),
                 "tasks": len(tasks), "gt_present_queries": int(sum(q["gt_present"] for q in queries)),
                 "config": dataclasses.asdict(config), "prior_source": PRIOR_SOURCE,
                 "ray_engine": "embree" if (config.engine != "numpy" and R.has_embree()) else "numpy",

@@ -16,11 +16,23 @@ ANSI/BIFMA X5.1 office seating, seat height 0.41–0.52 m):
   2.5–2.8 m (P: 2.61 m; R: 2.8 m);
 * doorway 0.8–1.0 m wide (issue 4; P single doorways 1.04 m, R 0.60–0.73 m),
   2.05–2.20 m high (P holes 2.07–2.13 m, R 2.10–2.21 m);
-* room interiors (:data:`ROOM_SIZES`): P bathrooms 3.5 × 3.5 and 5.3 × 1.75 m
-  (9–12 m²), bedrooms 27.7 m², living rooms 18–40 m², kitchen 34 m²; R rooms
-  3.4 × 4.7 m and 2.8 × 1.1 m; ranges narrowed towards N's single-room sizes
-  (bathroom 4–10 m², bedroom 10–20 m², kitchen 8–20 m², living room
-  15–30 m², office 8–16 m²) so one doorway view covers a useful part;
+* room floor areas (:data:`ROOM_AREA`, ``synthdoor-3``): the floor polygons
+  of P (bathrooms 9.2 / 12.3 / 12.3 m², bedrooms 27.7 m² ×3, kitchen
+  33.8 m², living rooms 18.4 / 24.6 / 40.0 m²) and R (bathroom 3.0 m²,
+  kitchen/reception 13.8 m²), each type's range spanning its P and R rooms
+  (office: no P/R room, N's 8–16 m² widened to 20 m²); MatterDoor's search
+  volumes are whole Matterport regions, so the ranges are not narrowed
+  towards what one doorway view covers (``synthdoor-2`` used 4–30 m² boxes);
+* aspect ratio of the room's bounding rectangle 1.0–2.5 (:data:`ASPECT`; P
+  1.0–2.0 and one 3.0 bathroom of 1.75 m width, R 1.37 and 2.66), the longer
+  side along x or y with equal probability, no side below :data:`MIN_SIDE`;
+* non-rectangular rooms (:data:`L_SHAPE`): 5 of the 13 P and R rooms are not
+  rectangles (polygon area / bounding-rectangle area 0.60, 0.75, 0.85, 0.87,
+  0.92), so with probability 5/13 a room is an L: a solid full-height block
+  (a closet, a stair core: label other) fills one corner of the wall
+  opposite the door, leaving a floor fill ratio drawn from 0.60–0.92; the
+  convex search volume is still the bounding rectangle (as a Matterport
+  region's convex floor hull includes such notches);
 * furniture sizes (:data:`SIZES`): see the comment on each entry.
 
 Placement: classes that stand against a wall (bed headboard, cabinet,
@@ -53,14 +65,27 @@ CLEARANCE = 0.05               # minimal gap between footprints (m)
 SAME_CLASS_CLEARANCE = 0.25    # same-class instances: > 2 instance voxels (SPEC §4, 0.10 m) so each is its own component
 DOOR_ZONE_DEPTH = 1.0          # keep-out in front of the doorway (door leaf swing, N: ≥ door width)
 
-#: (width range, depth range) of the room interior in metres (module docstring).
-ROOM_SIZES = {
-    "bathroom": ((2.2, 3.4), (2.0, 3.2)),
-    "bedroom": ((3.2, 4.8), (3.0, 4.4)),
-    "kitchen": ((3.0, 4.8), (2.6, 4.2)),
-    "living_room": ((3.8, 6.0), (3.4, 5.2)),
-    "office": ((2.8, 4.4), (2.6, 3.8)),
+#: Floor area range (m²) per room type (module docstring; ``synthdoor-3``).
+ROOM_AREA = {
+    "bathroom": (3.0, 12.5),     # R 3.0; P 9.2, 12.3, 12.3
+    "bedroom": (10.0, 28.0),     # N 10–20; P 27.7 ×3
+    "kitchen": (13.0, 34.0),     # R 13.8; P 33.8
+    "living_room": (18.0, 40.0),  # P 18.4, 24.6, 40.0
+    "office": (8.0, 20.0),       # N 8–16 (no P/R office)
 }
+ASPECT = (1.0, 2.5)              # bounding-rectangle long/short side (P 1.0–2.0, 3.0; R 1.37, 2.66)
+MIN_SIDE = 2.0                   # m: a doorway (≤ 1.0 m) plus its margins fits on the door wall
+L_SHAPE = {"probability": 5 / 13, "fill": (0.60, 0.92), "max_side_fraction": 0.65}  # P, R (module docstring)
+
+
+def _size_ranges(area, aspect=ASPECT, min_side=MIN_SIDE, fill_min=L_SHAPE["fill"][0]):
+    hi = float(np.sqrt(area[1] / fill_min * aspect[1]))
+    return ((min_side, hi), (min_side, hi))
+
+
+#: (width range, depth range) of the room's bounding rectangle (m): the extremes
+#: :func:`sample_room_dims` can reach (samplers that draw room extents use that function).
+ROOM_SIZES = {room: _size_ranges(a) for room, a in ROOM_AREA.items()}
 
 #: Class sizes: (width along the wall, depth from the wall, height) ranges, metres.
 SIZES = {
@@ -115,6 +140,16 @@ class Shell:
     height: float
     thickness: float
     door: tuple
+    notch: tuple | None = None  # (x0, y0, x1, y1) of the solid corner block of an L-shaped room
+
+    @property
+    def floor_area(self) -> float:
+        """m² of free floor (the bounding rectangle less the notch)."""
+        a = self.width * self.depth
+        if self.notch is not None:
+            x0, y0, x1, y1 = self.notch
+            a -= (x1 - x0) * (y1 - y0)
+        return float(a)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,18 +183,53 @@ def sample_shell(room: str, side: str, rng: np.random.Generator) -> Shell:
         room lies beyond the doorway (hidden from the camera).
       rng: numpy Generator.
     """
-    if room not in ROOM_SIZES:
-        raise ValueError(f"room: expected one of {tuple(ROOM_SIZES)}, got {room!r}")
+    if room not in ROOM_AREA:
+        raise ValueError(f"room: expected one of {tuple(ROOM_AREA)}, got {room!r}")
     if side not in ("left", "right"):
         raise ValueError(f"side: expected 'left' or 'right', got {side!r}")
-    (w0, w1), (d0, d1) = ROOM_SIZES[room]
-    w, d = rng.uniform(w0, w1), rng.uniform(d0, d1)
+    _, w, d, fill = sample_room_dims(room, rng)
     h = rng.uniform(*WALL_HEIGHT)
     dw = rng.uniform(*DOOR_WIDTH)
     dh = rng.uniform(*DOOR_HEIGHT)
     margin = rng.uniform(*DOOR_MARGIN)
     x0 = margin if side == "right" else w - margin - dw
-    return Shell(float(w), float(d), float(h), WALL_THICKNESS, (float(x0), float(x0 + dw), float(dh)))
+    notch = None
+    if fill < 1.0:  # an L: a corner block on the far wall (y = D), off the door's keep-out zone
+        cut = (1.0 - fill) * w * d
+        fmax = L_SHAPE["max_side_fraction"]
+        lo, hi = cut / (fmax * d), fmax * w  # block width along x, so that its depth cut / width <= fmax · D
+        nw = float(rng.uniform(lo, hi)) if hi > lo else None
+        west = bool(rng.integers(2))
+        if nw is not None and d - cut / nw >= DOOR_ZONE_DEPTH + 0.3:
+            nx0, nx1 = (0.0, nw) if west else (w - nw, w)
+            notch = (float(nx0), float(d - cut / nw), float(nx1), float(d))
+    return Shell(float(w), float(d), float(h), WALL_THICKNESS, (float(x0), float(x0 + dw), float(dh)), notch)
+
+
+def sample_room_dims(room: str, rng: np.random.Generator) -> tuple[float, float, float, float]:
+    """Draws a room's floor area, bounding-rectangle width (x) and depth (y), and fill ratio.
+
+    Area ~ U(:data:`ROOM_AREA`), aspect ~ U(:data:`ASPECT`), the long side along
+    x or y with probability 1/2; with probability ``L_SHAPE["probability"]`` the
+    room is an L with floor fill ratio ~ U(``L_SHAPE["fill"]``) (else 1), and the
+    bounding rectangle has area ``area / fill``; sides are at least :data:`MIN_SIDE`.
+
+    Returns:
+      ``(area m², width m, depth m, fill)``.
+    """
+    if room not in ROOM_AREA:
+        raise ValueError(f"room: expected one of {tuple(ROOM_AREA)}, got {room!r}")
+    area = float(rng.uniform(*ROOM_AREA[room]))
+    aspect = float(rng.uniform(*ASPECT))
+    long_x = bool(rng.integers(2))
+    fill = float(rng.uniform(*L_SHAPE["fill"])) if rng.uniform() < L_SHAPE["probability"] else 1.0
+    rect = area / fill
+    long_side, short_side = np.sqrt(rect * aspect), np.sqrt(rect / aspect)
+    if short_side < MIN_SIDE:
+        short_side = MIN_SIDE
+        long_side = max(rect / MIN_SIDE, MIN_SIDE)
+    w, d = (long_side, short_side) if long_x else (short_side, long_side)
+    return area, float(w), float(d), fill
 
 
 def shell_boxes(shell: Shell, *, corridor: bool = True) -> list[tuple[np.ndarray, int, str]]:
@@ -184,6 +254,9 @@ def shell_boxes(shell: Shell, *, corridor: bool = True) -> list[tuple[np.ndarray
         (np.array([x1, -t, 0.0, w + ext, 0.0, h]), other, "room"),        # south, right of the door
         (np.array([x0, -t, dh, x1, 0.0, h]), other, "room"),              # lintel
     ]
+    if shell.notch is not None:  # the solid corner block of an L-shaped room
+        nx0, ny0, nx1, ny1 = shell.notch
+        boxes.append((np.array([nx0, ny0, 0.0, nx1, ny1, h]), other, "room"))
     if corridor:
         boxes += [(np.array([-ext, -t - 6.0, -0.05, w + ext, -t, 0.0]), fl, "outside"),
                   (np.array([-ext, -t - 6.0, h, w + ext, -t, h + 0.05]), other, "outside")]
@@ -320,6 +393,9 @@ class Placer:
         x0, x1, _ = shell.door
         self.taken = [np.array([x0 - 0.15, -1.0, x1 + 0.15, DOOR_ZONE_DEPTH])]  # door swing zone
         self.taken_labels = [-2]
+        if shell.notch is not None:  # the L's corner block
+            self.taken.append(np.array(shell.notch, np.float64))
+            self.taken_labels.append(-2)
         self.instances: list[Instance] = []
 
     def _walls(self):
@@ -417,7 +493,9 @@ def sample_layout(shell: Shell, room: str, rng: np.random.Generator, *, prior: n
                   force_region=None, region=None, clutter: tuple = (1, 3)) -> list[Instance]:
     """Draws a furniture layout for a room of type ``room`` from the room–object prior.
 
-    Each class is present with probability π(o | r) (:mod:`.prior`); chairs
+    Each class is present with probability ``α_r π(o | r)``
+    (:func:`.prior.presence_probabilities`: the room–object prior scaled to
+    MatterDoor's GT-present queries per context); chairs
     come in 1–4 (2–4 around a present table), other classes once; then 1–3
     (``clutter``) items of class "other".
 
@@ -434,11 +512,11 @@ def sample_layout(shell: Shell, room: str, rng: np.random.Generator, *, prior: n
     Returns:
       the placed instances (a class whose placement failed is absent).
     """
-    from mdjax.tasks import ROOMS
     from mdjax.vocab import DEFAULT_CLASSES
 
-    col = ROOMS.index(room)
-    present = rng.uniform(size=len(DEFAULT_CLASSES)) < prior[:, col]
+    from mdjax.synthdoor.prior import presence_probabilities
+
+    present = rng.uniform(size=len(DEFAULT_CLASSES)) < presence_probabilities(prior, room)
     if force is not None:
         present[DEFAULT_CLASSES.index(force)] = True
     placer = Placer(shell, rng)

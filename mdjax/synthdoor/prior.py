@@ -5,10 +5,11 @@ figure ``fig:object_scene_heatmaps``, Panel A ("Matterport prior ρ_{c,o}"),
 transcribed cell by cell from the TikZ source (``\\heatrow`` values are
 percentages; columns Bath, Bed, Kit, Living, Office). A value is the fraction
 of Matterport rooms of that type that contain at least one instance of the
-class. The generator draws object presence from it and the room-prior
-sampler uses the same table as its (non-learned) prior, so the prior is
-correct by construction: the benchmark measures how well a sampler uses a
-*known* prior, not how well it learns one.
+class. The generator draws object presence from it, scaled per room to
+MatterDoor's GT-present rate (:func:`presence_probabilities`), and the
+room-prior sampler uses the same table and scaling as its (non-learned)
+prior, so that prior is correct by construction: it is the well-specified
+reference. Misspecified samplers replace the table by a mixture.
 
 Room posterior (used by the room-prior sampler and the gate):
 
@@ -45,6 +46,76 @@ PRIOR_PERCENT = {
     "tv":           (0, 11, 7, 49, 24),
 }
 PRIOR_SOURCE = "paper appendix 'VLM Gate', fig:object_scene_heatmaps Panel A (Matterport room-object prior)"
+
+#: MatterDoor's composition by target room (paper appendix, table
+#: ``tab:app_room_generation_accounting``): contexts (= queries / 10, every context
+#: is paired with the ten classes), GT-present queries and 3D instances per room.
+MATTERDOOR_ROOMS = {
+    #              contexts, GT queries, 3D instances
+    "bathroom":    (4, 5, 6),
+    "bedroom":     (25, 31, 34),
+    "kitchen":     (18, 41, 56),
+    "living_room": (37, 43, 57),
+    "office":      (16, 24, 31),
+}
+MATTERDOOR_SOURCE = "paper appendix, tab:app_room_generation_accounting (MatterDoor-1k groups by target room)"
+QUERIES_PER_CONTEXT = 10  # paper §"Scene--Object Pairs": each context paired with the ten classes
+
+
+def room_mix() -> np.ndarray:
+    """f64[5] the share of contexts per room type (``ROOMS`` order): MatterDoor's 4/25/18/37/16 %."""
+    n = np.array([MATTERDOOR_ROOMS[r][0] for r in ROOMS], np.float64)
+    return n / n.sum()
+
+
+def presence_scale(prior=None) -> np.ndarray:
+    """f64[5] α_r = (MatterDoor GT-present queries per context of room r) / Σ_o π(o | r).
+
+    The Matterport table counts rooms that contain a class anywhere; MatterDoor's
+    GT-present queries are the classes realised in the *hidden* target room after
+    curation (1.16–2.28 per context, against 2.2–4.7 expected under π). Scaling π
+    by α_r per room keeps the table's shape (which classes go with which room) and
+    matches MatterDoor's GT-present queries per context in expectation (before the
+    rule that drops instances more than 50 % inside the crop, which lowers it a little).
+    Computed from the default table π, never from a sampler's prior (so every prior
+    handed to :func:`presence_probabilities` gets the generator's scale).
+    """
+    pi = prior_matrix() if prior is None else np.asarray(prior, np.float64)
+    target = np.array([MATTERDOOR_ROOMS[r][1] / MATTERDOOR_ROOMS[r][0] for r in ROOMS], np.float64)
+    corr = np.array([PRESENCE_CORRECTION[r] for r in ROOMS], np.float64)
+    return corr * target / pi.sum(0)
+
+
+#: Per-room factor on α_r that compensates the instances lost to placement failures and to
+#: the > 50 %-inside-the-crop rule, so that GT-present queries per context (after both)
+#: match MatterDoor's. Set by ``experiments/synthdoor3_calibrate.py --contexts 60`` (its own
+#: seeds 910 000–910 004, never the benchmark's; two rounds: 1.0 → 1.744/1.617/1.752/1.395/1.607 →
+#: these) before any sampler was scored on ``synthdoor-3``, then frozen.
+PRESENCE_CORRECTION = {"bathroom": 1.924, "bedroom": 1.562, "kitchen": 1.46, "living_room": 1.37, "office": 1.644}
+
+
+def presence_probabilities(prior, room: str) -> np.ndarray:
+    """f64[10] P(class present | room) of the generator: ``clip(α_r · prior[:, r], 0, 1)``.
+
+    Args:
+      prior: f[10 5] a room–object table (π for the generator and the room prior;
+        a mixture for misspecified samplers).
+      room: one of ``ROOMS``.
+    """
+    if room not in ROOMS:
+        raise ValueError(f"room: expected one of {ROOMS}, got {room!r}")
+    pi = np.asarray(prior, np.float64)
+    if pi.shape != (len(DEFAULT_CLASSES), len(ROOMS)):
+        raise ValueError(f"prior: expected f[10 5], got shape {pi.shape}")
+    col = ROOMS.index(room)
+    return np.clip(presence_scale()[col] * pi[:, col], 0.0, 1.0)
+
+
+def presence_matrix(prior=None) -> np.ndarray:
+    """f64[10 5] the generator's presence probabilities for every room (:func:`presence_probabilities`)."""
+    pi = prior_matrix() if prior is None else np.asarray(prior, np.float64)
+    return np.stack([presence_probabilities(pi, r) for r in ROOMS], 1)
+
 
 #: Visibility probability q_vis and clipping ε of the room posterior (module docstring).
 Q_VIS = 0.5
