@@ -36,24 +36,38 @@ def eval_gen(
     checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint directory (resume an interrupted run)."),
     metrics: Optional[str] = typer.Option(None, help="Registered metrics to report (default: all)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
+    allow_path_outside: bool = typer.Option(False, help="Allow gt_points paths outside the tasks file's folder."),
 ):
     """Generative metrics (p_det, mOPR/bOPR over K x tau, energy, Chamfer, D_sem, coverage)."""
     from mdjax.generative import GenConfig, evaluate_gen
     from mdjax.io import load_worlds, write_json
+    from mdjax.runlock import check_output_file, check_run_dir
     from mdjax.tasks import read_tasks
 
     try:
+        # every output path is checked before any work
+        check_output_file(out, field="--out", inputs=[tasks, worlds])
+        if checkpoint is not None:
+            check_run_dir(checkpoint, field="--checkpoint")
+            if out.absolute().is_relative_to(checkpoint.absolute()):
+                raise ValueError(f"--out: expected a path outside the checkpoint directory, got {out}")
         cfg = GenConfig(ks=_split(k, int, "K"), taus=_split(tau, float, "tau"), voxel=voxel, chamfer=chamfer,
                         chamfer_voxel=chamfer_voxel, chamfer_form=chamfer_form, delta=delta, interval=interval,
                         task_batch=task_batch,
                         metrics=None if metrics is None else _split(metrics, str, "metrics"))
-        task_list = read_tasks(tasks)
+        task_list = read_tasks(tasks, allow_path_outside=allow_path_outside)
+        check_output_file(out, field="--out", inputs=[tasks.parent / t.gt_points_path for t in task_list
+                                                      if t.gt_points_path is not None])
         w, ids, _ = load_worlds(worlds, fuse_visible=fuse_visible)
         result = evaluate_gen(task_list, w, task_ids=ids, config=cfg, checkpoint_dir=checkpoint, progress=progress)
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)
-    write_json(out, result)
+    try:
+        write_json(out, result)
+    except OSError as e:
+        typer.echo(f"error: --out: could not write {out}: {e.strerror or e}", err=True)
+        raise typer.Exit(1)
     typer.echo(report.gen_table(result))
     typer.echo(f"wrote {out}")
 
@@ -67,7 +81,11 @@ def example(
     """Writes the small built-in example dataset (seeded, procedural)."""
     from mdjax.example import write_example
 
-    info = write_example(out, num_tasks=tasks, num_worlds=worlds, seed=seed)
+    try:
+        info = write_example(out, num_tasks=tasks, num_worlds=worlds, seed=seed)
+    except ValueError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2)
     typer.echo(json.dumps(info))
 
 
@@ -88,10 +106,15 @@ def baseline(
     from mdjax.tasks import read_tasks
     from mdjax.worlds import pad_clouds
 
+    from mdjax.runlock import check_output_file
+
     if name not in BASELINES:
         typer.echo(f"error: baseline: expected one of {BASELINES}, got {name!r}", err=True)
         raise typer.Exit(2)
     try:
+        check_output_file(out, field="--out", inputs=[tasks])
+        if samples < 1:
+            raise ValueError(f"--samples: expected an integer >= 1, got {samples}")
         task_list = read_tasks(tasks)
         fn = getattr(baselines, name)
         kw = {"num_samples": samples}

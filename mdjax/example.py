@@ -84,9 +84,35 @@ def _place(names, w, d, rng):
     return placed
 
 
+#: Clearance (m) between the example's robot start and any furniture box (> the default footprint's circumradius).
+START_CLEARANCE = 0.45
+
+
+def free_start(objects, w: float, d: float, clearance: float = START_CLEARANCE) -> np.ndarray:
+    """A start ``(x, y, θ = π/2)`` inside the search polygon, near the ``y = 0`` wall (the door side),
+    at least ``clearance`` from every furniture box and wall (deterministic: no random draw)."""
+    xs = sorted(np.arange(clearance, w - clearance + 1e-9, 0.05), key=lambda x: (abs(x - w / 2), x))
+    for y in np.arange(clearance, d - clearance + 1e-9, 0.05):
+        for x in xs:
+            if all(np.hypot(max(b[0] - x, 0.0, x - b[3]), max(b[1] - y, 0.0, y - b[4])) >= clearance
+                   for _, b in objects):
+                return np.array([x, y, np.pi / 2], np.float32)
+    return np.array([w / 2, d / 2, np.pi / 2], np.float32)
+
+
 def make_example(num_tasks: int = 6, num_worlds: int = 16, *, seed: int = 0, density: float = 100.0,
                  keep: float = 0.85, jitter: float = 0.6, vocab: Vocabulary = DEFAULT_VOCAB):
-    """Builds ``(tasks, points f32[T N M 4], task_ids)``; GT clouds are in ``task.gt_points``."""
+    """Builds ``(tasks, points f32[T N M 4], task_ids)``; GT clouds are in ``task.gt_points``.
+
+    Each task's robot start lies inside its search polygon, clear of the GT furniture
+    (:func:`free_start`), so every command (``eval gen``, ``eval plan``, ``collide``,
+    ``baseline``) runs on the example.
+    """
+    for name, value, lo in (("tasks", num_tasks, 1), ("worlds", num_worlds, 1)):
+        if isinstance(value, bool) or int(value) != value or value < lo:
+            raise ValueError(f"--{name}: expected an integer >= {lo}, got {value!r}")
+    if not (np.isfinite(density) and density > 0):
+        raise ValueError(f"density: expected a positive number, got {density!r}")
     rng = np.random.default_rng(seed)
     tasks, worlds = [], []
     for t in range(num_tasks):
@@ -116,7 +142,7 @@ def make_example(num_tasks: int = 6, num_worlds: int = 16, *, seed: int = 0, den
                           gt_boxes=target_box[None].astype(np.float32), gt_points=gt,
                           search_volume=SearchVolume(poly, np.array([0.0, 2.5], np.float32)),
                           split=("partially_in_crop", "not_in_crop")[t % 2],
-                          start=np.array([w / 2, -0.6, np.pi / 2], np.float32),
+                          start=free_start(objects, w, d),
                           gt_points_path=f"gt/ex{t:03d}.npy"))
     m = max(len(c) for s in worlds for c in s)
     from mdjax.worlds import bucket_size
@@ -128,7 +154,9 @@ def make_example(num_tasks: int = 6, num_worlds: int = 16, *, seed: int = 0, den
 
 def write_example(out_dir, **kwargs) -> dict:
     """Writes ``tasks.jsonl``, ``worlds.npz`` and ``gt/*.npy`` under ``out_dir``."""
-    out = Path(out_dir)
+    from mdjax.runlock import check_run_dir
+
+    out = check_run_dir(out_dir, field="out")
     tasks, points, ids = make_example(**kwargs)
     (out / "gt").mkdir(parents=True, exist_ok=True)
     for t in tasks:

@@ -138,9 +138,26 @@ class Task:
         return obj
 
 
+def resolve_gt_path(value, base_dir, *, field: str, allow_outside: bool = False) -> Path:
+    """``base_dir / value``; refused unless a string path inside ``base_dir`` (the tasks file's
+    folder, symlinks resolved) or ``allow_outside``."""
+    if not isinstance(value, str) or not value.strip():
+        validate.fail(field, "a path string relative to the tasks file's folder", repr(value))
+    base = Path(base_dir).resolve()
+    path = (base / value).resolve()
+    if not allow_outside and not path.is_relative_to(base):
+        validate.fail(field, f"a path inside the tasks file's folder {base} (or pass --allow-path-outside)",
+                      f"{value!r} -> {path}")
+    return path
+
+
 def parse_task(obj: dict, *, base_dir: str | os.PathLike = ".", vocab: Vocabulary = DEFAULT_VOCAB,
-               where: str = "task", load_points: bool = True) -> Task:
-    """Validates one JSON object into a :class:`Task`."""
+               where: str = "task", load_points: bool = True, allow_path_outside: bool = False) -> Task:
+    """Validates one JSON object into a :class:`Task`.
+
+    ``room`` must be one of :data:`ROOMS`; ``gt_points`` is resolved inside
+    ``base_dir`` (see :func:`resolve_gt_path`) unless ``allow_path_outside``.
+    """
     if not isinstance(obj, dict):
         validate.fail(where, "a JSON object", type(obj).__name__)
     for key in ("task_id", "room", "object", "gt_boxes"):
@@ -152,6 +169,8 @@ def parse_task(obj: dict, *, base_dir: str | os.PathLike = ".", vocab: Vocabular
         validate.fail(where, "only known fields", f"unknown fields {sorted(unknown)}")
     tid = str(obj["task_id"])
     where = f"task {tid!r}"
+    if obj["room"] not in ROOMS:
+        validate.fail(f"{where}.room", f"one of {ROOMS}", repr(obj["room"]))
     try:
         label = vocab.label_of(str(obj["object"]))
     except ValueError as e:
@@ -161,8 +180,10 @@ def parse_task(obj: dict, *, base_dir: str | os.PathLike = ".", vocab: Vocabular
     boxes = validate.as_boxes(obj["gt_boxes"], field=f"{where}.gt_boxes")
     gt_points = None
     gt_path = obj.get("gt_points")
-    if gt_path is not None and load_points:
-        gt_points = load_gt_points(Path(base_dir) / gt_path, field=f"{where}.gt_points", vocab=vocab)
+    if gt_path is not None:
+        full = resolve_gt_path(gt_path, base_dir, field=f"{where}.gt_points", allow_outside=allow_path_outside)
+        if load_points:
+            gt_points = load_gt_points(full, field=f"{where}.gt_points", vocab=vocab)
     region = None
     if obj.get("score_region") is not None:
         region = validate.as_boxes(obj["score_region"], field=f"{where}.score_region")
@@ -177,6 +198,8 @@ def parse_task(obj: dict, *, base_dir: str | os.PathLike = ".", vocab: Vocabular
         start = np.asarray(obj["start"], dtype=np.float64)
         if start.shape != (3,) or not np.isfinite(start).all():
             validate.fail(f"{where}.start", "[x, y, theta] finite", obj["start"])
+        if np.abs(start[:2]).max() > validate.COORD_LIMIT:
+            validate.fail(f"{where}.start", f"x, y within +-{validate.COORD_LIMIT:g} m", obj["start"])
         start = start.astype(np.float32)
     hidden = None
     if obj.get("hidden_polygon") is not None:
@@ -206,26 +229,30 @@ def load_gt_points(path: Path, *, field: str, vocab: Vocabulary = DEFAULT_VOCAB)
     return validate.as_points(arr, field=field, ranks=(2,), vocab=vocab)
 
 
-def read_tasks(path: str | os.PathLike, *, vocab: Vocabulary = DEFAULT_VOCAB, load_points: bool = True) -> list[Task]:
-    """Reads a tasks ``.jsonl`` file; ids must be unique."""
+def read_tasks(path: str | os.PathLike, *, vocab: Vocabulary = DEFAULT_VOCAB, load_points: bool = True,
+               allow_path_outside: bool = False) -> list[Task]:
+    """Reads a tasks ``.jsonl`` file (UTF-8); ids must be unique."""
     path = Path(path)
     if not path.is_file():
         validate.fail("tasks", "an existing JSON Lines file", str(path))
     tasks, seen = [], set()
-    with open(path) as fh:
-        for lineno, line in enumerate(fh, 1):
-            if not line.strip():
-                continue
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise ValueError(f"tasks line {lineno}: invalid JSON ({e.msg})") from None
-            task = parse_task(obj, base_dir=path.parent, vocab=vocab, where=f"tasks line {lineno}",
-                              load_points=load_points)
-            if task.task_id in seen:
-                validate.fail(f"tasks line {lineno}.task_id", "unique ids", task.task_id)
-            seen.add(task.task_id)
-            tasks.append(task)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        validate.fail("tasks", "a UTF-8 JSON Lines file", f"a binary file {path} (byte {e.start} is not UTF-8)")
+    for lineno, line in enumerate(text.split("\n"), 1):
+        if not line.strip():
+            continue
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"tasks line {lineno}: invalid JSON ({e.msg}) in {path}") from None
+        task = parse_task(obj, base_dir=path.parent, vocab=vocab, where=f"tasks line {lineno}",
+                          load_points=load_points, allow_path_outside=allow_path_outside)
+        if task.task_id in seen:
+            validate.fail(f"tasks line {lineno}.task_id", "unique ids", task.task_id)
+        seen.add(task.task_id)
+        tasks.append(task)
     if not tasks:
         validate.fail("tasks", "at least one task", f"an empty file {path}")
     return tasks

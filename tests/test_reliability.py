@@ -1,0 +1,357 @@
+"""Hostile inputs and runs: stale resumes, errors before compute, silent wrong results, locks, file modes."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from mdjax import validate
+from mdjax.cli import app
+from mdjax.example import write_example
+from mdjax.io import atomic_write_text, load_worlds, save_worlds
+from mdjax.runlock import RunLock, check_output_file, check_run_dir, holder_pid
+from mdjax.tasks import read_tasks
+
+ROOT = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+
+
+def _one_line_error(result, *needles):
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    err = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert len(err) == 1, result.output
+    for n in needles:
+        assert n in err[0], err[0]
+    return err[0]
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory):
+    d = tmp_path_factory.mktemp("example")
+    write_example(d, num_tasks=2, num_worlds=2, seed=0, density=15.0)
+    return d
+
+
+# -- convexity -------------------------------------------------------------------------
+
+
+def _star(k=5, step=2):
+    return [[math.cos(math.pi / 2 + 2 * math.pi * step * i / k), math.sin(math.pi / 2 + 2 * math.pi * step * i / k)]
+            for i in range(k)]
+
+
+def test_pentagram_is_not_convex():
+    with pytest.raises(ValueError, match="search_volume.polygon: expected a simple convex polygon"):
+        validate.as_polygon(_star())
+    # its convex hull (the same points in hull order) is accepted
+    assert validate.as_polygon(_star(step=1)).shape == (5, 2)
+
+
+@given(st.integers(4, 9), st.randoms(use_true_random=False))
+def test_points_in_convex_position_are_convex_only_in_hull_order(p, rnd):
+    ang = np.sort(np.array([rnd.uniform(0, 2 * math.pi) for _ in range(p)]))
+    if np.min(np.diff(np.r_[ang, ang[0] + 2 * math.pi])) < 0.05:
+        return  # nearly coincident vertices: tolerance territory
+    pts = np.c_[np.cos(ang), np.sin(ang)] * 3.0 + 1.0
+    order = list(range(p))
+    rnd.shuffle(order)
+    # the only simple polygon through points in convex position is the hull order (any rotation or reversal)
+    rotations = [list(np.roll(range(p), s)) for s in range(p)]
+    cyclic = order in rotations or order[::-1] in rotations
+    if cyclic:
+        assert validate.as_polygon(pts[order]).shape == (p, 2)
+    else:
+        with pytest.raises(ValueError, match="polygon"):
+            validate.as_polygon(pts[order])
+
+
+# -- coordinates and field names ---------------------------------------------------------
+
+
+def test_far_finite_outlier_is_refused_with_the_bound(tmp_path):
+    pts = np.zeros((1, 2, 8, 4), np.float32)
+    pts[..., 3] = 1
+    pts[0, 1, 3, 0] = 1e20
+    save_worlds(tmp_path / "w.npz", pts, task_ids=["a"])
+    with pytest.raises(ValueError, match=r"worlds.points: expected coordinates within \+-10000 m.*1e\+20 at index "
+                                         r"\(0, 1, 3, 0\)"):
+        load_worlds(tmp_path / "w.npz")
+    # padding rows are not coordinates
+    pts[0, 1, 3] = [1e20, 0, 0, -1]
+    save_worlds(tmp_path / "p.npz", pts, task_ids=["a"])
+    load_worlds(tmp_path / "p.npz")
+
+
+def test_plain_npy_as_worlds_names_the_field(tmp_path):
+    np.save(tmp_path / "w.npy", np.zeros((2, 8, 4), np.float32))
+    with pytest.raises(ValueError, match="worlds: expected an .npz archive.*plain .npy"):
+        load_worlds(tmp_path / "w.npy")
+
+
+def _task(**kw):
+    obj = {"task_id": "t0", "room": "bedroom", "object": "bed", "gt_boxes": [[0, 0, 0, 1, 1, 1]]}
+    obj.update(kw)
+    return obj
+
+
+def _write(path, *objs):
+    path.write_text("".join(json.dumps(o) + "\n" for o in objs))
+    return path
+
+
+@pytest.mark.parametrize("kw, needle", [
+    ({"gt_points": 5}, "task 't0'.gt_points: expected a path string"),
+    ({"gt_points": "../outside.npy"}, "task 't0'.gt_points: expected a path inside the tasks file's folder"),
+    ({"gt_points": "/etc/passwd"}, "task 't0'.gt_points: expected a path inside the tasks file's folder"),
+    ({"gt_boxes": [[0, 0, 0, 1, 1, "a"]]}, "task 't0'.gt_boxes: expected"),
+    ({"search_volume": {"polygon": [[0, 0], [1, 0], ["a", 1]], "z": [0, 1]}}, "task 't0'.search_volume.polygon"),
+    ({"room": "garage"}, "task 't0'.room: expected one of"),
+    ({"room": "Bedroom"}, "task 't0'.room: expected one of"),
+    ({"start": [1e20, 0, 0]}, "task 't0'.start"),
+])
+def test_task_fields_are_named(tmp_path, kw, needle):
+    (tmp_path / "sub").mkdir()
+    with pytest.raises(ValueError) as e:
+        read_tasks(_write(tmp_path / "sub" / "tasks.jsonl", _task(**kw)))
+    assert needle in str(e.value)
+
+
+def test_gt_points_outside_allowed_only_on_request(tmp_path):
+    np.save(tmp_path / "gt.npy", np.zeros((4, 3), np.float32))
+    (tmp_path / "sub").mkdir()
+    path = _write(tmp_path / "sub" / "tasks.jsonl", _task(gt_points="../gt.npy"))
+    with pytest.raises(ValueError, match="allow-path-outside"):
+        read_tasks(path)
+    assert read_tasks(path, allow_path_outside=True)[0].gt_points.shape == (4, 4)
+
+
+def test_binary_tasks_file_names_the_file(tmp_path):
+    (tmp_path / "t.jsonl").write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(ValueError, match=r"tasks: expected a UTF-8 JSON Lines file, got a binary file .*t.jsonl"):
+        read_tasks(tmp_path / "t.jsonl")
+
+
+# -- file modes --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o002, 0o077])
+def test_atomic_writes_get_the_umask_mode(tmp_path, mask):
+    old = os.umask(mask)
+    try:
+        atomic_write_text(tmp_path / "a.txt", "x")
+        with open(tmp_path / "b.txt", "w") as fh:  # what any other tool would create
+            fh.write("x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == (tmp_path / "b.txt").stat().st_mode & 0o777
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+# -- output paths before compute ---------------------------------------------------------
+
+
+def _no_compute(monkeypatch):
+    import mdjax.generative as G
+
+    def boom(*a, **k):
+        raise AssertionError("the evaluation ran")
+
+    monkeypatch.setattr(G, "evaluate_gen", boom)
+    monkeypatch.setattr(G, "per_sample_statistics", boom)
+
+
+def test_eval_gen_checks_output_paths_before_any_work(example, tmp_path, monkeypatch):
+    _no_compute(monkeypatch)
+    base = ["eval", "gen", "--tasks", str(example / "tasks.jsonl"), "--worlds", str(example / "worlds.npz"),
+            "--K", "1", "--no-progress"]
+    (tmp_path / "afile").write_text("x")
+    cases = [
+        (["--out", str(tmp_path)], "--out: expected a file path, got an existing directory"),
+        (["--out", str(tmp_path / "afile" / "r.json")], "--out: expected a path under a directory"),
+        (["--out", str(example / "tasks.jsonl")], "--out: expected a path different from every input"),
+        (["--out", str(example / "worlds.npz")], "--out: expected a path different from every input"),
+        (["--out", str(example / "gt" / "ex000.npy")], "--out: expected a path different from every input"),
+        (["--out", str(tmp_path / "r.json"), "--checkpoint", str(tmp_path / "afile")],
+         "--checkpoint: expected a directory, got an existing file"),
+    ]
+    for extra, needle in cases:
+        _one_line_error(runner.invoke(app, base + extra), needle)
+    if os.geteuid() != 0:  # root writes anywhere
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        _one_line_error(runner.invoke(app, base + ["--out", str(ro / "r.json")]), "--out: expected a writable")
+
+
+def test_baseline_checks_output_before_work(example, tmp_path, monkeypatch):
+    import mdjax.baselines as B
+
+    monkeypatch.setattr(B, "centroid_box", lambda *a, **k: (_ for _ in ()).throw(AssertionError("ran")))
+    _one_line_error(runner.invoke(app, ["baseline", "centroid_box", "--tasks", str(example / "tasks.jsonl"),
+                                        "--out", str(tmp_path)]), "--out: expected a file path")
+
+
+def test_example_rejects_zero_tasks(tmp_path):
+    _one_line_error(runner.invoke(app, ["example", str(tmp_path / "e"), "--tasks", "0"]), "--tasks", ">= 1")
+    (tmp_path / "f").write_text("x")
+    _one_line_error(runner.invoke(app, ["example", str(tmp_path / "f")]), "out: expected a directory")
+
+
+def test_example_start_lies_inside_the_search_polygon():
+    from mdjax.collide import _inside_polygon_np
+    from mdjax.example import START_CLEARANCE, make_example
+
+    tasks, _, _ = make_example(num_tasks=5, num_worlds=1, seed=3, density=10.0)
+    for t in tasks:
+        assert _inside_polygon_np(t.start[None, :2].astype(np.float64),
+                                  t.search_volume.polygon.astype(np.float64)).all()
+        for box in t.gt_boxes:  # the target's GT box is clear of the start
+            dx = max(box[0] - t.start[0], 0, t.start[0] - box[3])
+            dy = max(box[1] - t.start[1], 0, t.start[1] - box[4])
+            assert math.hypot(dx, dy) >= START_CLEARANCE - 1e-6
+
+
+# -- the lock --------------------------------------------------------------------------
+
+HOLD = textwrap.dedent("""
+    import sys, time
+    from mdjax.runlock import RunLock
+    lock = RunLock(sys.argv[1])
+    print("locked", flush=True)
+    time.sleep(120)
+""")
+
+
+def _hold(directory):
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(directory)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "locked"
+    return proc
+
+
+def test_second_process_on_a_run_directory_is_refused_with_the_holders_pid(tmp_path):
+    run = tmp_path / "run"
+    proc = _hold(run)
+    try:
+        with pytest.raises(ValueError, match=rf"locked by pid {proc.pid}"):
+            RunLock(run)
+        from mdjax.checkpoint import ChunkCheckpoint
+        from mdjax.runlock import Fingerprint
+
+        with pytest.raises(ValueError, match=rf"--checkpoint: .*locked by pid {proc.pid}"):
+            ChunkCheckpoint(run, Fingerprint().add("x", "1"))
+        assert holder_pid(run) == proc.pid
+    finally:
+        proc.kill()
+        proc.wait()
+    # a killed holder leaves no stale lock
+    with RunLock(run):
+        assert holder_pid(run) == os.getpid()
+    with RunLock(run):  # released on exit, taken again
+        pass
+
+
+def test_run_dir_checks(tmp_path):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ValueError, match="expected a directory, got an existing file"):
+        check_run_dir(tmp_path / "f")
+    with pytest.raises(ValueError, match="expected a file path"):
+        check_output_file(tmp_path)
+
+
+# -- stale resumes and the last chunk ------------------------------------------------------
+
+
+def test_resume_with_moved_coordinates_or_another_metric_body_is_refused(example, tmp_path, monkeypatch):
+    import mdjax.generative as G
+    from mdjax.generative import GenConfig, evaluate_gen
+    from mdjax.registry import METRICS, MetricRegistry
+
+    tasks = read_tasks(example / "tasks.jsonl")
+    worlds, ids, _ = load_worlds(example / "worlds.npz")
+    cfg = GenConfig(ks=(1, 2), chamfer="none", task_batch=8)
+    widths = []
+    orig = G._Buffers.placement
+
+    def spy(self, pts, *a, **k):
+        widths.append(int(pts.shape[0]))
+        return orig(self, pts, *a, **k)
+
+    monkeypatch.setattr(G._Buffers, "placement", spy)
+    reg = MetricRegistry((METRICS["p_det"],))
+    ckpt = tmp_path / "ckpt"
+    first = evaluate_gen(tasks, worlds, task_ids=ids, config=cfg, registry=reg, checkpoint_dir=ckpt, progress=False)
+    assert widths == [2]  # two tasks with --task-batch 8: the chunk holds 2, not 8
+    assert first["run"]["chunks_computed"] == 1
+    again = evaluate_gen(tasks, worlds, task_ids=ids, config=cfg, registry=reg, checkpoint_dir=ckpt, progress=False)
+    assert again["run"]["chunks_computed"] == 0 and again["tasks"] == first["tasks"]
+
+    # move nearly every x coordinate by 3 m (the old strided digest saw none of it)
+    pts = np.array(worlds.points)
+    real = pts[..., 3] >= 0
+    moved = pts.copy()
+    moved[..., 0] = np.where(real, pts[..., 0] + 3.0, pts[..., 0])
+    moved.reshape(-1, 4)[::192, 0] = pts.reshape(-1, 4)[::192, 0]
+    from mdjax.worlds import Worlds
+
+    with pytest.raises(ValueError, match=r"checkpoint_dir \(--checkpoint\): .*a run whose worlds differ"):
+        evaluate_gen(tasks, Worlds.from_numpy(moved), task_ids=ids, config=cfg, registry=reg, checkpoint_dir=ckpt,
+                     progress=False)
+
+    # same metric name, another body
+    def p_det(points, task):
+        return METRICS["p_det"].fn(points, task) * 0
+
+    other = MetricRegistry((dataclasses.replace(METRICS["p_det"], fn=p_det),))
+    with pytest.raises(ValueError, match=r"a run whose metric:p_det differ"):
+        evaluate_gen(tasks, worlds, task_ids=ids, config=cfg, registry=other, checkpoint_dir=ckpt, progress=False)
+    # another GT cloud (same tasks file text)
+    t2 = [tasks[0].__class__(**{**tasks[0].__dict__, "gt_points": tasks[0].gt_points + 0.5}), tasks[1]]
+    with pytest.raises(ValueError, match=r"a run whose gt_points:ex000 differ"):
+        evaluate_gen(t2, worlds, task_ids=ids, config=cfg, registry=reg, checkpoint_dir=ckpt, progress=False)
+    assert widths == [2]  # no refused run reached a kernel
+
+
+def test_chunk_memory_estimate(monkeypatch):
+    from mdjax import resources
+
+    monkeypatch.setenv("MDJAX_MEMORY_LIMIT", str(10 * resources.gen_task_bytes(16, 1000)))
+    assert resources.fit_gen_chunk(8, 16, 1000) == int(10 * resources.BUDGET_FRACTION)
+    assert resources.fit_gen_chunk(2, 16, 1000) == 2
+    with pytest.raises(ValueError, match=r"worlds: expected a chunk of 1 task\(s\) that fits in memory"):
+        resources.fit_gen_chunk(8, 16, 100_000)
+    with pytest.raises(ValueError, match="MDJAX_MEMORY_LIMIT"):
+        monkeypatch.setenv("MDJAX_MEMORY_LIMIT", "lots")
+        resources.available_memory()
+
+
+def test_eval_gen_refuses_a_chunk_that_cannot_fit_before_any_kernel(example, monkeypatch):
+    import mdjax.generative as G
+
+    monkeypatch.setenv("MDJAX_MEMORY_LIMIT", "1000")
+    monkeypatch.setattr(G, "_placement", lambda *a, **k: (_ for _ in ()).throw(AssertionError("kernel ran")))
+    r = runner.invoke(app, ["eval", "gen", "--tasks", str(example / "tasks.jsonl"), "--worlds",
+                            str(example / "worlds.npz"), "--out", str(example / "r.json"), "--K", "1",
+                            "--no-progress"])
+    _one_line_error(r, "worlds: expected a chunk of 1 task(s) that fits in memory")
+    assert not (example / "r.json").exists()
+
+
+def test_lock_file_holds_no_data_and_waits_no_time(tmp_path):
+    t = time.perf_counter()
+    with RunLock(tmp_path / "d") as lock:
+        assert lock.path.read_text().strip() == str(os.getpid())
+    assert time.perf_counter() - t < 1.0
