@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-transformers = pytest.importorskip("transformers", reason="model backends need transformers (scripts/install_models.sh)")
+transformers = pytest.importorskip("transformers", reason="model backends need transformers (the perception extra)")
 
 from perception.camera import Intrinsics  # noqa: E402
 from perception.depth import DepthProEstimator, native_size  # noqa: E402
