@@ -677,72 +677,77 @@ def summarize(results: Sequence[dict], *, key=None, num_resamples: int = 10_000,
     def found_of(m):
         return np.array([bool(r["methods"][m].get("path_found", r["methods"][m].get("found"))) for r in results])
 
-    def boot(k, values, mask):
-        point, means = kr.cluster_bootstrap_means(k, jnp.asarray(values, jnp.float32), jnp.asarray(mask),
-                                                  jnp.asarray(cid), num_clusters=num_clusters,
-                                                  num_resamples=num_resamples)
-        return np.asarray(point), np.asarray(means)
+    # Every column of every table is resampled with one set of cluster draws (one compile per T, C).
+    cols, masks, names = [], [], []
 
-    def iv(point, lo, hi, n_tasks):
-        return {"value": _num(point), "lo": _num(lo), "hi": _num(hi), "num_tasks": int(n_tasks),
+    def add(name, values, mask):
+        v = np.asarray(values, np.float32)
+        cols.append(v)
+        masks.append(np.broadcast_to(np.asarray(mask, bool), v.shape) & np.isfinite(v))
+        names.append(name)
+
+    hv_of = {}
+    for m in methods:
+        found = found_of(m)
+        for f in MEAN_METRICS:
+            add(("all", m, f), col(m, f), True)
+            add(("path", m, f), col(m, f), found)
+        add(("all", m, "path_found"), found.astype(np.float32), True)
+        add(("all", m, "p_plan_in_sample"),
+            np.array([r["methods"][m]["p_plan_in_sample"]["value"] for r in results], np.float32), True)
+        hv = [r["methods"][m].get("p_plan_heldout") for r in results]
+        if any(h is not None for h in hv):
+            hv_of[m] = hv
+            met = [h.get("metrics") if h is not None else None for h in hv]
+            add(("held", m, "mean"), [np.nan if h is None else h["value"] for h in hv], True)
+            add(("held", m, "replayed_p_tgt"), [np.nan if x is None else x["p_tgt"] for x in met], True)
+            add(("held", m, "replayed_safe_reach"), [np.nan if x is None else x["safe_reach"] for x in met], True)
+    pairs = [b for b in BASELINES if b in methods]
+    for b in pairs:
+        for f in PAIRED_METRICS:
+            a_, b_ = col("ours", f), col(b, f)
+            ok = np.isfinite(a_) & np.isfinite(b_)
+            add(("pair", b, f), np.where(ok, a_ - b_, 0.0), ok)
+    values, mask = np.stack(cols, 1), np.stack(masks, 1)
+    point, bm = kr.cluster_bootstrap_means(key, jnp.asarray(values), jnp.asarray(mask), jnp.asarray(cid),
+                                           num_clusters=num_clusters, num_resamples=num_resamples)
+    point, bm = np.asarray(point), np.asarray(bm)
+    lo, hi = _percentile(bm, level)
+    at = {n: j for j, n in enumerate(names)}
+
+    def iv(name):
+        j = at[name]
+        return {"value": _num(point[j]), "lo": _num(lo[j]), "hi": _num(hi[j]), "num_tasks": int(mask[:, j].sum()),
                 "covers": "tasks", "level": level}
 
     means, with_path, task_iv, heldout = {}, {}, {}, {}
-    for mi, m in enumerate(methods):
-        found = found_of(m)
-        table = np.stack([col(m, f) for f in MEAN_METRICS], 1)                     # [T F]
-        p_in = np.array([r["methods"][m]["p_plan_in_sample"]["value"] for r in results], np.float32)
-        table = np.concatenate([table, found[:, None].astype(np.float32), p_in[:, None]], 1)
-        names = MEAN_METRICS + ("path_found", "p_plan_in_sample")
-        fin = np.isfinite(table)
-        k_m = jax.random.fold_in(key, 1000 + mi)
-        pt, bm = boot(k_m, table, fin)
-        lo, hi = _percentile(bm, level)
-        means[m] = {f: _num(pt[j]) for j, f in enumerate(names)}
+    for m in methods:
+        all_names = MEAN_METRICS + ("path_found", "p_plan_in_sample")
+        means[m] = {f: _num(point[at[("all", m, f)]]) for f in all_names}
         means[m]["p_plan"] = means[m]["p_plan_in_sample"]  # legacy alias: in-sample, optimistic
-        task_iv[m] = {f: iv(pt[j], lo[j], hi[j], fin[:, j].sum()) for j, f in enumerate(names)}
+        task_iv[m] = {f: iv(("all", m, f)) for f in all_names}
         task_iv[m]["p_plan_in_sample"]["optimistic"] = True
-        sub = np.stack([col(m, f) for f in MEAN_METRICS], 1)
-        fin2 = np.isfinite(sub) & found[:, None]
-        pt2, bm2 = boot(jax.random.fold_in(key, 2000 + mi), sub, fin2)
-        lo2, hi2 = _percentile(bm2, level)
-        with_path[m] = {"num_tasks": int(found.sum()),
-                        **{f: iv(pt2[j], lo2[j], hi2[j], fin2[:, j].sum()) for j, f in enumerate(MEAN_METRICS)}}
-        hv = [r["methods"][m].get("p_plan_heldout") for r in results]
-        ok = np.array([h is not None for h in hv])
-        if ok.any():
-            val = np.array([h["value"] if h is not None else np.nan for h in hv], np.float32)
-            pth = np.array([h["metrics"]["p_tgt"] if h is not None and h.get("metrics") else np.nan for h in hv],
-                           np.float32)
-            srh = np.array([h["metrics"]["safe_reach"] if h is not None and h.get("metrics") else np.nan
-                            for h in hv], np.float32)
-            tab = np.stack([val, pth, srh], 1)
-            pt3, bm3 = boot(jax.random.fold_in(key, 3000 + mi), tab, np.isfinite(tab))
-            lo3, hi3 = _percentile(bm3, level)
-            n_h = np.array([h["n_heldout"] for h in hv if h is not None])
-            h_fw = int(ok.sum())
+        with_path[m] = {"num_tasks": int(found_of(m).sum()), **{f: iv(("path", m, f)) for f in MEAN_METRICS}}
+        if m in hv_of:
+            n_h = np.array([h["n_heldout"] for h in hv_of[m] if h is not None])
+            h_fw = len(n_h)
             eps = bounds.hoeffding_eps(int(n_h.min()), delta, num_hypotheses=h_fw)
             heldout[m] = {
-                "mean": iv(pt3[0], lo3[0], hi3[0], ok.sum()),
-                "replayed_p_tgt": iv(pt3[1], lo3[1], hi3[1], np.isfinite(pth).sum()),
-                "replayed_safe_reach": iv(pt3[2], lo3[2], hi3[2], np.isfinite(srh).sum()),
+                "mean": iv(("held", m, "mean")), "replayed_p_tgt": iv(("held", m, "replayed_p_tgt")),
+                "replayed_safe_reach": iv(("held", m, "replayed_safe_reach")),
                 "all_tasks_simultaneous": {
                     "statement": "with probability >= 1 - delta, for every task at once, |p_plan_heldout - "
                                  "p_true(held-out path)| <= half_width (Hoeffding, union bound over tasks)",
                     "method": "hoeffding", "delta": delta, "num_hypotheses": h_fw,
                     "n_heldout_min": int(n_h.min()), "half_width": float(eps), "covers": "family_wise"},
             }
-    # Paired differences: Ours − baseline, cluster bootstrap with one set of draws per baseline.
+    # Paired differences: Ours − baseline (same cluster draws), counts, transitions.
     paired, family = {}, []
-    for bi, b in enumerate(x for x in BASELINES if x in methods):
-        a_tab = np.stack([col("ours", f) for f in PAIRED_METRICS], 1)
-        b_tab = np.stack([col(b, f) for f in PAIRED_METRICS], 1)
-        mask = np.isfinite(a_tab) & np.isfinite(b_tab)
-        pt, bm = boot(jax.random.fold_in(key, bi), np.where(mask, a_tab - b_tab, 0.0), mask)
-        lo, hi = _percentile(bm, level)
+    for b in pairs:
         bs = {}
-        for j, f in enumerate(PAIRED_METRICS):
-            bs[f] = {"mean_delta": _num(pt[j]), "lo": _num(lo[j]), "hi": _num(hi[j]),
+        for f in PAIRED_METRICS:
+            j = at[("pair", b, f)]
+            bs[f] = {"mean_delta": _num(point[j]), "lo": _num(lo[j]), "hi": _num(hi[j]),
                      "num_tasks": int(mask[:, j].sum()), "covers": "tasks", "level": level}
             if mask[:, j].any():
                 col_b = bm[:, j][np.isfinite(bm[:, j])]
