@@ -790,3 +790,87 @@ def summarize(results: Sequence[dict], *, key=None, num_resamples: int = 10_000,
                                           "chi_gt = c_f = 1)",
             "task_intervals": task_iv, "means_with_path": with_path, "p_plan_heldout": heldout,
             "paired": paired, "paired_family": fam}
+
+
+def calibration(results: Sequence[dict], *, method: str = "ours", num_bins: int = 5,
+                outcome: str = "p_tgt") -> dict:
+    """Held-out p_plan against replayed GT success of the same (held-out) path, binned.
+
+    Tasks are binned by ``p_plan_heldout`` into ``num_bins`` equal-width bins
+    on [0, 1] (the last bin closed); per bin: task count, mean predicted
+    p_plan, mean replayed ``outcome`` (``p_tgt`` or ``safe_reach``) of the
+    held-out path. Tasks without a held-out estimate are skipped (counted).
+    Bin means carry no interval (a bin is a selected subset of tasks).
+    """
+    validate.as_ints([num_bins], field="num_bins", minimum=1)
+    if outcome not in ("p_tgt", "safe_reach"):
+        validate.fail("outcome", "'p_tgt' or 'safe_reach'", outcome)
+    pred, obs, skipped = [], [], 0
+    for r in results:
+        h = (r.get("methods") or {}).get(method, {}).get("p_plan_heldout")
+        if h is None or h.get("metrics") is None or h["metrics"].get(outcome) is None:
+            skipped += 1
+            continue
+        pred.append(float(h["value"]))
+        obs.append(float(h["metrics"][outcome]))
+    pred, obs = np.asarray(pred), np.asarray(obs)
+    edges = np.linspace(0.0, 1.0, num_bins + 1)
+    which = np.clip(np.searchsorted(edges, pred, side="right") - 1, 0, num_bins - 1)
+    bins = []
+    for b in range(num_bins):
+        sel = which == b
+        bins.append({"lo": float(edges[b]), "hi": float(edges[b + 1]), "num_tasks": int(sel.sum()),
+                     "mean_p_plan_heldout": _num(pred[sel].mean()) if sel.any() else None,
+                     f"mean_replayed_{outcome}": _num(obs[sel].mean()) if sel.any() else None})
+    return {"method": method, "outcome": outcome, "num_tasks": int(len(pred)), "tasks_skipped": skipped,
+            "bins": bins, "note": "predicted: p_plan_heldout of the path planned on the planning part; observed: "
+                                  "that path replayed against GT"}
+
+
+def roadmap_sensitivity(shared: Sequence[dict], per_prior: Sequence[dict], *, key=None,
+                        num_resamples: int = 10_000, cluster: str = "context", level: float = 0.95,
+                        metrics: Sequence[str] = ("p_tgt", "p_coll", "chi_gt", "c_f", "safe_reach")) -> dict:
+    """How much the planning table moves under ``roadmap="per_prior"``.
+
+    Args:
+      shared, per_prior: :func:`plan_task` outputs of the same tasks (same
+        order by task id) under the two roadmap modes.
+
+    Returns:
+      per method and metric: mean under each mode and the paired mean
+      difference ``per_prior − shared`` with a cluster-bootstrap interval
+      over tasks (``covers: "tasks"``), plus ``path_found`` rates.
+    """
+    ids_a = [r["task_id"] for r in shared]
+    if ids_a != [r["task_id"] for r in per_prior]:
+        validate.fail("per_prior", "results of the same tasks in the same order as shared", "different task ids")
+    key = jax.random.key(0) if key is None else key
+    methods = [m for m in METHODS if all(m in r["methods"] for r in list(shared) + list(per_prior))]
+    cid, num_clusters, _ = cluster_ids(shared, cluster)
+
+    def col(rs, m, f):
+        if f == "path_found":
+            return np.array([float(r["methods"][m]["path_found"]) for r in rs], np.float32)
+        return np.array([np.nan if r["methods"][m]["metrics"][f] is None else r["methods"][m]["metrics"][f]
+                         for r in rs], np.float32)
+
+    names, vals, masks = [], [], []
+    for m in methods:
+        for f in tuple(metrics) + ("path_found",):
+            a, b = col(shared, m, f), col(per_prior, m, f)
+            for tag, v, ok in (("shared", a, np.isfinite(a)), ("per_prior", b, np.isfinite(b)),
+                               ("delta", np.where(np.isfinite(a) & np.isfinite(b), b - a, 0.0),
+                                np.isfinite(a) & np.isfinite(b))):
+                names.append((m, f, tag))
+                vals.append(v)
+                masks.append(ok)
+    point, bm = kr.cluster_bootstrap_means(key, jnp.asarray(np.stack(vals, 1)), jnp.asarray(np.stack(masks, 1)),
+                                           jnp.asarray(cid), num_clusters=num_clusters, num_resamples=num_resamples)
+    point, bm = np.asarray(point), np.asarray(bm)
+    lo, hi = _percentile(bm, level)
+    table: dict = {}
+    for j, (m, f, tag) in enumerate(names):
+        table.setdefault(m, {}).setdefault(f, {})[tag] = {"value": _num(point[j]), "lo": _num(lo[j]),
+                                                          "hi": _num(hi[j]), "covers": "tasks", "level": level}
+    return {"num_tasks": len(shared), "cluster": {"field": cluster, "num_clusters": num_clusters},
+            "difference": "per_prior − shared (paired by task)", "table": table}

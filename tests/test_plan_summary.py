@@ -136,3 +136,35 @@ def test_summary_splits_no_path_tasks_and_labels_intervals():
         r.pop("context")
     s2 = P.summarize(res, num_resamples=50)
     assert s2["cluster"]["num_clusters"] == 18 and s2["cluster"]["tasks_without_field"] == 18
+
+
+def test_calibration_bins_against_a_loop():
+    rng = np.random.default_rng(7)
+    res = [_result(f"t{i}", None, rng, lambda m: True) for i in range(40)]
+    res[3]["methods"]["ours"]["p_plan_heldout"] = None
+    c = P.calibration(res, num_bins=4)
+    assert c["tasks_skipped"] == 1 and c["num_tasks"] == 39
+    pred = np.array([r["methods"]["ours"]["p_plan_heldout"]["value"] for r in res if r["methods"]["ours"]["p_plan_heldout"]])
+    obs = np.array([r["methods"]["ours"]["metrics"]["p_tgt"] for r in res if r["methods"]["ours"]["p_plan_heldout"]])
+    for b, row in enumerate(c["bins"]):
+        lo, hi = b / 4, (b + 1) / 4
+        sel = (pred >= lo) & ((pred < hi) if b < 3 else (pred <= hi))
+        assert row["num_tasks"] == sel.sum()
+        if sel.any():
+            assert row["mean_p_plan_heldout"] == pytest.approx(pred[sel].mean())
+            assert row["mean_replayed_p_tgt"] == pytest.approx(obs[sel].mean())
+
+
+def test_roadmap_sensitivity_paired_difference():
+    rng = np.random.default_rng(8)
+    a = [_result(f"c{i // 2}_t{i}", f"c{i // 2}", rng, lambda m: True) for i in range(12)]
+    b = [_result(f"c{i // 2}_t{i}", f"c{i // 2}", rng, lambda m: m != "uniform") for i in range(12)]
+    s = P.roadmap_sensitivity(a, b, num_resamples=300)
+    e = s["table"]["uniform"]["p_coll"]
+    pa = np.array([r["methods"]["uniform"]["metrics"]["p_coll"] for r in a])
+    pb = np.array([r["methods"]["uniform"]["metrics"]["p_coll"] for r in b])
+    assert e["shared"]["value"] == pytest.approx(pa.mean()) and e["delta"]["value"] == pytest.approx((pb - pa).mean())
+    assert e["delta"]["covers"] == "tasks" and s["cluster"]["num_clusters"] == 6
+    assert s["table"]["uniform"]["path_found"]["per_prior"]["value"] == 0.0
+    with pytest.raises(ValueError, match="per_prior"):
+        P.roadmap_sensitivity(a, b[::-1])
