@@ -9,7 +9,7 @@ end, so grid mode includes its voxel-count pass that sizes the capacity.
 Compile time is measured separately from run time (first call minus the best
 of ``repeats`` later calls). The CPU is shared: compare figures from one run.
 
-    python experiments/chamfer_timing.py --samples 4 --m 20000 --p 20000 [--json out.json]
+    python experiments/chamfer_timing.py --samples 4 --m 20000 --p 20000 [--dense] [--json out.json]
 
 Prints ``chamfer_ratio_vs_ckdtree`` = ckdtree_ms / ours_ms per mode, against
 cKDTree using all cores (``workers=-1``, the same cores JAX uses) and, for
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
@@ -94,7 +95,7 @@ def _ours_ms(points, gt, repeats, **kw):
 
 
 def measure(num_samples=4, m=20000, p=20000, seed=0, *, voxel=C.DEFAULT_VOXEL, repeats=2,
-            modes=("exact", "grid")):
+            modes=("exact", "grid"), form="diff", dense=False):
     """Times exact, grid and cKDTree on one synthetic task.
 
     Args:
@@ -105,6 +106,10 @@ def measure(num_samples=4, m=20000, p=20000, seed=0, *, voxel=C.DEFAULT_VOXEL, r
       voxel: grid-mode voxel edge (m).
       repeats: timed repetitions (best is kept) after the compile call.
       modes: which of our modes to time.
+      form: squared-distance form of our kernels (``"diff"`` is what ``mdjax
+        eval gen`` uses by default).
+      dense: also time the all-pairs exact search (``search="dense"``) as
+        ``exact_dense``.
 
     Returns:
       dict of figures: ``{mode}_ms`` (run ms/sample), ``{mode}_compile_ms``,
@@ -119,15 +124,19 @@ def measure(num_samples=4, m=20000, p=20000, seed=0, *, voxel=C.DEFAULT_VOXEL, r
     samples = np.stack([room_cloud(rng, m, jitter=0.03) for _ in range(num_samples)])
     ck_ms, ref = _ckdtree_ms(samples, gt, -1, repeats)
     ck1_ms, _ = _ckdtree_ms(samples, gt, 1, 1)
-    res = dict(num_samples=num_samples, m=m, p=p, seed=seed, voxel=voxel,
+    res = dict(num_samples=num_samples, m=m, p=p, seed=seed, voxel=voxel, form=form,
+               search="pruned",
                device=str(jax.devices()[0]), ckdtree_ms=ck_ms, ckdtree_1thread_ms=ck1_ms,
                grid_bound_m=C.grid_bound(voxel),
                grid_capacity=C.grid_capacity(jnp.asarray(samples), jnp.asarray(gt), voxel=voxel),
                chamfer_ratio_vs_ckdtree={},
                chamfer_ratio_vs_ckdtree_1thread={})
     pts, g = jnp.asarray(samples), jnp.asarray(gt)
-    for mode in modes:
-        ms, compile_ms, cd = _ours_ms(pts, g, repeats, mode=mode, voxel=voxel)
+    runs = [(mode, dict(mode=mode)) for mode in modes]
+    if dense:
+        runs.append(("exact_dense", dict(mode="exact", search="dense")))
+    for mode, kw in runs:
+        ms, compile_ms, cd = _ours_ms(pts, g, repeats, voxel=voxel, form=form, **kw)
         res[f"{mode}_ms"] = ms
         res[f"{mode}_compile_ms"] = compile_ms
         res[f"{mode}_max_abs_err_m"] = float(np.max(np.abs(cd - ref)))
@@ -144,14 +153,19 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--voxel", type=float, default=C.DEFAULT_VOXEL)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--form", default="diff", choices=("diff", "dot"))
+    ap.add_argument("--dense", action="store_true", help="also time the all-pairs exact search")
     ap.add_argument("--json", default=None, help="write the figures to this path")
     args = ap.parse_args(argv)
-    res = measure(args.samples, args.m, args.p, args.seed, voxel=args.voxel, repeats=args.repeats)
+    res = measure(args.samples, args.m, args.p, args.seed, voxel=args.voxel, repeats=args.repeats,
+                  form=args.form, dense=args.dense)
     for k, v in res.items():
         print(f"{k}: {v}")
     if args.json:
-        with open(args.json, "w") as f:
+        tmp = f"{args.json}.tmp"
+        with open(tmp, "w") as f:
             json.dump(res, f, indent=2)
+        os.replace(tmp, args.json)
 
 
 if __name__ == "__main__":

@@ -13,20 +13,42 @@ never 0.
 
 Two estimators of the same quantity:
 
-* ``mode="exact"``: blocked brute force. Both clouds are sorted along a
-  Morton curve (so each block is spatially compact), padded to a multiple of
-  the block size, and the ``[ba, bb]`` squared-distance blocks are visited by
-  a ``lax.scan`` over blocks of ``A`` with a nested ``lax.scan`` over blocks
-  of ``B``; each block updates the running row minima (A→B) *and* the running
-  column minima (B→A), so every pair is computed once and memory is
-  ``O(ba·bb + M + P)``. Squared distances use the matmul form ``|a|² + |b|² −
-  2a·b`` (clamped at 0) in coordinates relative to the A block's mean:
-  ≈ 3× faster than coordinate differences on CPU, and the local origin keeps
-  the float32 cancellation error ∝ (distance to the block mean)² instead of
-  (distance to the scene origin)². Against a float64 KD-tree the error is
+* ``mode="exact"``: exact nearest neighbours by a pruned blocked search
+  (``search="pruned"``, the default). Each cloud is split into the leaves of
+  a balanced k-d partition (``L`` rounds of median splits along the longest
+  axis of each segment, done as batched sorts; ``2^L`` leaves of ``≈ leaf``
+  rows, see :func:`_kd_side`), so leaves are spatially compact and their
+  bounding boxes barely overlap. For each leaf ``Q`` of the query cloud the
+  leaves ``D_j`` of the other cloud are ordered by the squared gap
+  ``g_j = dist²(box(Q), box(D_j))`` and visited ``K`` at a time in that order
+  (a ``lax.while_loop`` with static shapes), each visit lowering the running
+  row minima ``m_i`` with one dense ``[|Q|, K·|D|]`` distance tile. The loop
+  stops as soon as the next gap exceeds the largest running minimum of the
+  leaf. *Exactness*: every point ``d`` of an unvisited leaf ``D_j`` and every
+  query ``q ∈ Q`` satisfy ``‖q − d‖² ≥ g_j ≥ g_next > max_i m_i ≥ m_q``
+  (``q ∈ box(Q)``, ``d ∈ box(D_j)``, and the gaps are visited in increasing
+  order), so no unvisited point can lower any row's minimum: the result is
+  the minimum over *all* points, i.e. exactly the brute-force value. The
+  float32 gaps are compared with a relative slack of 1e-5 (the loop goes on
+  while ``g·(1 − 1e-5) ≤ max m``), which covers the rounding of the gap and
+  of the tile's distances (both a few ulp with ``form="diff"``), so the
+  returned minima equal the minima of the computed distances over every
+  point. The same search runs A→B and B→A. The visited leaves are the
+  near ones only, so the cost is ``O((M + P)·K·leaf·visits)`` instead of
+  ``O(M·P)``; the GT side's partition is built once per task.
+  ``search="dense"`` is the previous all-pairs form: both clouds Morton-sorted
+  into blocks, every ``[ba, bb]`` block pair visited once by nested
+  ``lax.scan`` (row and column minima from the same block), memory
+  ``O(ba·bb + M + P)``. Both searches return the same minima.
+  Squared distances (``form``): ``"dot"`` is ``|a|² + |b|² − 2a·b``
+  (clamped at 0) in coordinates relative to the query block's mean, ≈ 3×
+  faster than coordinate differences in the dense search; the local origin
+  keeps the float32 cancellation error ∝ (distance to the block mean)² instead
+  of (distance to the scene origin)². Against a float64 KD-tree the error is
   ≈ 1e-7 m on room-scale clouds; exactly coincident points (where √rounding
   shows) or far outliers sharing a block raise it to ~1e-4 m (see the tests).
-  ``form="diff"`` has no cancellation (≈ 1e-9 m) at ≈ 3× the cost.
+  ``form="diff"`` has no cancellation (≈ 1e-9 m); in the pruned search the
+  tiles are small and the two forms cost about the same.
 * ``mode="grid"``: both clouds are quantised to a world-frame voxel grid
   ``floor(x / h)`` (the instance-splitting convention); each occupied voxel
   is replaced by one representative ``r(v)`` — by default the centroid of
@@ -91,8 +113,15 @@ from jax import lax
 
 from mdjax_kernels.common import bucket_size, valid_mask
 
-#: Default block edge of the exact kernel (rows of A × rows of B per block).
+#: Default block edge of the dense search (rows of A × rows of B per block).
 DEFAULT_BLOCK = 1024
+#: Default leaf size of the pruned search (rows per k-d leaf, within [leaf, 2·leaf)).
+DEFAULT_LEAF = 128
+#: Leaves of the other cloud visited per step of the pruned search.
+PRUNED_STEP = 2
+#: Relative slack on the squared leaf gaps of the pruned search (covers float32 rounding).
+_GAP_SLACK = 1e-5
+SEARCHES = ("pruned", "dense")
 #: Default voxel edge (m) of the grid mode; a priori bound 3·√3·h ≈ 1.04 m,
 #: observed error on room-scale clouds ≈ 0.01 m (see experiments/chamfer_timing.py).
 DEFAULT_VOXEL = 0.20
@@ -261,14 +290,116 @@ def _nn_sq_dense(A: _Side, B: _Side, *, form):
     return rowmin, colmin
 
 
+def _kd_side(xyz, w, *, leaf):
+    """Builds a :class:`_Side` whose blocks are the leaves of a balanced k-d partition.
+
+    ``L = ⌊log2(M / leaf)⌋`` rounds of median splits: at round ``l`` the rows
+    form ``2^l`` equal contiguous segments; each segment is sorted along the
+    longest axis of its live rows' bounding box (dead rows last), so its two
+    halves are the two children. The leaves (``2^L`` blocks of ``bs =
+    ⌈M / 2^L⌉`` rounded up to 8 rows, padding rows dead) are therefore
+    spatially compact with nearly disjoint boxes. All shapes are static.
+    """
+    n = xyz.shape[0]
+    levels = max(0, int(math.floor(math.log2(max(n / max(leaf, 1), 1.0)))))
+    bs = _round_up(-(-n // (1 << levels)), 8)
+    npad = bs << levels
+    xyz = _pad_rows(xyz, npad)
+    w = _pad_rows(w, npad)
+    for lev in range(levels):
+        seg = 1 << lev
+        x = xyz.reshape(seg, npad // seg, 3)
+        ws = w.reshape(seg, npad // seg)
+        live = (ws > 0)[..., None]
+        lo = jnp.min(jnp.where(live, x, jnp.inf), axis=1)
+        hi = jnp.max(jnp.where(live, x, -jnp.inf), axis=1)
+        ext = jnp.where(jnp.isfinite(hi - lo), hi - lo, 0.0)
+        axis = jnp.argmax(ext, axis=-1)
+        v = jnp.take_along_axis(x, axis[:, None, None], axis=2)[..., 0]
+        v = jnp.where(ws > 0, v, jnp.inf)
+        order = jnp.argsort(v, axis=1)
+        xyz = jnp.take_along_axis(x, order[..., None], axis=1).reshape(npad, 3)
+        w = jnp.take_along_axis(ws, order, axis=1).reshape(npad)
+    nb = 1 << levels
+    xyz = xyz.reshape(nb, bs, 3)
+    w = w.reshape(nb, bs)
+    live = (w > 0)[..., None]
+    pen = jnp.where(w > 0, 0.0, jnp.inf)
+    nlive = jnp.sum(live, axis=1)
+    mu = jnp.sum(jnp.where(live, xyz, 0.0), axis=1) / jnp.maximum(nlive, 1)
+    return _Side(xyz, pen, w, mu)
+
+
+def _boxes(side):
+    """Bounding boxes ``(lo, hi): f32[nb 3]`` of each block's live rows (empty: +inf, −inf)."""
+    live = (side.pen == 0)[..., None]
+    lo = jnp.min(jnp.where(live, side.xyz, jnp.inf), axis=1)
+    hi = jnp.max(jnp.where(live, side.xyz, -jnp.inf), axis=1)
+    return lo, hi
+
+
+def _nn_sq_pruned(Q: _Side, D: _Side, *, form, step=PRUNED_STEP):
+    """``f32[nQ bQ]`` exact squared NN distances from Q's rows to D (see module doc).
+
+    Per query block: D's blocks sorted by the squared box gap, visited
+    ``step`` at a time until the next gap exceeds the block's largest running
+    minimum. Dead query rows get +inf.
+    """
+    nd, bd = D.pen.shape
+    dlo, dhi = _boxes(D)
+    # One extra empty block: the target of the padding indices past the end.
+    dxyz = jnp.concatenate([D.xyz, jnp.zeros((1, bd, 3), D.xyz.dtype)])
+    dpen = jnp.concatenate([D.pen, jnp.full((1, bd), jnp.inf, D.pen.dtype)])
+    qlo, qhi = _boxes(Q)
+
+    def one(x):
+        a, pa, mu, lo, hi = x
+        gap = jnp.maximum(jnp.maximum(lo[None] - dhi, dlo - hi[None]), 0.0)
+        g2 = jnp.sum(gap * gap, axis=-1)
+        g2 = jnp.where(jnp.isnan(g2), jnp.inf, g2)
+        order = jnp.argsort(g2)
+        g2s = jnp.concatenate([g2[order], jnp.full((step,), jnp.inf, g2.dtype)])
+        order = jnp.concatenate([order, jnp.full((step,), nd, order.dtype)])
+        live = pa == 0
+        a = a - mu
+
+        def cond(state):
+            k, rowmin = state
+            worst = jnp.max(jnp.where(live, rowmin, -jnp.inf))
+            return (k < nd) & (g2s[k] * (1.0 - _GAP_SLACK) <= worst)
+
+        def body(state):
+            k, rowmin = state
+            idx = lax.dynamic_slice_in_dim(order, k, step)
+            b = dxyz[idx].reshape(step * bd, 3) - mu
+            pb = dpen[idx].reshape(step * bd)
+            d = _sqdist(a, b, form) + pb[None, :]
+            return k + step, jnp.minimum(rowmin, jnp.min(d, axis=1))
+
+        rowmin0 = jnp.full(a.shape[0], jnp.inf, a.dtype)
+        _, rowmin = lax.while_loop(cond, body, (jnp.int32(0), rowmin0))
+        return jnp.where(live, rowmin, jnp.inf)
+
+    return lax.map(one, (Q.xyz, Q.pen, Q.mu, qlo, qhi))
+
+
+def _make_side(xyz, w, *, block, search):
+    if search == "dense":
+        return _side(xyz, w, block=DEFAULT_BLOCK if block is None else block)
+    return _kd_side(xyz, w, leaf=DEFAULT_LEAF if block is None else block)
+
+
 def _directional_mean(minsq, w):
     """``Σ w·√minsq / Σ w`` over rows with ``w > 0`` (0/0 handled by the caller)."""
     d = jnp.sqrt(jnp.where(w > 0, minsq, 0.0))
     return jnp.sum(w * d) / jnp.maximum(jnp.sum(w), 1e-30)
 
 
-def _weighted_cd(A: _Side, B: _Side, *, form):
-    ra, rb = _nn_sq_dense(A, B, form=form)
+def _weighted_cd(A: _Side, B: _Side, *, form, search="pruned"):
+    if search == "dense":
+        ra, rb = _nn_sq_dense(A, B, form=form)
+    else:
+        ra, rb = _nn_sq_pruned(A, B, form=form), _nn_sq_pruned(B, A, form=form)
     cd = _directional_mean(ra, A.w) + _directional_mean(rb, B.w)
     defined = (jnp.sum(A.w) > 0) & (jnp.sum(B.w) > 0)
     return jnp.where(defined, cd, jnp.nan)
@@ -377,43 +508,48 @@ def _count_voxels(xyz, w, voxel):
 # ---------------------------------------------------------------------------
 
 
-def _gt_side(gt, region, *, mode, voxel, capacity, block, rep):
+def _gt_side(gt, region, *, mode, voxel, capacity, block, rep, search):
     """GT-side structure, built once per task. Returns (side, centre, overflow)."""
     xyz = gt[:, :3]
     w = point_weights(gt, region)
     # Centre on the GT centroid (accuracy of the matmul form, harmless otherwise).
     centre = jnp.sum(xyz * w[:, None], axis=0) / jnp.maximum(jnp.sum(w), 1.0)
     if mode == "exact":
-        return _side(xyz - centre, w, block=block), centre, jnp.zeros((), bool)
+        return _make_side(xyz - centre, w, block=block, search=search), centre, jnp.zeros((), bool)
     vox = voxelise(xyz, w, voxel, capacity=capacity, rep=rep)
-    return _side(vox.centres - centre, vox.counts, block=block), centre, vox.overflow
+    return (_make_side(vox.centres - centre, vox.counts, block=block, search=search), centre,
+            vox.overflow)
 
 
-def _sample_cd(points, gside, centre, region, *, mode, voxel, capacity, block, form, rep):
+def _sample_cd(points, gside, centre, region, *, mode, voxel, capacity, block, form, rep, search):
     xyz = points[:, :3]
     w = point_weights(points, region)
     if mode == "exact":
-        side = _side(xyz - centre, w, block=block)
+        side = _make_side(xyz - centre, w, block=block, search=search)
         overflow = jnp.zeros((), bool)
     else:
         vox = voxelise(xyz, w, voxel, capacity=capacity, rep=rep)
-        side = _side(vox.centres - centre, vox.counts, block=block)
+        side = _make_side(vox.centres - centre, vox.counts, block=block, search=search)
         overflow = vox.overflow
-    return _weighted_cd(side, gside, form=form), overflow
+    return _weighted_cd(side, gside, form=form, search=search), overflow
 
 
-def _check_mode(mode, form, rep="centroid"):
+def _check_mode(mode, form, rep="centroid", search="pruned", block=None):
     if mode not in ("exact", "grid"):
         raise ValueError(f"mode: expected 'exact' or 'grid', got {mode!r}")
     if form not in ("diff", "dot"):
         raise ValueError(f"form: expected 'diff' or 'dot', got {form!r}")
     if rep not in ("centroid", "centre"):
         raise ValueError(f"rep: expected 'centroid' or 'centre', got {rep!r}")
+    if search not in SEARCHES:
+        raise ValueError(f"search: expected one of {SEARCHES}, got {search!r}")
+    if block is not None and (not isinstance(block, (int, np.integer)) or block < 1):
+        raise ValueError(f"block: expected a positive int or None, got {block!r}")
 
 
-@functools.partial(jax.jit, static_argnames=("mode", "capacity", "block", "form", "rep"))
+@functools.partial(jax.jit, static_argnames=("mode", "capacity", "block", "form", "rep", "search"))
 def chamfer_task(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact", capacity=None,
-                 block=DEFAULT_BLOCK, form="dot", rep="centroid"):
+                 block=None, form="dot", rep="centroid", search="pruned"):
     """Chamfer distance of each of a task's N samples to the task's GT (jitted).
 
     The GT-side structure (centred, blocked; voxelised in grid mode) is built
@@ -428,37 +564,41 @@ def chamfer_task(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact", 
       mode: ``"exact"`` or ``"grid"`` (static).
       capacity: static voxel capacity per cloud (grid mode); ``None`` means
         ``max(M, P)``, which can never overflow.
-      block: static block edge of the pairwise scan.
+      block: static rows per block: the k-d leaf size of the pruned search
+        (``None``: :data:`DEFAULT_LEAF`) or the block edge of the dense scan
+        (``None``: :data:`DEFAULT_BLOCK`).
       form: ``"dot"`` (``|a|² + |b|² − 2a·b`` about the block mean, clamped
-        at 0; default) or ``"diff"`` (coordinate differences, ≈ 3× slower).
+        at 0; default) or ``"diff"`` (coordinate differences).
       rep: grid representative, ``"centroid"`` (default) or ``"centre"``.
+      search: ``"pruned"`` (exact k-d leaf search, default) or ``"dense"``
+        (all pairs); both give the same nearest-neighbour minima.
 
     Returns:
       (cd, overflow): f32[N] Chamfer distances in metres (NaN when undefined),
       bool[] true when some cloud had more occupied voxels than ``capacity``
       (the grid values are then wrong; retry with a larger capacity).
     """
-    _check_mode(mode, form, rep)
+    _check_mode(mode, form, rep, search, block)
     if capacity is None:
         capacity = max(points.shape[-2], gt.shape[-2])
-    kw = dict(mode=mode, voxel=voxel, capacity=capacity, block=block, rep=rep)
+    kw = dict(mode=mode, voxel=voxel, capacity=capacity, block=block, rep=rep, search=search)
     gside, centre, g_over = _gt_side(gt, region, **kw)
     cd, s_over = lax.map(lambda p: _sample_cd(p, gside, centre, region, form=form, **kw),
                          points)
     return cd, g_over | jnp.any(s_over)
 
 
-@functools.partial(jax.jit, static_argnames=("mode", "capacity", "block", "form", "rep"))
+@functools.partial(jax.jit, static_argnames=("mode", "capacity", "block", "form", "rep", "search"))
 def chamfer_tasks(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact", capacity=None,
-                  block=DEFAULT_BLOCK, form="dot", rep="centroid"):
+                  block=None, form="dot", rep="centroid", search="pruned"):
     """:func:`chamfer_task` over T tasks: ``points: f32[T N M 4]``, ``gt: f32[T P 4]``.
 
     ``region`` is ``None``, f32[6] (shared) or f32[T 6] (per task). Returns
     ``(f32[T N], bool[])``. Tasks are visited with ``lax.map`` so memory stays
     that of one task.
     """
-    _check_mode(mode, form, rep)
-    kw = dict(mode=mode, capacity=capacity, block=block, form=form, rep=rep)
+    _check_mode(mode, form, rep, search, block)
+    kw = dict(mode=mode, capacity=capacity, block=block, form=form, rep=rep, search=search)
     if region is None:
         cd, over = lax.map(lambda x: chamfer_task(x[0], x[1], None, voxel, **kw), (points, gt))
     else:
@@ -512,7 +652,7 @@ def grid_capacity(points, gt, *, region=None, voxel=DEFAULT_VOXEL):
 
 
 def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
-                  block=DEFAULT_BLOCK, capacity=None, form="dot", rep="centroid"):
+                  block=None, capacity=None, form="dot", rep="centroid", search="pruned"):
     """Per-sample Chamfer distances for one task or many (host entry point).
 
     Args:
@@ -523,18 +663,20 @@ def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
       region: optional score-region AABB, f32[6] or f32[T 6].
       mode: ``"exact"`` or ``"grid"``.
       voxel: voxel edge ``h`` (m) for grid mode; error ≤ :func:`grid_bound`.
-      block: block edge of the pairwise scan.
+      block: rows per block (k-d leaf size, or dense block edge); ``None``
+        picks the search's default.
       capacity: voxel capacity; ``None`` sizes it from an exact count of the
         occupied voxels (one extra sort per cloud). When given and too small,
         the kernel's overflow flag triggers one retry with the counted
         capacity (bucketed to {2^k, 1.5·2^k}, so recompiles stay bounded).
       form: ``"dot"`` or ``"diff"`` distance evaluation (see module doc).
       rep: grid representative, ``"centroid"`` or ``"centre"``.
+      search: ``"pruned"`` (default) or ``"dense"`` nearest-neighbour search.
 
     Returns:
       f32[N] or f32[T N] Chamfer distances in metres; NaN when undefined.
     """
-    _check_mode(mode, form, rep)
+    _check_mode(mode, form, rep, search, block)
     points = jnp.asarray(points, jnp.float32)
     gt = jnp.asarray(gt, jnp.float32)
     fn = {3: chamfer_task, 4: chamfer_tasks}.get(points.ndim)
@@ -544,12 +686,13 @@ def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
     if region is not None:
         region = jnp.asarray(region, jnp.float32)
     if mode == "exact":
-        return fn(points, gt, region, voxel, mode=mode, block=block, form=form, rep=rep)[0]
+        return fn(points, gt, region, voxel, mode=mode, block=block, form=form, rep=rep,
+                  search=search)[0]
     if capacity is None:
         capacity = grid_capacity(points, gt, region=region, voxel=voxel)
     for _ in range(2):
         cd, overflow = fn(points, gt, region, voxel, mode=mode, capacity=int(capacity), block=block,
-                          form=form, rep=rep)
+                          form=form, rep=rep, search=search)
         if not bool(overflow):
             return cd
         # Overflow: size the capacity from an exact count (one recompile).
@@ -557,8 +700,8 @@ def chamfer_batch(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL,
     raise RuntimeError(f"chamfer_batch: voxel capacity {capacity} still overflows")
 
 
-def chamfer(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL, block=DEFAULT_BLOCK,
-            capacity=None, form="dot", rep="centroid"):
+def chamfer(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL, block=None,
+            capacity=None, form="dot", rep="centroid", search="pruned"):
     """Chamfer distance of one generated world to its GT (host entry point).
 
     ``CD(A, B) = mean_a min_b ‖a − b‖ + mean_b min_a ‖a − b‖`` over valid
@@ -570,17 +713,18 @@ def chamfer(points, gt, *, region=None, mode="exact", voxel=DEFAULT_VOXEL, block
       region: optional f32[6] score-region AABB (infinite box = none).
       mode: ``"exact"`` or ``"grid"``.
       voxel: voxel edge ``h`` (m) for grid mode; error ≤ :func:`grid_bound`.
-      block: block edge of the pairwise scan.
+      block: rows per block; see :func:`chamfer_batch`.
       capacity: voxel capacity (grid mode); see :func:`chamfer_batch`.
       form: ``"dot"`` or ``"diff"``.
       rep: grid representative, ``"centroid"`` or ``"centre"``.
+      search: ``"pruned"`` (default) or ``"dense"``.
 
     Returns:
       f32[] Chamfer distance in metres; NaN when either side is empty.
     """
     points = jnp.asarray(points, jnp.float32)
     return chamfer_batch(points[None], gt, region=region, mode=mode, voxel=voxel, block=block,
-                         capacity=capacity, form=form, rep=rep)[0]
+                         capacity=capacity, form=form, rep=rep, search=search)[0]
 
 
 @jax.jit
