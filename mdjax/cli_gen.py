@@ -35,10 +35,25 @@ def eval_gen(
     fuse_visible: bool = typer.Option(False, help="Fuse the file's 'visible' cloud into every world."),
     checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint directory (resume an interrupted run)."),
     metrics: Optional[str] = typer.Option(None, help="Registered metrics to report (default: all)."),
+    d_target: str = typer.Option("instance", "--d-target",
+                                 help="Placement distance to: instance (the task's own GT box 0, paper) | class "
+                                      "(nearest GT box of the class)."),
+    deterministic: bool = typer.Option(False, help="One-hypothesis worlds (N = 1): no Monte-Carlo interval."),
+    cluster: str = typer.Option("context", help="Task field naming the bootstrap cluster of the task-level "
+                                                "intervals (tasks without it: their own cluster; 'task': none)."),
+    family: str = typer.Option("bonferroni", help="Simultaneous per-task intervals: bonferroni | none."),
+    resamples: int = typer.Option(2000, help="Bootstrap resamples of the task-level intervals."),
+    stop_width: Optional[float] = typer.Option(
+        None, "--stop-width", help="Report per task the N at which 'stop when the anytime-valid interval's width "
+                                   "<= EPS' stops, and the interval there."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
     allow_path_outside: bool = typer.Option(False, help="Allow gt_points paths outside the tasks file's folder."),
 ):
-    """Generative metrics (p_det, mOPR/bOPR over K x tau, energy, Chamfer, D_sem, coverage)."""
+    """Generative metrics (p_det, mOPR/bOPR over K x tau, energy, Chamfer, D_sem, coverage).
+
+    Every interval says what it covers: mc_worlds (Monte-Carlo over the sampled worlds, tasks fixed),
+    tasks (bootstrap over tasks, clustered by --cluster), family_wise (simultaneous over a family).
+    """
     from mdjax.generative import GenConfig, evaluate_gen
     from mdjax.io import load_worlds, write_json
     from mdjax.runlock import check_output_file, check_run_dir
@@ -54,7 +69,9 @@ def eval_gen(
         cfg = GenConfig(ks=_split(k, int, "K"), taus=_split(tau, float, "tau"), voxel=voxel, chamfer=chamfer,
                         chamfer_voxel=chamfer_voxel, chamfer_form=chamfer_form, delta=delta, interval=interval,
                         task_batch=task_batch,
-                        metrics=None if metrics is None else _split(metrics, str, "metrics"))
+                        metrics=None if metrics is None else _split(metrics, str, "metrics"),
+                        d_target=d_target, deterministic=deterministic, cluster=cluster, family=family,
+                        num_resamples=resamples, stop_width=stop_width)
         task_list = read_tasks(tasks, allow_path_outside=allow_path_outside)
         check_output_file(out, field="--out", inputs=[tasks.parent / t.gt_points_path for t in task_list
                                                       if t.gt_points_path is not None])
@@ -69,7 +86,64 @@ def eval_gen(
         typer.echo(f"error: --out: could not write {out}: {e.strerror or e}", err=True)
         raise typer.Exit(1)
     typer.echo(report.gen_table(result))
+    typer.echo(interval_table(result))
     typer.echo(f"wrote {out}")
+
+
+def _fmt(x) -> str:
+    return "-" if x is None else f"{x:.3f}"
+
+
+def _at(x, j):
+    for i in j or ():
+        if not isinstance(x, list):
+            break
+        x = x[i]
+    return x
+
+
+def _span(iv, j=None) -> str:
+    """``[lo, hi]`` of an interval record (``n/a`` where it is undefined, e.g. no Monte-Carlo error)."""
+    if not iv:
+        return "-"
+    lo, hi = _at(iv.get("lo"), j), _at(iv.get("hi"), j)
+    if lo is None or hi is None:
+        return "n/a"
+    return f"[{_fmt(lo)}, {_fmt(hi)}]"
+
+
+def interval_table(result: dict) -> str:
+    """The aggregates with both intervals, each column named by what it covers."""
+    agg = result["aggregate"]
+    ivs = agg.get("intervals") or {}
+    rows = []
+    ks, taus = result["K"], result["tau"]
+    for name, iv in ivs.items():
+        val = iv["value"]
+        if isinstance(val, list):
+            if name in ("mOPR", "bOPR"):
+                cells = [(f"{name}@K={ks[-1]},tau={taus[-1]:g}", val[-1][-1], (len(ks) - 1, len(taus) - 1))]
+            else:
+                cells = [(f"{name}@K={ks[-1]}", val[-1], (len(ks) - 1,))]
+        else:
+            cells = [(name, val, None)]
+        for label, v, j in cells:
+            rows.append([label, _fmt(_at(v, j) if j is None else v), _span(iv.get("mc_worlds"), j),
+                         _span(iv.get("tasks"), j)])
+    if not rows:
+        return ""
+    lab = agg.get("interval_labels", {})
+    head = report.table(["metric", "value", "95% mc_worlds", "95% tasks"], rows)
+    notes = [f"mc_worlds: {lab.get('mc_worlds', '')}", f"tasks: {lab.get('tasks', '')}",
+             "per-task families: " + ", ".join(f"{f['family']} (size {f['size']}, {f['method']})"
+                                               for f in (agg.get("families") or {}).values()),
+             agg.get("energy_note", "")]
+    stop = agg.get("stopping")
+    if stop:
+        for name, st in stop.items():
+            notes.append(f"stop-width {st['eps']:g} on {name}: {st['num_stopped']}/{st['num_tasks']} tasks stop, "
+                         f"median N {_fmt(st['median_n_stop'])} ({st['method']})")
+    return head + "\n" + "\n".join(n for n in notes if n)
 
 
 def example(
@@ -97,7 +171,8 @@ def baseline(
     name: str = typer.Argument(..., help=f"One of: {', '.join(BASELINES)}."),
     tasks: Path = typer.Option(..., "--tasks", help="Tasks JSON Lines file."),
     out: Path = typer.Option(..., "--out", help="Worlds .npz to write (points [T,N,M,4], task_ids)."),
-    samples: int = typer.Option(100, help="Samples per task (uniform_random draws; others tile copies)."),
+    samples: int = typer.Option(100, help="Samples per task (uniform_random draws; the one-hypothesis baselines "
+                                          "write one world: evaluate them with --deterministic)."),
     seed: int = typer.Option(0, help="Seed (uniform_random)."),
 ):
     """Writes a SPEC §4 baseline as a worlds file, to evaluate with ``mdjax eval gen``."""
@@ -117,7 +192,7 @@ def baseline(
             raise ValueError(f"--samples: expected an integer >= 1, got {samples}")
         task_list = read_tasks(tasks)
         fn = getattr(baselines, name)
-        kw = {"num_samples": samples}
+        kw = {"num_samples": 1 if name in baselines.DETERMINISTIC else samples}
         if name == "uniform_random":
             kw["seed"] = seed
         worlds = [fn(t, **kw) for t in task_list]

@@ -16,7 +16,30 @@ From the per-sample statistics it then computes, each in one jitted call,
 the mOPR/bOPR grid over all K × τ (:mod:`kernels.opr`), the placement energy
 (overall and per budget, :mod:`kernels.energy`), first-hit coverage
 (:mod:`kernels.coverage`) and D_sem. Undefined values are ``None`` in the
-JSON (never 0). With ``checkpoint_dir`` the per-chunk statistics are saved
+JSON (never 0).
+
+Definitions and intervals (recorded in the report's ``config``):
+
+* ``d`` is the gap to the task's own GT instance, box 0 of ``gt_boxes`` (the
+  paper's ``d_ti = dist(Â_t^i, A_t)``; ``d_target="instance"``, the default).
+  ``d_target="class"`` scores the nearest GT instance of the class (class-level
+  search). The boxes are selected on the host (a mask over ``gt_boxes``).
+  The energy always pairs the GT centre of box 0 with the sample component
+  nearest box 0 (in ``"class"`` mode a second placement pass gives it).
+* Every aggregate carries up to two intervals, each labelled by what it
+  covers: ``mc_worlds`` — Monte-Carlo error of the sampled worlds with the
+  tasks fixed (Hoeffding on the pooled [0, 1] indicators; none for unbounded
+  metrics), and ``tasks`` — a percentile bootstrap over tasks, resampling
+  clusters named by a task field (``cluster``, default ``context`` where
+  tasks have one; each task its own cluster otherwise). Per-task intervals
+  are a family of size T: each holds on its own at ``1 − delta``, and the
+  ``*_family`` ones hold for all tasks at once (Bonferroni, ``num_hypotheses =
+  T``, labelled ``family_wise``).
+* ``deterministic=True`` (one-hypothesis baselines, N = 1): no Monte-Carlo
+  interval and no anytime stopping; task-level intervals remain.
+* ``stop_width=ε``: per task and indicator metric, an anytime-valid betting
+  confidence sequence (:func:`mdjax.bounds.betting_cs`) and the N at which
+  "stop when width ≤ ε" stops, with the interval there. With ``checkpoint_dir`` the per-chunk statistics are saved
 with orbax after every chunk; a rerun with the same inputs and settings
 (every byte, see :mod:`mdjax.checkpoint`) resumes after the last saved chunk.
 """
@@ -49,6 +72,11 @@ from mdjax.worlds import Worlds, bucket_size
 PAPER_KS = (1, 2, 4, 8, 16, 32, 64, 100)
 PAPER_TAUS = (0.25, 0.5, 1.0)
 CHAMFER_MODES = ("exact", "grid", "none")
+D_TARGETS = ("instance", "class")
+FAMILIES = ("bonferroni", "none")
+ENERGY_NOTE = ("energy is the paper's V-statistic: its expectation depends on the number of detections N, so "
+               "values are not comparable across methods with different N; energy_fair is the unbiased "
+               "U-statistic (comparable across N, null with fewer than 2 detections)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +98,15 @@ class GenConfig:
       alpha: D_sem smoothing.
       task_batch: tasks per jitted chunk.
       metrics: names of registered metrics to report (None: all that apply).
+      d_target: ``"instance"`` (GT box 0, the paper's, default) or ``"class"``
+        (nearest GT box of the class).
+      deterministic: the worlds are one hypothesis (N = 1): no Monte-Carlo interval.
+      cluster: task field naming the bootstrap cluster (default ``context``;
+        tasks without it are their own cluster; ``task``: no clustering).
+      family: simultaneous per-task intervals: ``bonferroni`` or ``none``.
+      num_resamples: bootstrap resamples for the task-level intervals.
+      bootstrap_seed: their seed.
+      stop_width: ε of the anytime stopping rule (None: not computed).
     """
 
     ks: tuple[int, ...] = PAPER_KS
@@ -83,8 +120,38 @@ class GenConfig:
     alpha: float = 1.0
     task_batch: int = 8
     metrics: tuple[str, ...] | None = None
+    d_target: str = "instance"
+    deterministic: bool = False
+    cluster: str = "context"
+    family: str = "bonferroni"
+    num_resamples: int = 2000
+    bootstrap_seed: int = 0
+    stop_width: float | None = None
 
     def validated(self, num_worlds: int) -> "GenConfig":
+        if self.d_target not in D_TARGETS:
+            validate.fail("d_target", f"one of {D_TARGETS}", repr(self.d_target))
+        if self.family not in FAMILIES:
+            validate.fail("family", f"one of {FAMILIES}", repr(self.family))
+        fields = {f.name for f in dataclasses.fields(Task)} | {"task"}
+        if not isinstance(self.cluster, str) or self.cluster not in fields:
+            validate.fail("cluster", f"a task field, one of {sorted(fields)}", repr(self.cluster))
+        if not isinstance(self.deterministic, bool):
+            validate.fail("deterministic", "True or False", self.deterministic)
+        if int(self.num_resamples) < 10:
+            validate.fail("num_resamples", "an integer >= 10", self.num_resamples)
+        if self.stop_width is not None:
+            w = validate.as_positive(self.stop_width, field="stop_width")
+            if w > 1:
+                validate.fail("stop_width", "a width in (0, 1]", self.stop_width)
+        if self.deterministic:
+            if num_worlds != 1:
+                validate.fail("deterministic", "one world per task (a one-hypothesis baseline is one sample; "
+                              "copies are not independent samples)", f"N = {num_worlds}")
+            if tuple(self.ks) == PAPER_KS:
+                self = dataclasses.replace(self, ks=(1,))
+            if self.stop_width is not None:
+                validate.fail("stop_width", "None for deterministic worlds (nothing to stop)", self.stop_width)
         ks = validate.as_ints(self.ks, field="K", minimum=1)
         if max(ks) > num_worlds:
             validate.fail("K", f"budgets <= N = {num_worlds} (the number of sampled worlds)", max(ks))
@@ -101,7 +168,8 @@ class GenConfig:
             validate.fail("interval", f"one of {bounds.METHODS}", self.interval)
         if int(self.task_batch) < 1:
             validate.fail("task_batch", "a positive integer", self.task_batch)
-        return dataclasses.replace(self, ks=ks, taus=taus, task_batch=int(self.task_batch))
+        return dataclasses.replace(self, ks=ks, taus=taus, task_batch=int(self.task_batch),
+                                   num_resamples=int(self.num_resamples))
 
 
 # -- task arrays -----------------------------------------------------------------
@@ -173,6 +241,14 @@ def _extents(points, label, voxel):
     per_task = jax.vmap(target_extent, in_axes=(0, None, None))
     count, extent = jax.vmap(per_task, in_axes=(0, 0, None))(points, label, voxel)
     return jnp.max(count), jnp.max(extent.reshape(-1, 3), axis=0)
+
+
+def placement_context(ctx: TaskContext, d_target: str) -> TaskContext:
+    """The context the placement kernel sees: ``"instance"`` keeps only GT box 0 in ``gt_mask``."""
+    if d_target == "class":
+        return ctx
+    keep = jnp.arange(ctx.gt_mask.shape[-1]) == 0
+    return dataclasses.replace(ctx, gt_mask=ctx.gt_mask & keep)
 
 
 class _Buffers:
@@ -294,9 +370,12 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
             pts = jax.device_put(pts, sharding)
             ctx = jax.tree_util.tree_map(lambda a: jax.device_put(a, sharding), ctx)
         k = hi - lo
-        pl = buffers.placement(pts, ctx, jnp.float32(cfg.voxel), presorted)
+        pl = buffers.placement(pts, placement_context(ctx, cfg.d_target), jnp.float32(cfg.voxel), presorted)
         state["d"][lo:hi] = np.asarray(pl.d)[:k]
-        state["centre"][lo:hi] = np.asarray(pl.centre)[:k]
+        # the energy's sample centre: the component nearest box 0, the box whose centre is the GT centre
+        pl0 = pl if cfg.d_target == "instance" else buffers.placement(
+            pts, placement_context(ctx, "instance"), jnp.float32(cfg.voxel), presorted)
+        state["centre"][lo:hi] = np.asarray(pl0.centre)[:k]
         state["detected"][lo:hi] = np.asarray(pl.detected)[:k]
         state["num_instances"][lo:hi] = np.asarray(pl.num_instances)[:k]
         state["presence"][lo:hi] = np.asarray(_presence(pts, object_labels=object_labels))[:k]
@@ -324,8 +403,11 @@ def _summaries(d, centre, detected, target, ks, taus):
     mopr_t, bopr_t = opr_k.opr_per_task(d, ks, taus)
     energy = jax.vmap(energy_k.placement_energy)(centre, detected, target)
     energy_k_ = jax.vmap(energy_k.placement_energy_budget, in_axes=(0, 0, 0, None))(centre, detected, target, ks)
+    fair = jax.vmap(functools.partial(energy_k.placement_energy, estimator="fair"))(centre, detected, target)
+    fair_k = jax.vmap(functools.partial(energy_k.placement_energy_budget, estimator="fair"),
+                      in_axes=(0, 0, 0, None))(centre, detected, target, ks)
     best = opr_k.best_distance(d, ks)
-    return mopr_t, bopr_t, energy, energy_k_, best
+    return mopr_t, bopr_t, energy, energy_k_, best, fair, fair_k
 
 
 def _num(x):
@@ -342,6 +424,72 @@ def _nanmean(x) -> float:
     return float(x[ok].mean()) if ok.any() else math.nan
 
 
+def task_clusters(tasks: Sequence[Task], field: str = "context") -> tuple[list[str], str]:
+    """Cluster label per task from a task field, and the field actually used.
+
+    Tasks whose field is None are their own cluster; when no task has the
+    field (or ``field == "task"``) every task is its own cluster (``"task"``).
+    """
+    if field == "task":
+        return [f"task:{t.task_id}" for t in tasks], "task"
+    vals = [getattr(t, field, None) for t in tasks]
+    if all(v is None for v in vals):
+        return [f"task:{t.task_id}" for t in tasks], "task"
+    return [f"task:{t.task_id}" if v is None else f"{field}:{v}" for t, v in zip(tasks, vals)], field
+
+
+def _mc_none(reason: str) -> dict:
+    return {"value": None, "lo": None, "hi": None, "covers": "mc_worlds", "undefined": reason}
+
+
+def _mc_json(est: bounds.Estimate, what: str) -> dict:
+    out = est.to_json()
+    out["covers"] = "mc_worlds"
+    out["what"] = what
+    return out
+
+
+def _mc_mean(mean: np.ndarray, n: int, cfg: GenConfig, what: str):
+    """Hoeffding interval(s) on a mean of ``n`` independent [0, 1] variables (tasks fixed)."""
+    m = np.clip(np.asarray(mean, np.float64), 0.0, 1.0)
+    lo, hi = bounds.hoeffding_interval(m, n, cfg.delta)
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    return {"lo": lo.tolist(), "hi": hi.tolist(), "n": np.asarray(n).tolist(), "method": "hoeffding", "delta": cfg.delta,
+            "covers": "mc_worlds", "what": what}
+
+
+class _TaskIntervals:
+    """Between-task intervals for one report: shared cluster labels, resample count and seed."""
+
+    def __init__(self, tasks, cfg: GenConfig):
+        self.labels, self.field = task_clusters(tasks, cfg.cluster)
+        self.cfg = cfg
+
+    def __call__(self, values=None, *, statistic=None, num_tasks=None, labels=None):
+        out = bounds.cluster_bootstrap(values, labels if labels is not None else self.labels, statistic=statistic,
+                                       num_tasks=num_tasks, delta=self.cfg.delta,
+                                       num_resamples=self.cfg.num_resamples, seed=self.cfg.bootstrap_seed)
+        out["cluster_field"] = self.field
+        return out
+
+
+def _stopping(x: np.ndarray, cfg: GenConfig) -> tuple[list[dict], dict]:
+    """Per task: the anytime CS on ``x: [T N]`` and where ``width <= stop_width`` stops."""
+    lo, hi = bounds.betting_cs(np.clip(x, 0.0, 1.0).astype(np.float64), cfg.delta)
+    n_stop, l_s, h_s = bounds.stopping_time(lo, hi, cfg.stop_width)
+    per = [{"eps": cfg.stop_width, "n_stop": int(ns) if ns > 0 else None, "stopped": bool(ns > 0),
+            "lo": _num(a), "hi": _num(b), "n_max": int(x.shape[1]),
+            "covers": "mc_worlds_anytime"} for ns, a, b in zip(n_stop, l_s, h_s)]
+    done = n_stop[n_stop > 0]
+    agg = {"eps": cfg.stop_width, "method": "betting_cs (Waudby-Smith & Ramdas 2023, hedged capital)",
+           "delta": cfg.delta, "covers": "mc_worlds_anytime (per task: valid at every N, so the data-dependent "
+                                         "stop is valid; not simultaneous over tasks)",
+           "num_tasks": int(x.shape[0]), "num_stopped": int(done.size),
+           "median_n_stop": _num(np.median(done)) if done.size else None,
+           "max_n_stop": int(done.max()) if done.size else None}
+    return per, agg
+
+
 def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple[Metric, ...],
               vocab: Vocabulary = DEFAULT_VOCAB) -> dict:
     """Turns per-sample statistics into the JSON report (see the CLI docstring)."""
@@ -349,24 +497,61 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
     ks = jnp.asarray(cfg.ks, jnp.int32)
     taus = jnp.asarray(cfg.taus, jnp.float32)
     target = np.stack([0.5 * (t.gt_boxes[0, :3] + t.gt_boxes[0, 3:]) for t in tasks]).astype(np.float32)
-    mopr_t, bopr_t, energy, energy_by_k, best = (np.asarray(a) for a in _summaries(
+    mopr_t, bopr_t, energy, energy_by_k, best, fair, fair_by_k = (np.asarray(a) for a in _summaries(
         jnp.asarray(stats["d"]), jnp.asarray(stats["centre"]), jnp.asarray(stats["detected"]),
         jnp.asarray(target), ks, taus))
     det = stats["detected"]
     p_det_t = det.mean(axis=1)
-    det_est = bounds.interval(det.sum(axis=1).astype(int), n, method=cfg.interval, delta=cfg.delta)
-    agg_det = bounds.interval(int(det.sum()), int(det.size), method=cfg.interval, delta=cfg.delta)
+    mc = not cfg.deterministic
+    no_mc = "deterministic worlds (one hypothesis): no Monte-Carlo error"
+    ti = _TaskIntervals(tasks, cfg)
+    det_est = (bounds.interval(det.sum(axis=1).astype(int), n, method=cfg.interval, delta=cfg.delta)
+               if mc else None)
+    fam_est = (bounds.interval(det.sum(axis=1).astype(int), n, method=cfg.interval, delta=cfg.delta,
+                               num_hypotheses=t_total) if mc and cfg.family == "bonferroni" else None)
     cd = stats["chamfer"]
     cd_ok = np.isfinite(cd)
     cd_mean = np.where(cd_ok.any(1), np.nansum(np.where(cd_ok, cd, 0), 1) / np.maximum(cd_ok.sum(1), 1), np.nan)
     cd_min = np.where(cd_ok.any(1), np.min(np.where(cd_ok, cd, np.inf), axis=1), np.nan)
+    families = {}
+    if mc:
+        families["per_task_p_det"] = bounds.family("per-task p_det intervals (one per task)", t_total,
+                                                   delta=cfg.delta, method=cfg.family)
+        agg_det = _mc_json(bounds.interval(int(det.sum()), int(det.size), method=cfg.interval, delta=cfg.delta),
+                           "p_det over all T*N worlds, tasks fixed")
+    else:
+        agg_det = _mc_none(no_mc)
+    ks_l = list(cfg.ks)
+    intervals = {
+        "p_det": {"value": _num(p_det_t.mean()), "mc_worlds": agg_det, "tasks": ti(p_det_t)},
+        "mOPR": {"value": mopr_t.mean(0).tolist(),
+                 "mc_worlds": _mc_mean(mopr_t.mean(0), t_total * np.asarray(ks_l)[:, None],
+                                       cfg, "mean of T*K hit indicators") if mc else _mc_none(no_mc),
+                 "tasks": ti(mopr_t)},
+        "bOPR": {"value": bopr_t.mean(0).tolist(),
+                 "mc_worlds": _mc_mean(bopr_t.mean(0), t_total, cfg, "mean of T best-of-K indicators")
+                 if mc else _mc_none(no_mc),
+                 "tasks": ti(bopr_t)},
+        "energy": {"value": _num(_nanmean(energy)), "estimator": "nrg (V-statistic, paper)",
+                   "mc_worlds": _mc_none("unbounded metric: no Monte-Carlo interval"), "tasks": ti(energy)},
+        "energy_fair": {"value": _num(_nanmean(fair)), "estimator": "fair (U-statistic, unbiased)",
+                        "mc_worlds": _mc_none("unbounded metric: no Monte-Carlo interval"), "tasks": ti(fair)},
+    }
+    if cfg.chamfer != "none":
+        for name, vals in (("chamfer", cd_mean), ("chamfer_min", cd_min)):
+            intervals[name] = {"value": _num(_nanmean(vals)),
+                               "mc_worlds": _mc_none("unbounded metric: no Monte-Carlo interval"),
+                               "tasks": ti(vals)}
 
     aggregate = {
         "num_tasks": t_total, "num_samples": n,
-        "p_det": _num(p_det_t.mean()), "p_det_interval": agg_det.to_json(),
+        "p_det": _num(p_det_t.mean()), "p_det_interval": agg_det,
         "mOPR": mopr_t.mean(0).tolist(), "bOPR": bopr_t.mean(0).tolist(),
         "energy": _num(_nanmean(energy)),
         "energy_by_K": [_num(_nanmean(energy_by_k[:, j])) for j in range(len(cfg.ks))],
+        "energy_fair": _num(_nanmean(fair)),
+        "energy_fair_by_K": [_num(_nanmean(fair_by_k[:, j])) for j in range(len(cfg.ks))],
+        "energy_note": ENERGY_NOTE,
         # median over tasks with undetected tasks at +inf (None when more than half are undetected)
         "best_distance_by_K": [_num(np.median(best[:, j])) for j in range(len(cfg.ks))],
         "chamfer": _num(_nanmean(cd_mean)) if cfg.chamfer != "none" else None,
@@ -376,15 +561,26 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
                                 else None),
     }
     # semantic KL: model = per-sample presence rates, GT = presence in the GT cloud (when given)
-    aggregate.update(_semantic(tasks, stats["presence"], cfg, vocab))
+    sem, sem_stat = _semantic(tasks, stats["presence"], cfg, vocab)
+    aggregate.update(sem)
+    if sem_stat is not None:
+        intervals["D_sem"] = {"value": sem["D_sem"], "mc_worlds": _mc_none("no Monte-Carlo interval for D_sem"),
+                              "tasks": ti(statistic=sem_stat, num_tasks=t_total)}
     # first-hit coverage over tasks with a search volume
     hit_key = "metric/joint_hit"
     vol = np.array([t.search_volume is not None for t in tasks])
     if hit_key in stats and vol.any():
-        cov = coverage_k.first_hit_coverage(jnp.asarray(stats[hit_key][vol] > 0.5), ks)
+        hits = stats[hit_key][vol] > 0.5
+        cov = coverage_k.first_hit_coverage(jnp.asarray(hits), ks)
         aggregate["coverage"] = {"num_tasks": int(vol.sum()), "C_K": np.asarray(cov.coverage).tolist(),
                                  "median_first": _num(cov.median_first), "p90_first": _num(cov.p90_first),
                                  "mean_hits": _num(cov.mean_hits), "num_with_hit": int(cov.num_with_hit)}
+        hit_by = (np.cumsum(hits, axis=1) > 0)[:, np.asarray(ks_l) - 1].astype(np.float64)   # [T' K]
+        intervals["coverage_C_K"] = {
+            "value": np.asarray(cov.coverage).tolist(),
+            "mc_worlds": _mc_mean(hit_by.mean(0), int(vol.sum()), cfg, "mean of T first-hit-by-K indicators")
+            if mc else _mc_none(no_mc),
+            "tasks": ti(hit_by, labels=[l for l, v in zip(ti.labels, vol) if v])}
     else:
         aggregate["coverage"] = None
     metric_json = {}
@@ -404,35 +600,77 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
             per_task, by_k = vals, None
         entry = {"value": _num(per_task[rows].mean()), "direction": m.direction, "doc": m.doc,
                  "by_K": None if by_k is None else [_num(v) for v in by_k[rows].mean(0)]}
+        ests = fams = None
         if m.indicator:
-            entry["interval"] = bounds.interval(int(vals[rows].sum()), int(vals[rows].size), method=cfg.interval,
-                                                delta=cfg.delta).to_json()
-            ests = bounds.interval(vals.sum(axis=1).astype(int), n, method=cfg.interval, delta=cfg.delta)
+            entry["interval"] = (_mc_json(bounds.interval(int(vals[rows].sum()), int(vals[rows].size),
+                                                          method=cfg.interval, delta=cfg.delta),
+                                          f"{m.name} over all worlds of the scored tasks, tasks fixed")
+                                 if mc else _mc_none(no_mc))
+            if mc:
+                ests = bounds.interval(vals.sum(axis=1).astype(int), n, method=cfg.interval, delta=cfg.delta)
+                if cfg.family == "bonferroni":
+                    fams = bounds.interval(vals.sum(axis=1).astype(int), n, method=cfg.interval, delta=cfg.delta,
+                                           num_hypotheses=int(rows.sum()))
+                families[f"per_task_{m.name}"] = bounds.family(f"per-task {m.name} intervals", int(rows.sum()),
+                                                               delta=cfg.delta, method=cfg.family)
+        entry["task_interval"] = ti(per_task[rows], labels=[l for l, r in zip(ti.labels, rows) if r])
+        intervals[f"metric/{m.name}"] = {"value": entry["value"], "mc_worlds": entry.get("interval"),
+                                         "tasks": entry["task_interval"]}
         metric_json[m.name] = entry
         for i in range(t_total):
             if rows[i]:
                 te = {"value": _num(per_task[i])}
                 if m.indicator:
-                    te["interval"] = ests[i].to_json()
+                    te["interval"] = ests[i].to_json() | {"covers": "mc_worlds"} if ests is not None else None
+                    te["interval_family"] = (fams[i].to_json() | {"covers": "family_wise"}
+                                             if fams is not None else None)
                 task_metrics[i][m.name] = te
             else:
                 task_metrics[i][m.name] = None
     aggregate["metrics"] = metric_json
+    aggregate["intervals"] = intervals
+    aggregate["families"] = families
+    aggregate["interval_labels"] = {
+        "mc_worlds": "Monte-Carlo error of the sampled worlds, tasks fixed",
+        "tasks": f"percentile bootstrap over tasks, clusters = task field {ti.field!r} "
+                 f"({len(set(ti.labels))} clusters)",
+        "family_wise": "simultaneous over the family (Bonferroni union bound, num_hypotheses = family size)",
+        "mc_worlds_anytime": "anytime-valid confidence sequence over worlds (valid at every N)"}
+
+    stop_per = {}
+    if cfg.stop_width is not None:
+        stop_agg = {}
+        series = {"p_det": det.astype(np.float64)}
+        for m in metrics:
+            if m.indicator and m.name != "p_det":
+                series[m.name] = stats[f"metric/{m.name}"]
+        for name, x in series.items():
+            per, agg = _stopping(x, cfg)
+            stop_agg[name] = agg
+            stop_per[name] = per
+        aggregate["stopping"] = stop_agg
+    else:
+        aggregate["stopping"] = None
 
     per_task_json = {}
     for i, t in enumerate(tasks):
         per_task_json[t.task_id] = {
-            "room": t.room, "object": t.object, "split": t.split,
-            "p_det": _num(p_det_t[i]), "p_det_interval": det_est[i].to_json(),
+            "room": t.room, "object": t.object, "split": t.split, "cluster": ti.labels[i],
+            "p_det": _num(p_det_t[i]),
+            "p_det_interval": det_est[i].to_json() | {"covers": "mc_worlds"} if det_est is not None
+            else _mc_none(no_mc),
+            "p_det_interval_family": (fam_est[i].to_json() | {"covers": "family_wise"}
+                                      if fam_est is not None else None),
             "d": [_num(v) for v in stats["d"][i]],
             "num_instances": stats["num_instances"][i].tolist(),
             "mOPR": mopr_t[i].tolist(), "bOPR": bopr_t[i].tolist(),
-            "energy": _num(energy[i]),
+            "energy": _num(energy[i]), "energy_fair": _num(fair[i]),
             "chamfer": _num(cd_mean[i]) if cfg.chamfer != "none" else None,
             "chamfer_min": _num(cd_min[i]) if cfg.chamfer != "none" else None,
             "chamfer_per_sample": [_num(v) for v in cd[i]] if cfg.chamfer != "none" else None,
             "metrics": task_metrics[i],
             "joint_hit": ((stats[hit_key][i] > 0.5).tolist() if hit_key in stats and vol[i] else None),
+            "stopping": {name: per[i] for name, per in stop_per.items()} if stop_per else None,
         }
     return {"K": list(cfg.ks), "tau": list(cfg.taus), "config": dataclasses.asdict(cfg),
             "aggregate": aggregate, "tasks": per_task_json}
@@ -442,10 +680,11 @@ def _reduce_np(vals, reduction):
     return {"mean": np.mean, "sum": np.sum, "min": np.min, "max": np.max}[reduction](vals, axis=1)
 
 
-def _semantic(tasks, presence, cfg: GenConfig, vocab: Vocabulary) -> dict:
+def _semantic(tasks, presence, cfg: GenConfig, vocab: Vocabulary):
+    """``(D_sem report, weighted statistic for the task bootstrap or None)``."""
     rooms = [ROOMS.index(t.room) if t.room in ROOMS else -1 for t in tasks]
     if all(r < 0 for r in rooms):
-        return {"D_sem": None, "D_sem_uniform": None, "D_sem_by_room": None}
+        return {"D_sem": None, "D_sem_uniform": None, "D_sem_by_room": None}, None
     room = jnp.asarray(rooms, jnp.int32)
     model = presence.mean(axis=1).astype(np.float32)  # [T O]
     gt = np.zeros_like(model)
@@ -461,8 +700,19 @@ def _semantic(tasks, presence, cfg: GenConfig, vocab: Vocabulary) -> dict:
     mask = semantic_k.rooms_present(room, num_rooms=nr)
     d, per_room = semantic_k.d_sem(gt_c, model_c, mask, alpha=cfg.alpha)
     du, _ = semantic_k.d_sem_uniform(gt_c, mask, alpha=cfg.alpha)
-    return {"D_sem": _num(d), "D_sem_uniform": _num(du),
-            "D_sem_by_room": {r: _num(v) for r, v in zip(ROOMS, np.asarray(per_room))}}
+    onehot = np.asarray(jax.nn.one_hot(room, nr, dtype=jnp.float32))   # [T R]; rows of unknown rooms are 0
+
+    def statistic(w):
+        # task weights w [B T] scale each task's contribution to the room counts (a resample of tasks)
+        wr = jnp.asarray(w, jnp.float32)[:, :, None] * jnp.asarray(onehot)[None]        # [B T R]
+        g = jnp.einsum("btr,to->bro", wr, jnp.asarray(gt))
+        mo = jnp.einsum("btr,to->bro", wr, jnp.asarray(model))
+        present = jnp.sum(wr, axis=1) > 0                                             # [B R]
+        one = jax.vmap(lambda a, b, c: semantic_k.d_sem(a, b, c, alpha=cfg.alpha)[0])
+        return np.asarray(one(g, mo, present))
+
+    return ({"D_sem": _num(d), "D_sem_uniform": _num(du),
+             "D_sem_by_room": {r: _num(v) for r, v in zip(ROOMS, np.asarray(per_room))}}, statistic)
 
 
 def evaluate_gen(tasks: Sequence[Task], worlds: Worlds, *, task_ids: Sequence[str] | None = None,

@@ -53,3 +53,39 @@ def test_baseline_cli_writes_worlds_that_evaluate(tmp_path):
     assert json.loads(out.read_text())["aggregate"]["p_det"] == 1.0  # every uniform box is the target class
     res = runner.invoke(app, ["baseline", "nope", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--out", str(w)])
     assert res.exit_code == 2
+
+
+def test_eval_gen_prints_what_each_interval_covers_and_stops(tmp_path):
+    write_example(tmp_path / "ex", num_tasks=2, num_worlds=6, density=15.0)
+    out = tmp_path / "r.json"
+    res = runner.invoke(app, ["eval", "gen", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--worlds",
+                              str(tmp_path / "ex" / "worlds.npz"), "--K", "1,6", "--out", str(out), "--no-progress",
+                              "--chamfer", "none", "--stop-width", "0.9", "--d-target", "class",
+                              "--resamples", "50"])
+    assert res.exit_code == 0, res.output
+    assert "95% mc_worlds" in res.output and "95% tasks" in res.output and "stop-width 0.9" in res.output
+    r = json.loads(out.read_text())
+    assert r["config"]["d_target"] == "class" and r["config"]["stop_width"] == 0.9
+    assert r["aggregate"]["intervals"]["p_det"]["tasks"]["covers"] == "tasks"
+    for t in r["tasks"].values():
+        assert set(t["stopping"]) >= {"p_det"}
+    res = runner.invoke(app, ["eval", "gen", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--worlds",
+                              str(tmp_path / "ex" / "worlds.npz"), "--K", "1", "--out", str(out), "--no-progress",
+                              "--d-target", "box"])
+    assert res.exit_code == 2 and "d_target" in res.output
+
+
+def test_deterministic_baseline_is_one_world_without_mc_interval(tmp_path):
+    write_example(tmp_path / "ex", num_tasks=2, num_worlds=3, density=15.0)
+    w = tmp_path / "c.npz"
+    res = runner.invoke(app, ["baseline", "centroid_box", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"),
+                              "--out", str(w), "--samples", "8"])
+    assert res.exit_code == 0 and "points [2, 1," in res.output, res.output      # one hypothesis, not 8 copies
+    out = tmp_path / "r.json"
+    base = ["eval", "gen", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--worlds", str(w), "--out", str(out),
+            "--no-progress", "--chamfer", "none", "--resamples", "50"]
+    res = runner.invoke(app, base + ["--deterministic"])
+    assert res.exit_code == 0, res.output
+    r = json.loads(out.read_text())
+    assert r["aggregate"]["p_det_interval"]["lo"] is None and r["K"] == [1]
+    assert all(t["p_det_interval"]["lo"] is None for t in r["tasks"].values())
