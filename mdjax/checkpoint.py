@@ -9,10 +9,10 @@ differ. While a run is going it holds an exclusive lock on ``DIR/.lock``, so
 a second process on the same directory is refused with the holder's pid.
 
 After every finished chunk the accumulated per-sample statistics are saved
-as orbax step ``chunks_done`` (orbax writes into a temporary directory and
+as orbax step ``tasks_done`` (orbax writes into a temporary directory and
 renames it, so an interrupted save never leaves a readable half-step). A
-rerun restores the latest step and continues with the next chunk: no chunk
-is lost or computed twice.
+rerun restores the latest step and continues with the next task: no task
+is lost or computed twice, whatever chunk size the rerun uses.
 """
 
 from __future__ import annotations
@@ -26,14 +26,14 @@ import numpy as np
 from mdjax.runlock import Fingerprint, RunLock, check_fingerprint
 
 
-def gen_fingerprint(tasks: Sequence, points, cfg, metrics: Sequence, *, chunk_size: int, vocab=None,
+def gen_fingerprint(tasks: Sequence, points, cfg, metrics: Sequence, *, vocab=None,
                     gt_size: int | None = None, presorted: bool = False) -> Fingerprint:
     """The fingerprint of a generative evaluation (see the module docstring).
 
     Components: ``worlds`` (every byte of the evaluated points), ``tasks``
     (the parsed tasks, GT boxes at full precision), ``gt_points:<id>`` (every
-    byte of each GT cloud), ``config`` (the :class:`GenConfig`, the chunk
-    size, GT padding, presorting, the vocabulary), ``metric:<name>`` (each
+    byte of each GT cloud), ``config`` (the :class:`GenConfig`, GT padding,
+    presorting, the vocabulary; not the chunk size: steps count tasks done), ``metric:<name>`` (each
     registered metric's settings and the source of its function), ``code``.
     """
     from mdjax.runlock import code_version, hash_source
@@ -44,7 +44,7 @@ def gen_fingerprint(tasks: Sequence, points, cfg, metrics: Sequence, *, chunk_si
     for t in tasks:
         if t.gt_points is not None:
             fp.add_array(f"gt_points:{t.task_id}", t.gt_points)
-    fp.add_json("config", {"gen": dataclasses.asdict(cfg), "chunk_size": int(chunk_size), "gt_size": gt_size,
+    fp.add_json("config", {"gen": dataclasses.asdict(cfg), "gt_size": gt_size,
                            "presorted": bool(presorted),
                            "vocab": None if vocab is None else list(getattr(vocab, "names", []))})
     for m in metrics:
@@ -72,7 +72,7 @@ class ChunkCheckpoint:
             raise
 
     def restore(self, like: dict):
-        """``(chunks_done, state)`` from the latest step, or None."""
+        """``(tasks_done, state)`` from the latest step, or None."""
         step = self.manager.latest_step()
         if step is None:
             return None
@@ -80,8 +80,8 @@ class ChunkCheckpoint:
             {k: np.asarray(v) for k, v in like.items()}))
         return int(step), {k: np.array(restored[k]) for k in like}
 
-    def save(self, chunks_done: int, state: dict) -> None:
-        self.manager.save(chunks_done, args=self._ocp.args.StandardSave({k: np.asarray(v) for k, v in state.items()}))
+    def save(self, tasks_done: int, state: dict) -> None:
+        self.manager.save(tasks_done, args=self._ocp.args.StandardSave({k: np.asarray(v) for k, v in state.items()}))
         self.manager.wait_until_finished()
 
     def close(self) -> None:

@@ -75,23 +75,35 @@ def hash_source(obj) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def code_version(*packages: str) -> str:
-    """A digest of the source files (``*.py``) of ``packages`` (default: ``mdjax`` and its kernels)."""
+def code_version(*modules: str) -> str:
+    """A digest of the source of ``modules`` (a package: all its ``*.py`` files) and the mdjax version.
+
+    Default: the kernels (``mdjax_kernels``) and the mdjax modules that compute
+    a generative evaluation's numbers (:data:`GEN_CODE`).
+    """
     import importlib
 
-    roots = []
-    for name in packages or ("mdjax", "mdjax_kernels"):
+    import mdjax
+
+    h = hashlib.sha256(str(getattr(mdjax, "__version__", "0")).encode())
+    for name in modules or GEN_CODE:
         try:
             mod = importlib.import_module(name)
         except ImportError:
+            h.update(f"missing {name}".encode())
             continue
-        roots += [Path(p) for p in getattr(mod, "__path__", [Path(mod.__file__).parent])]
-    h = hashlib.sha256()
-    for root in roots:
-        for f in sorted(root.rglob("*.py")):
-            h.update(str(f.relative_to(root)).encode())
+        paths = getattr(mod, "__path__", None)
+        files = ([f for p in paths for f in sorted(Path(p).rglob("*.py"))] if paths is not None
+                 else [Path(mod.__file__)])
+        for f in files:
+            h.update(f"{name}:{f.name}".encode())
             h.update(f.read_bytes())
     return h.hexdigest()
+
+
+#: Modules whose code changes a generative evaluation's numbers.
+GEN_CODE = ("mdjax_kernels", "mdjax.generative", "mdjax.registry", "mdjax.bounds", "mdjax.worlds", "mdjax.vocab",
+            "mdjax.tasks", "mdjax.validate")
 
 
 class Fingerprint:

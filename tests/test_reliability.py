@@ -355,3 +355,32 @@ def test_lock_file_holds_no_data_and_waits_no_time(tmp_path):
     with RunLock(tmp_path / "d") as lock:
         assert lock.path.read_text().strip() == str(os.getpid())
     assert time.perf_counter() - t < 1.0
+
+
+def test_fingerprint_sees_every_byte_the_old_strided_digest_skipped(tmp_path):
+    """The old digest hashed every (size // 65536)-th value: moving all the others by 3 m went unseen."""
+    from mdjax.checkpoint import gen_fingerprint
+    from mdjax.generative import GenConfig
+    from mdjax.runlock import check_fingerprint
+
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(0, 5, (4 * 65536, 3)), np.ones(4 * 65536)].astype(np.float32).reshape(1, 4, 65536, 4)
+    flat = pts.reshape(-1)
+    step = max(1, flat.size // 65536)
+    moved = pts.copy()
+    mflat = moved.reshape(-1)
+    mflat[0::4] += 3.0  # every x coordinate ...
+    mflat[::step] = flat[::step]  # ... except the sampled ones
+    assert np.array_equal(mflat[::step], flat[::step]) and (mflat != flat).mean() > 0.2
+    tasks = read_tasks(_write(tmp_path / "t.jsonl", _task()))
+    a = gen_fingerprint(tasks, pts, GenConfig(), ())
+    b = gen_fingerprint(tasks, moved, GenConfig(), ())
+    assert a.components["worlds"] != b.components["worlds"]
+    assert {k for k in a.components if a.components[k] != b.components[k]} == {"worlds"}
+    check_fingerprint(tmp_path / "run", a)
+    check_fingerprint(tmp_path / "run", a)  # same inputs: accepted
+    with pytest.raises(ValueError, match="a run whose worlds differ"):
+        check_fingerprint(tmp_path / "run", b)
+    c = gen_fingerprint(tasks, pts, GenConfig(ks=(1, 2)), ())
+    with pytest.raises(ValueError, match="a run whose config differ"):
+        check_fingerprint(tmp_path / "run", c)
