@@ -81,7 +81,11 @@ def eval_gen(
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)
     try:
-        write_json(out, result)
+        from mdjax.provenance import stamp
+
+        gt_files = {f"gt_points[{t.task_id}]": tasks.parent / t.gt_points_path for t in task_list
+                    if t.gt_points_path is not None}
+        write_json(out, stamp(result, inputs={"tasks": tasks, "worlds": worlds, **gt_files}))
     except OSError as e:
         typer.echo(f"error: --out: could not write {out}: {e.strerror or e}", err=True)
         raise typer.Exit(1)

@@ -139,7 +139,12 @@ def eval_plan(
     except (ValueError, LabelBudgetExceeded) as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)
-    write_json(out, {"config": _config_json(cfg), "gt_format": GT_FORMAT, "tasks": results, "summary": summary})
+    from mdjax.provenance import stamp
+
+    gt_files = {f"gt_points[{t.task_id}]": tasks.parent / t.gt_points_path for t in task_list
+                if gt is None and t.gt_points_path is not None}
+    write_json(out, stamp({"config": _config_json(cfg), "gt_format": GT_FORMAT, "tasks": results, "summary": summary},
+                          inputs={"tasks": tasks, "worlds": worlds, "gt": gt, **gt_files}))
     for line in format_table(summary):
         typer.echo(line)
     typer.echo(f"wrote {out}")

@@ -96,7 +96,11 @@ def test_core_commands_import_no_perception_stack(inputs):
     assert all(c == 0 for c in r["codes"].values()), r["codes"]
     # the commands really ran: their outputs exist and hold results
     assert json.loads((d / "gen.json").read_text())["K"] == [1, 2]
-    assert [t["task_id"] for t in json.loads((d / "plan.json").read_text())["tasks"]] == ["t0"]
+    plan = json.loads((d / "plan.json").read_text())
+    assert [t["task_id"] for t in plan["tasks"]] == ["t0"]
+    # eval plan's JSON carries its provenance: the settings as given and the digests of its three inputs
+    assert plan["provenance"]["settings"]["num_nodes"] == 60 and plan["provenance"]["settings"]["k"] == 6
+    assert set(plan["provenance"]["inputs"]) == {"tasks", "worlds", "gt"}
     assert np.load(d / "o.npy").shape == (1, 4)
 
 
