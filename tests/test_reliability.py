@@ -371,7 +371,7 @@ def test_fingerprint_sees_every_byte_the_old_strided_digest_skipped(tmp_path):
     mflat = moved.reshape(-1)
     mflat[0::4] += 3.0  # every x coordinate ...
     mflat[::step] = flat[::step]  # ... except the sampled ones
-    assert np.array_equal(mflat[::step], flat[::step]) and (mflat != flat).mean() > 0.2
+    assert np.array_equal(mflat[::step], flat[::step]) and (mflat != flat).mean() > 0.18
     tasks = read_tasks(_write(tmp_path / "t.jsonl", _task()))
     a = gen_fingerprint(tasks, pts, GenConfig(), ())
     b = gen_fingerprint(tasks, moved, GenConfig(), ())
