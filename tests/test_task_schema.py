@@ -40,3 +40,17 @@ def test_hidden_polygon_errors_name_the_field(bad, why):
 def test_context_must_be_an_id():
     with pytest.raises(ValueError, match="context"):
         parse_task({**BASE, "context": [1, 2]})
+
+
+def test_synthdoor_tasks_carry_hidden_polygon_and_context():
+    pytest.importorskip("trimesh")
+    from mdjax.synthdoor import generator as G
+
+    ctx = G.generate_context(2, seed=5, room="bedroom", config=G.GeneratorConfig(width=160, height=128))
+    tasks = G.context_tasks(ctx)
+    assert tasks
+    for t in tasks:
+        assert t.context == ctx.context_id and t.task_id.startswith(ctx.context_id + "_")
+        back = parse_task(t.to_json(), load_points=False)
+        np.testing.assert_allclose(back.hidden_polygon, np.asarray(ctx.hidden_polygon, np.float32), atol=1e-6)
+        assert back.context == ctx.context_id
