@@ -58,9 +58,11 @@ def collide_cmd(
     """Writes the [B, N] collision verdicts of poses in every sampled world."""
     from mdjax import collide as C
     from mdjax.io import atomic_path, load_worlds
+    from mdjax.runlock import check_output_file
     from mdjax.tasks import SearchVolume
 
     try:
+        check_output_file(out, field="--out", inputs=[worlds, configs])
         ws, ids, _ = load_worlds(worlds, fuse_visible=fuse_visible)
         t = ws.points.shape[0]
         if task is None:

@@ -101,8 +101,10 @@ def eval_plan(
     from mdjax.io import load_worlds, write_json
     from mdjax.tasks import read_tasks
     from mdjax_kernels.search import LabelBudgetExceeded
+    from mdjax.runlock import check_output_file
 
     try:
+        check_output_file(out, field="--out", inputs=[tasks, worlds, gt])  # before any work
         robot = C.RobotConfig(length=length, width=width, height=height, clearance=clearance)
         cfg = P.PlanConfig(robot=robot, grid=C.GridConfig(voxel=voxel, goal_radius=max(goal_radius, 0.25)),
                            num_nodes=num_nodes, k=k, seed=seed, goal_radius=goal_radius,

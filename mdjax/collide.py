@@ -333,6 +333,32 @@ def grid_for_volume(volume: SearchVolume, robot: RobotConfig = RobotConfig(),
     return origin.astype(np.int32), (int(size[0]), int(size[1]))
 
 
+def grid_bytes(shape: tuple[int, int], num_worlds: int, grid: GridConfig = GridConfig()) -> int:
+    """Estimated peak bytes of :func:`build_cspace`: three dense ``bool[N H W]`` grids with int32 scatter
+    scratch (16 B per cell and world), plus the packed per-bin C-space bits for ``method="cspace"``."""
+    cells = int(shape[0]) * int(shape[1])
+    extra = cells * int(grid.subdiv) ** 2 * int(grid.bins) * -(-int(num_worlds) // 32) * 4 * 2 \
+        if grid.method == "cspace" else 0
+    return cells * int(num_worlds) * 16 + extra
+
+
+def check_grid_size(shape: tuple[int, int], num_worlds: int, grid: GridConfig, volume: SearchVolume) -> None:
+    """Refuses, before any kernel, an occupancy grid whose cells overflow int32 indices or whose
+    estimated memory (:func:`grid_bytes`) exceeds the machine's (see :mod:`mdjax.resources`)."""
+    from mdjax import resources
+
+    cells = int(shape[0]) * int(shape[1])
+    sub = int(grid.subdiv) ** 2 if grid.method == "cspace" else 1
+    lo, hi = volume.polygon.min(0), volume.polygon.max(0)
+    span = (f"the search volume spans x {lo[0]:.6g}..{hi[0]:.6g}, y {lo[1]:.6g}..{hi[1]:.6g} m; "
+            "bound it (--polygon/--bounds or the task's search_volume) or remove far points")
+    if cells * sub >= 2 ** 31:
+        validate.fail("grid", f"at most {2 ** 31 - 1} cells (int32 cell indices) at voxel {grid.voxel} m",
+                      f"{shape[0]} x {shape[1]} cells ({span})")
+    resources.require(grid_bytes(shape, num_worlds, grid), field="grid",
+                      what=f"an occupancy grid of {num_worlds} worlds", hint=f"{shape[0]} x {shape[1]} cells ({span})")
+
+
 def _pad_polygon(poly: np.ndarray) -> np.ndarray:
     p = max(8, -(-poly.shape[0] // 8) * 8)
     return np.concatenate([poly, np.repeat(poly[-1:], p - poly.shape[0], 0)], 0).astype(np.float32)
@@ -385,6 +411,7 @@ def build_cspace(worlds, volume: SearchVolume | dict | None = None, *, label: in
         if not 0 <= lab < vocab.num_labels:
             validate.fail("label", f"a label in [0, {vocab.num_labels - 1}]", label)
     origin, shape = grid_for_volume(vol, robot, grid)
+    check_grid_size(shape, pts.shape[0], grid, vol)
     if grid.method == "cspace":
         table, levels, ext = _swept_table(float(robot.length), float(robot.width), float(grid.voxel),
                                           int(grid.subdiv), int(grid.bins), int(grid.angle_samples))
@@ -454,6 +481,21 @@ def p_coll(configs, cs: CSpace, *, delta: float = 0.05, check_volume: bool = Tru
 
 
 # -- roadmap --------------------------------------------------------------------
+
+def roadmap_bytes(num_nodes: int, *, oversample: int = 4, num_worlds: int = 1) -> int:
+    """Estimated peak bytes of the roadmap's node stage: the dense ``[V V]`` SE(2) distances of the
+    k-NN (offsets, heading gaps, distances: ~16 B per pair) plus the oversampled candidates' checks."""
+    v = int(num_nodes)
+    return 16 * v * v + v * int(oversample) * (16 + 4 * -(-int(num_worlds) // 32))
+
+
+def check_roadmap_size(num_nodes: int, *, oversample: int = 4, num_worlds: int = 1) -> None:
+    """Refuses, before any kernel, a roadmap whose estimate (:func:`roadmap_bytes`) exceeds the memory."""
+    from mdjax import resources
+
+    resources.require(roadmap_bytes(num_nodes, oversample=oversample, num_worlds=num_worlds), field="num_nodes",
+                      what="a roadmap", hint=f"{int(num_nodes)} nodes (k-NN over all node pairs)")
+
 
 @functools.partial(jax.jit, static_argnames=("num_nodes", "oversample", "k"))
 def _nodes_jit(key, start, cs, rot_weight, *, num_nodes, oversample, k):
@@ -545,6 +587,7 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
     num_nodes = validate.as_ints([num_nodes], field="num_nodes", minimum=2)[0]
     k = validate.as_ints([k], field="k", minimum=1, maximum=num_nodes - 1)[0]
     oversample = validate.as_ints([oversample], field="oversample", minimum=1)[0]
+    check_roadmap_size(num_nodes, oversample=oversample, num_worlds=cs.num_worlds)
     trans_step = validate.as_positive(trans_step, field="trans_step")
     rot_step = validate.as_positive(rot_step, field="rot_step")
     rot_weight = float(rot_weight)

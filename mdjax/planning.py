@@ -135,7 +135,8 @@ class PlanConfig:
 
     def __post_init__(self):
         validate.as_ints([self.num_nodes], field="num_nodes", minimum=2)
-        validate.as_ints([self.k], field="k", minimum=1)
+        validate.as_ints([self.k], field="k", minimum=1, maximum=int(self.num_nodes) - 1)  # no silent clamp
+        C.check_roadmap_size(self.num_nodes)
         validate.as_positive(self.goal_radius, field="goal_radius")
         validate.as_positive(self.success_threshold, field="success_threshold")
         validate.as_delta(self.delta)
