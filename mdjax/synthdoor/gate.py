@@ -797,5 +797,13 @@ def gate_study(bench_dir, out_dir, *, gamma: float = GAMMA, gammas: Sequence[flo
     summary["files"] = sorted(["decisions.jsonl", "summary.json", "heatmaps.png", "gate_sweep.png", "reliability.png"]
                               + [f"{s_}.{e}" for s_ in ("gate_sweep", "gate_sweep_calibrated", "gate_by_room",
                                                         "gate_by_object") for e in ("md", "csv", "tex")])
+    from mdjax.provenance import stamp
+
+    settings = {"gamma": g, "gammas": gs, "calibration_fraction": calibration_fraction, "seed": seed,
+                "posterior_fn": "visible_posterior" if posterior_fn is None else getattr(posterior_fn, "__name__",
+                                                                                          type(posterior_fn).__name__),
+                "steps": steps, "lr": lr, "l2": l2}
+    summary = stamp(summary, settings=settings, inputs={f: Path(bench_dir) / f for f in ("queries.jsonl",
+                                                                                        "contexts.jsonl")})
     write_json(out / "summary.json", summary)
     return summary

@@ -489,5 +489,7 @@ def write_benchmark(out_dir, *, contexts: int = 100, seed: int = 0, config: Gene
                 "ray_engine": "embree" if (config.engine != "numpy" and R.has_embree()) else "numpy",
                 "seconds": round(time.perf_counter() - t0, 2),
                 "files": {"tasks": "tasks.jsonl", "queries": "queries.jsonl", "contexts": "contexts.jsonl"}}
-    write_json(out / "manifest.json", manifest)
+    from mdjax.provenance import stamp
+
+    write_json(out / "manifest.json", stamp(manifest, settings={"contexts": contexts, "seed": seed, "config": config}))
     return manifest
