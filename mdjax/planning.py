@@ -481,7 +481,8 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
       visible: f32[V 4] observed cloud for the Uniform prior (None: none).
       config: :class:`PlanConfig`.
       task_index: seeds the Uniform prior's target draw (``seed + index``).
-      methods: subset of :data:`METHODS` (``ours`` and ``gt_oracle`` are always run).
+      methods: subset of :data:`METHODS`; ``gt_oracle`` is always run (replay needs it) and so is
+        ``ours`` under the shared roadmap (it is Ours' roadmap); a per-prior run may omit ``ours``.
 
     Returns:
       A JSON-ready dict: ``task_id``, ``context``, ``num_worlds``, ``p_det``,
@@ -497,7 +498,9 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     for m in methods:
         if m not in METHODS:
             validate.fail("methods", f"names in {METHODS}", m)
-    methods = tuple(m for m in METHODS if m in set(methods) | {"ours", "gt_oracle"})
+    methods = tuple(m for m in METHODS if m in set(methods) | {"gt_oracle"})
+    if config.roadmap == "shared":  # the shared roadmap is Ours' (its C_F and worlds)
+        methods = tuple(m for m in METHODS if m in set(methods) | {"ours"})
     pts = np.asarray(getattr(worlds, "points", worlds), np.float32)
     pts = validate.as_points(pts, field=f"task {task.task_id!r} worlds", ranks=(3,), vocab=vocab)
     gt = validate.as_points(gt_points, field=f"task {task.task_id!r} gt_points", ranks=(2,), vocab=vocab)
@@ -508,14 +511,17 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     split = holdout_split(n, config.holdout, config.seed)
     kw = dict(robot=config.robot, grid=config.grid, vocab=vocab)
     timings: dict = {}
-    # Ours: C-space of all N worlds, the shared roadmap.
-    t0 = time.perf_counter()
-    cs_ours = _sync(C.build_cspace(pts, vol, label=label, **kw))
-    t_ours_cs = time.perf_counter() - t0
-    rm_t: dict = {}
-    rm = C.build_roadmap(cs_ours, task.start, **_roadmap_kwargs(config), timings=rm_t)
-    timings["roadmap_build"] = rm_t["roadmap_build"]
-    priors = {"ours": (cs_ours, rm, {"occupancy_cspace": t_ours_cs, "edge_checks": rm_t["edge_checks"]}, None)}
+    # Ours: C-space of all N worlds, the shared roadmap (skipped only for per-prior runs without Ours).
+    priors, rm = {}, None
+    timings["roadmap_build"] = 0.0
+    if "ours" in methods:
+        t0 = time.perf_counter()
+        cs_ours = _sync(C.build_cspace(pts, vol, label=label, **kw))
+        t_ours_cs = time.perf_counter() - t0
+        rm_t: dict = {}
+        rm = C.build_roadmap(cs_ours, task.start, **_roadmap_kwargs(config), timings=rm_t)
+        timings["roadmap_build"] = rm_t["roadmap_build"]
+        priors["ours"] = (cs_ours, rm, {"occupancy_cspace": t_ours_cs, "edge_checks": rm_t["edge_checks"]}, None)
     xy = uniform_target_xy(region, config.seed + task_index)
     world_of = {"one_sample": pts[:1], "gt_oracle": gt[None],
                 "uniform": uniform_world(vol, label, visible, robot=config.robot, seed=config.seed + task_index,
@@ -545,7 +551,7 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
         else:
             plans[m] = plan_method(rmm, cs, task.start, config=config, timings=tm)
     held, held_extra = None, None
-    if split is not None:
+    if split is not None and "ours" in methods:
         held, held_extra = _heldout(task, pts, split, config=config, kw=kw)
     # Replay against GT.
     gt_cs = priors["gt_oracle"][0]
@@ -587,7 +593,8 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     p_det = float(np.mean([(np.round(w[:, 3]) == label).any() for w in pts]))
     return {
         "task_id": task.task_id, "context": task.context, "num_worlds": n, "p_det": p_det,
-        "roadmap": {"mode": config.roadmap, "num_nodes": int(rm.num_nodes), "num_edges": int(rm.num_edges)},
+        "roadmap": {"mode": config.roadmap, "num_nodes": None if rm is None else int(rm.num_nodes),
+                    "num_edges": None if rm is None else int(rm.num_edges)},
         "uniform_region": region_name, "uniform_target_xy": [float(v) for v in xy],
         "runtime_s": {"roadmap_build": timings["roadmap_build"],
                       **{m: dict(plans[m].timings) for m in methods},
@@ -703,7 +710,7 @@ def summarize(results: Sequence[dict], *, key=None, num_resamples: int = 10_000,
             add(("held", m, "mean"), [np.nan if h is None else h["value"] for h in hv], True)
             add(("held", m, "replayed_p_tgt"), [np.nan if x is None else x["p_tgt"] for x in met], True)
             add(("held", m, "replayed_safe_reach"), [np.nan if x is None else x["safe_reach"] for x in met], True)
-    pairs = [b for b in BASELINES if b in methods]
+    pairs = [b for b in BASELINES if b in methods] if "ours" in methods else []
     for b in pairs:
         for f in PAIRED_METRICS:
             a_, b_ = col("ours", f), col(b, f)

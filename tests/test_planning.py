@@ -220,8 +220,8 @@ def test_per_prior_roadmaps(small):
     """roadmap="per_prior": each prior's path lives on a roadmap sampled in its own C_F."""
     w, gt, task, _ = small
     cfg = P.PlanConfig(num_nodes=160, k=10, seed=1, roadmap="per_prior", holdout=0.0)
-    r = P.plan_task(task, w, gt, config=cfg, methods=("uniform", "ours", "gt_oracle"))
-    assert r["roadmap"]["mode"] == "per_prior"
+    r = P.plan_task(task, w, gt, config=cfg, methods=("uniform", "gt_oracle"))  # Ours is not needed here
+    assert r["roadmap"]["mode"] == "per_prior" and set(r["methods"]) == {"uniform", "gt_oracle"}
     cs_gt = C.build_cspace(gt[None], task.search_volume, label=TARGET, require_floor=False)
     rm_gt = C.build_roadmap(cs_gt, task.start, num_nodes=160, k=10, seed=1)
     res = P.search_roadmap(rm_gt, ~C.collides(np.asarray(task.start)[None], cs_gt)[0], config=cfg)
@@ -229,4 +229,7 @@ def test_per_prior_roadmaps(small):
     # the uniform prior sees no floor (no visible cloud here): no C_F, no roadmap, a stated reason
     u = r["methods"]["uniform"]
     assert not u["path_found"] and "C_F" in u["no_path_reason"]
-    assert r["methods"]["ours"]["p_plan_heldout"] is None  # holdout = 0
+    with pytest.raises(ValueError, match="at least one"):
+        P.summarize([])
+    s = P.summarize([r], num_resamples=20)
+    assert s["paired"] == {} and s["means"]["uniform"]["path_found"] == 0.0
