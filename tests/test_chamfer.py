@@ -352,3 +352,74 @@ def test_no_recompilation_on_second_call():
     # New values, a new voxel size and a new region: all traced, no retrace.
     C.chamfer_task(pts, gt, region + 0.5, 0.25, mode="grid", capacity=CAP)
     assert C.chamfer_task._cache_size() == before
+
+
+# ---------------------------------------------------------------------------
+# the pruned k-d leaf search: exact nearest neighbours
+# ---------------------------------------------------------------------------
+
+
+def _nn_sq_both(a, b, *, leaf, search, form="diff"):
+    """Per-point squared NN distances both ways, back in input row order."""
+    wa = C.point_weights(jnp.asarray(a))
+    wb = C.point_weights(jnp.asarray(b))
+    # Tag each row with its index in the weight so that the sorted order can be undone.
+    ia = jnp.arange(len(a), dtype=jnp.float32) + 1.0
+    ib = jnp.arange(len(b), dtype=jnp.float32) + 1.0
+    make = lambda x, w: C._make_side(jnp.asarray(x[:, :3]), w, block=leaf, search=search)
+    A, B = make(a, wa * ia), make(b, wb * ib)
+    if search == "dense":
+        ra, rb = C._nn_sq_dense(A, B, form=form)
+    else:
+        ra, rb = C._nn_sq_pruned(A, B, form=form), C._nn_sq_pruned(B, A, form=form)
+    out = []
+    for r, side, n in ((ra, A, len(a)), (rb, B, len(b))):
+        r, w = np.asarray(r).ravel(), np.asarray(side.w).ravel()
+        full = np.full(n, np.nan)
+        full[np.round(w[w > 0]).astype(int) - 1] = r[w > 0]
+        out.append(full)
+    return out
+
+
+@pytest.mark.parametrize("leaf", [8, 32, 128])
+def test_pruned_nn_equals_ckdtree_per_point(leaf):
+    # Clustered clouds with far outliers (the leaves of the outliers' side have
+    # large boxes, the queries far from everything visit most leaves).
+    rng = np.random.default_rng(20 + leaf)
+    a = np.concatenate([cloud(rng, 700, scale=1.0), cloud(rng, 20, scale=40.0)])
+    b = np.concatenate([cloud(rng, 500, scale=1.5) + np.float32([0.5, 0, 0, 0]), cloud(rng, 5, scale=20.0)])
+    ra, rb = _nn_sq_both(a, b, leaf=leaf, search="pruned")
+    da = cKDTree(b[:, :3].astype(np.float64)).query(a[:, :3].astype(np.float64))[0]
+    db = cKDTree(a[:, :3].astype(np.float64)).query(b[:, :3].astype(np.float64))[0]
+    np.testing.assert_allclose(np.sqrt(ra), da, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.sqrt(rb), db, rtol=1e-5, atol=1e-6)
+
+
+def test_pruned_equals_dense_search():
+    rng = np.random.default_rng(21)
+    a, b = room(rng, 900), room(rng, 700, jitter=0.05)
+    pa, pb = _nn_sq_both(a, b, leaf=64, search="pruned")
+    qa, qb = _nn_sq_both(a, b, leaf=256, search="dense")
+    np.testing.assert_allclose(pa, qa, rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(pb, qb, rtol=1e-5, atol=1e-9)
+
+
+def test_pruned_exact_on_real_scan_both_forms():
+    # A real capture (SUN RGB-D lidar) against a jittered, partly cropped
+    # second draw of itself, at the sizes eval gen sees.
+    xyz = _real_capture()
+    rng = np.random.default_rng(22)
+    idx = rng.permutation(len(xyz))
+    a = np.c_[xyz[idx[:10000]], np.zeros(10000)].astype(np.float32)
+    b = xyz[idx[10000:18000]] + rng.normal(0, 0.03, (8000, 3))
+    b = b[b[:, 0] < np.quantile(b[:, 0], 0.8)]
+    b = np.c_[b, np.ones(len(b))].astype(np.float32)
+    ref = ref_cd(a, b)
+    for form in ("diff", "dot"):
+        assert_exact(C.chamfer(a, b, form=form), ref)
+    assert_exact(C.chamfer(a, b, form="diff", block=32), ref)
+
+
+def test_search_option_validated():
+    with pytest.raises(ValueError, match="search"):
+        C.chamfer(cloud(np.random.default_rng(0), 4), cloud(np.random.default_rng(1), 4), search="kd")
