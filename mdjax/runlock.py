@@ -60,6 +60,29 @@ def hash_file(path) -> str:
     return h.hexdigest()
 
 
+#: Files above this size are fingerprinted by size, mtime and their first and last MiB (model weights).
+TREE_FULL_LIMIT = 64 << 20
+
+
+def hash_tree(root) -> str:
+    """SHA-256 over a folder: each file's relative path and every byte (files above
+    :data:`TREE_FULL_LIMIT`, e.g. model weights: their size, mtime and first and last MiB)."""
+    root = Path(root)
+    h = hashlib.sha256()
+    for f in sorted(p for p in root.rglob("*") if p.is_file()):
+        st = f.stat()
+        h.update(f"{f.relative_to(root)}\0{st.st_size}\0".encode())
+        if st.st_size <= TREE_FULL_LIMIT:
+            h.update(hash_file(f).encode())
+        else:
+            with open(f, "rb") as fh:
+                h.update(fh.read(_BLOCK))
+                fh.seek(-_BLOCK, os.SEEK_END)
+                h.update(fh.read(_BLOCK))
+            h.update(str(st.st_mtime_ns).encode())
+    return h.hexdigest()
+
+
 def hash_json(obj) -> str:
     """SHA-256 of a canonical JSON dump (sorted keys; unknown types via ``str``)."""
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()

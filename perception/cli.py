@@ -197,6 +197,10 @@ def _flux_outpainter(model_dir, *, prompt_embeds: Path | None, **kw):
     return CliOutpainter(model_dir, **kw)
 
 
+#: Query ``extra`` fields naming input files (hashed into each query's fingerprint).
+INPUT_FILES = ("crop", "images", "prompt_embeds", "reference_depth")
+
+
 def _resolve(root: Path, p) -> Path:
     p = Path(p)
     return p if p.is_absolute() else root / p
@@ -290,6 +294,9 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: flo
     from perception.segment import SegFormerSegmenter
 
     queries, models, out = Path(queries), Path(models), Path(out)
+    from mdjax.runlock import check_run_dir
+
+    check_run_dir(out, field="--out")  # before any model loads
     if not queries.is_file():
         fail("--queries", "an existing JSON file", str(queries))
     try:
@@ -340,7 +347,12 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: flo
         stages.append(ProvidedImages(root))
     settings = LiftSettings(pixel_stride=stride, voxel_size=voxel)
     stages += [SegFormerSegmenter(models / "segment"), DepthProEstimator(models / "depth"), LiftStage(settings)]
-    shard = {"queries": str(queries.name)}
+    from mdjax.runlock import hash_file, hash_tree
+
+    shard = {"queries": str(queries.name), "models": hash_tree(models)}
+    # every byte of each query's input files: a changed crop under the same id is refused, never reused
+    digests = {q.id: {k: hash_file(_resolve(root, q.extra[k])) for k in INPUT_FILES
+                      if isinstance(q.extra.get(k), str) and _resolve(root, q.extra[k]).is_file()} for q in qs}
     if (out / MANIFEST).is_file():
         try:
             old = json.loads((out / MANIFEST).read_text())
@@ -350,7 +362,7 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: flo
         if diffs:
             fail("--out", f"a new directory or one made with these settings (shard {out})",
                  f"a shard made with other settings: {'; '.join(diffs)}")
-    return run_shard(qs, out, stages, settings=shard, progress=progress)
+    return run_shard(qs, out, stages, settings=shard, progress=progress, input_digests=digests)
 
 
 def register(app, eval_app) -> None:

@@ -11,7 +11,13 @@ it, and released before the next stage loads, so only one heavy model is
 resident at a time. A stage output that exists is never recomputed: a
 killed run resumes where it stopped. A directory written with other
 settings (any stage's ``config()`` or the shard's own settings) is refused
-with a ``ValueError`` naming both hashes. Every file is written through
+with a ``ValueError`` naming both hashes. Each query's entry records a
+fingerprint of its inputs (every field of the query plus, from the caller,
+a SHA-256 of every byte of each input file); a query whose inputs changed
+under the same id is refused, naming the query and the inputs that differ,
+so a stage output is never reused for other data. While a shard runs, it
+holds an exclusive lock on ``OUT/.lock`` (:class:`mdjax.runlock.RunLock`):
+a second process on the same directory is refused with the holder's pid. Every file is written through
 :func:`mdjax.io.atomic_path` (temporary file + rename), so a crash leaves
 either the old state or the new one, never half a file.
 
@@ -117,8 +123,27 @@ def _load(path: Path) -> dict[str, np.ndarray]:
         return {k: z[k] for k in z.files}
 
 
+def query_fingerprint(query: Query, files: dict[str, str] | None = None) -> dict[str, str]:
+    """``{"query": sha256 of its fields, "file:<name>": <digest>...}`` (``files``: caller-hashed inputs)."""
+    from mdjax.runlock import hash_json
+
+    fp = {"query": hash_json(dataclasses.asdict(query))}
+    fp.update({f"file:{k}": v for k, v in (files or {}).items()})
+    return fp
+
+
 def run_shard(queries: Sequence[Query], out: str | Path, stages: Sequence[Backend], *, settings: dict | None = None,
-              progress: bool = True) -> dict:
+              progress: bool = True, input_digests: dict[str, dict[str, str]] | None = None) -> dict:
+    """Locks ``out`` (see the module docstring) and runs :func:`_run_shard`."""
+    from mdjax.runlock import RunLock
+
+    with RunLock(out, field="--out (shard directory)"):
+        return _run_shard(queries, Path(out), stages, settings=settings, progress=progress,
+                          input_digests=input_digests)
+
+
+def _run_shard(queries: Sequence[Query], out: Path, stages: Sequence[Backend], *, settings: dict | None = None,
+               progress: bool = True, input_digests: dict[str, dict[str, str]] | None = None) -> dict:
     """Runs every stage over every query, resuming from what ``out`` already holds.
 
     Args:
@@ -127,13 +152,15 @@ def run_shard(queries: Sequence[Query], out: str | Path, stages: Sequence[Backen
       stages: backends in execution order (names unique).
       settings: JSON-serialisable shard settings (seeds, resolution, ...), hashed with the stage configs.
       progress: show a tqdm bar per stage.
+      input_digests: per query id, ``{name: sha256}`` of its input files (see :func:`query_fingerprint`).
 
     Returns:
       The manifest dict (also written to ``out/manifest.json``).
 
     Raises:
       ValueError: duplicate ids or stage names, a backend without the protocol,
-        or ``out`` made with other settings.
+        ``out`` made with other settings, a query whose inputs changed, or
+        ``out`` in use by another process.
     """
     out = Path(out)
     settings = dict(settings or {})
@@ -157,8 +184,23 @@ def run_shard(queries: Sequence[Query], out: str | Path, stages: Sequence[Backen
     else:
         manifest = {"format": FORMAT, "settings_hash": digest, "settings": settings,
                     "stages": {s.name: s.config() for s in stages}, "queries": {}}
+    from mdjax.runlock import differing
+
+    for q in queries:
+        new_fp = query_fingerprint(q, (input_digests or {}).get(q.id))
+        old = manifest["queries"].get(q.id)
+        if old is not None:
+            done = [s.name for s in stages if _stage_path(out, q.id, s.name).exists()]
+            if "fingerprint" not in old and done:
+                fail(f"query[{q.id}]", "a shard entry with an input fingerprint",
+                     f"outputs {done} from an older version without one; use a new --out directory")
+            diff = differing(old.get("fingerprint", new_fp), new_fp)
+            if diff:
+                fail(f"query[{q.id}]", f"the inputs this shard was made from ({out})",
+                     f"changed {', '.join(diff)}; use a new --out directory or the original inputs")
     for q in queries:
         entry = manifest["queries"].setdefault(q.id, {})
+        entry["fingerprint"] = query_fingerprint(q, (input_digests or {}).get(q.id))
         entry.update(object=q.object, room=q.room, seeds=q.seeds(), status=entry.get("status", "pending"))
         entry.setdefault("timings_s", {})
     write_json(mpath, manifest)

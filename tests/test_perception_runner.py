@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from mdjax.runlock import LOCK_NAME
 from perception.camera import Intrinsics
 from perception.chain import LiftSettings
 from perception.runner import LiftStage, Query, run_shard
@@ -75,8 +76,8 @@ def test_resume_after_crash_recomputes_nothing_done(tmp_path):
         run_shard(queries(), tmp_path, stages, progress=False)
     assert not stages[1].loaded  # released despite the crash
     assert (tmp_path / "q0" / "segment.npz").exists() and not (tmp_path / "q2" / "segment.npz").exists()
-    leftovers = [p for p in tmp_path.rglob("*") if p.name.startswith(".")]
-    assert leftovers == []  # atomic writes: no temporary files left behind
+    leftovers = [p for p in tmp_path.rglob("*") if p.name.startswith(".") and p.name != LOCK_NAME]
+    assert leftovers == []  # atomic writes: no temporary files left behind (the run lock aside)
     again = [Fake("gate", gate), Fake("segment", seg)]
     m = run_shard(queries(), tmp_path, again, progress=False)
     assert again[0].calls == 0  # every gate output was on disk
@@ -138,3 +139,37 @@ def test_perceive_cli_names_what_is_missing(tmp_path):
     r = CliRunner().invoke(app, ["perceive", "--queries", str(tmp_path / "none.json"), "--models", str(tmp_path),
                                  "--out", str(tmp_path / "out")])
     assert r.exit_code == 2 and "--queries" in r.output
+
+
+def test_a_query_whose_inputs_changed_under_the_same_id_is_refused(tmp_path):
+    import dataclasses
+
+    qs = queries()[:2]
+    run_shard(qs, tmp_path, [Fake("gate", gate)], progress=False, input_digests={"q0": {"crop": "aaa"}})
+    again = [Fake("gate", gate)]
+    run_shard(qs, tmp_path, again, progress=False, input_digests={"q0": {"crop": "aaa"}})
+    assert again[0].calls == 0
+    with pytest.raises(ValueError, match=r"query\[q0\]: .*changed file:crop"):
+        run_shard(qs, tmp_path, [Fake("gate", gate)], progress=False, input_digests={"q0": {"crop": "bbb"}})
+    moved = [dataclasses.replace(qs[0], extra={"intrinsics": [1, 1, 0, 0]}), qs[1]]
+    with pytest.raises(ValueError, match=r"query\[q0\]: .*changed query"):
+        run_shard(moved, tmp_path, [Fake("gate", gate)], progress=False, input_digests={"q0": {"crop": "aaa"}})
+
+
+def test_a_second_process_on_a_shard_is_refused(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    hold = "import sys, time; from mdjax.runlock import RunLock; l = RunLock(sys.argv[1]); print('ok', flush=True); " \
+           "time.sleep(120)"
+    proc = subprocess.Popen([sys.executable, "-c", hold, str(tmp_path)], cwd=Path(__file__).resolve().parents[1],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ok"
+        with pytest.raises(ValueError, match=rf"--out \(shard directory\): .*locked by pid {proc.pid}"):
+            run_shard(queries()[:1], tmp_path, [Fake("gate", gate)], progress=False)
+    finally:
+        proc.kill()
+        proc.wait()
+    run_shard(queries()[:1], tmp_path, [Fake("gate", gate)], progress=False)
