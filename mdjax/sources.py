@@ -49,11 +49,13 @@ Capping (:func:`cap_world`, also the one place): a world above
 the source, after the source drew from it); fused visible rows are never
 dropped (a cap below the visible cloud is a ValueError naming ``max_points``).
 
-Sources outside ``mdjax`` (the render-backed ``perception`` sampler lives in
-the ``perception`` package, above ``mdjax``) register themselves on import
-and are announced through the entry-point group ``mdjax.sources``
-(pyproject.toml); :data:`SOURCES` loads that group on its first lookup, so
-``mdjax`` never imports them by name.
+Sources in their own modules (``mdjax.synthdoor.misspecified``,
+``mdjax.synthdoor.continuation``, and the render-backed ``perception`` sampler,
+which lives in the ``perception`` package above ``mdjax``) register themselves
+on import and are announced through the entry-point group ``mdjax.sources``
+(``[project.entry-points."mdjax.sources"]`` in pyproject.toml); :data:`SOURCES`
+loads that group on its first lookup, so this module never imports them (no
+import circle, no upward import).
 """
 
 from __future__ import annotations
@@ -286,3 +288,4 @@ def gt_oracle(task, context, num_worlds, rng, **params):
 
 
 __all__ = ["SOURCES", "Source", "SourceRegistry", "cap_world", "visible_rows", "ENTRY_POINT_GROUP"]
+

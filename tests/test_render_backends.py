@@ -206,7 +206,7 @@ def test_runner_shard_with_render_backends(tmp_path):
     from perception.runner import Backend, LiftStage, run_shard
 
     bench = tmp_path / "bench"
-    G.write_benchmark(bench, contexts=1, seed=2, config=CFG, progress=False)
+    G.write_benchmark(bench, contexts=1, seed=5, config=CFG, progress=False)  # synthdoor-3: seed 2 has no task
     _, contexts = S.load_benchmark(bench)
     rec = next(iter(contexts.values()))
     stages = [RB.RenderOutpainter(), RB.NoisyRenderedDepth(noise=0.0), RB.NoisyRenderedSegmentation(rate=0.0),

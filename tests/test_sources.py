@@ -18,7 +18,7 @@ BUILTIN = ("room_prior", "noisy_oracle", "no_generation", "uniform", "centroid",
 @pytest.fixture(scope="module")
 def loaded(tmp_path_factory):
     d = tmp_path_factory.mktemp("sd")
-    G.write_benchmark(d, contexts=2, seed=3, config=G.GeneratorConfig(width=96, height=80), progress=False)
+    G.write_benchmark(d, contexts=2, seed=5, config=G.GeneratorConfig(width=96, height=80), progress=False)  # synthdoor-3: seed 3 has no task
     tasks, contexts = S.load_benchmark(d)
     return tasks, contexts
 

@@ -490,7 +490,7 @@ class Placer:
 
 
 def sample_layout(shell: Shell, room: str, rng: np.random.Generator, *, prior: np.ndarray, force=None,
-                  force_region=None, region=None, clutter: tuple = (1, 3)) -> list[Instance]:
+                  force_region=None, region=None, clutter: tuple = (1, 3), wall_prob: float = 1.0) -> list[Instance]:
     """Draws a furniture layout for a room of type ``room`` from the room–object prior.
 
     Each class is present with probability ``α_r π(o | r)``
@@ -508,6 +508,9 @@ def sample_layout(shell: Shell, room: str, rng: np.random.Generator, *, prior: n
       force_region: optional convex CCW polygon ``[P 2]`` the forced object's footprint must lie in.
       region: optional convex polygon all *other* objects must lie in.
       clutter: inclusive range of the number of clutter items.
+      wall_prob: probability that a wall-standing class (:data:`WALL_CLASSES`, wall tvs,
+        stands, counters, wall clutter) is placed against a wall; otherwise it stands free
+        at a random rotation (1: the generator; a misspecified layout model lowers it).
 
     Returns:
       the placed instances (a class whose placement failed is absent).
@@ -519,8 +522,13 @@ def sample_layout(shell: Shell, room: str, rng: np.random.Generator, *, prior: n
     present = rng.uniform(size=len(DEFAULT_CLASSES)) < presence_probabilities(prior, room)
     if force is not None:
         present[DEFAULT_CLASSES.index(force)] = True
+    if not 0.0 <= wall_prob <= 1.0:
+        raise ValueError(f"wall_prob: expected a probability in [0, 1], got {wall_prob!r}")
     placer = Placer(shell, rng)
     vocab = DEFAULT_VOCAB
+
+    def at_wall(flag: bool) -> bool:  # no draw at wall_prob = 1, so the generator's stream is unchanged
+        return flag and (wall_prob >= 1.0 or rng.uniform() < wall_prob)
     by_name: dict[str, Instance] = {}
     for name in ORDER:
         if not present[DEFAULT_CLASSES.index(name)]:
@@ -533,19 +541,19 @@ def sample_layout(shell: Shell, room: str, rng: np.random.Generator, *, prior: n
             inst = placer.stack(name, label, parts, sup) if sup is not None and reg is None else None
             if inst is None:  # an "other" counter carries it
                 counter = placer.place("counter", vocab.other, template("counter", rng, size=(0.6, 0.6, 0.9)),
-                                       wall_class=True, region=reg)
+                                       wall_class=at_wall(True), region=reg)
                 inst = placer.stack(name, label, parts, counter) if counter is not None else None
         elif name == "tv":
             if rng.uniform() < 0.5:  # on a stand (P: TV_Stand 0.45–0.79 m high)
                 stand = placer.place("tv_stand", vocab.other,
                                      template("tv_stand", rng, size=(_u(rng, (1.0, 1.5)), _u(rng, (0.35, 0.5)),
                                                                      _u(rng, (0.45, 0.75)))),
-                                     wall_class=True, region=reg)
+                                     wall_class=at_wall(True), region=reg)
                 inst = placer.stack(name, label, template(name, rng), stand) if stand is not None else None
             else:  # on the wall, bottom at 0.95–1.25 m (P: wall TVs centred at 1.35–1.58 m)
                 parts = template(name, rng)
                 parts[:, [2, 5]] += _u(rng, (0.95, 1.25))
-                inst = placer.place(name, label, parts, wall_class=True, region=reg)
+                inst = placer.place(name, label, parts, wall_class=at_wall(True), region=reg)
         elif name == "chair":
             table = by_name.get("table")
             n = int(rng.integers(2, 5)) if table is not None else int(rng.integers(1, 3))
@@ -559,12 +567,14 @@ def sample_layout(shell: Shell, room: str, rng: np.random.Generator, *, prior: n
                 if force == name:
                     reg = region  # only the first forced chair must be in the forced region
         else:
-            inst = placer.place(name, label, template(name, rng), wall_class=name in WALL_CLASSES, region=reg)
+            inst = placer.place(name, label, template(name, rng), wall_class=at_wall(name in WALL_CLASSES),
+                                region=reg)
         if inst is not None:
             by_name[name] = inst
     kinds = CLUTTER[room]
     for _ in range(int(rng.integers(clutter[0], clutter[1] + 1))):
-        cname, sizes, at_wall = kinds[int(rng.integers(len(kinds)))]
+        cname, sizes, wall_flag = kinds[int(rng.integers(len(kinds)))]
         size = tuple(_u(rng, r) for r in sizes)
-        placer.place(cname, vocab.other, template(cname, rng, size=size), wall_class=at_wall, region=region)
+        placer.place(cname, vocab.other, template(cname, rng, size=size), wall_class=at_wall(wall_flag),
+                     region=region)
     return placer.instances

@@ -1,14 +1,16 @@
-"""Samplers over a SynthDoor benchmark: ``[N M 4]`` worlds per task (issue 4 §2).
+"""The SynthDoor samplers' hypotheses and the benchmark reader.
 
-Both samplers fuse the context's visible observed cloud (re-deduplicated on
-a :data:`VISIBLE_VOXEL` grid) into every world (SPEC §2) and render
+The samplers are registered world sources (:mod:`mdjax.sources`: ``room_prior``,
+``noisy_oracle``); the registry fuses the context's visible observed cloud
+(re-deduplicated on a :data:`VISIBLE_VOXEL` grid) into every world (SPEC §2).
+The functions here return the hypothesised geometry, rendered
 hypothesised geometry as labelled surface points: object parts at
 :data:`OBJECT_DENSITY` points per m² (mean spacing ≈ 0.11 m, so a part can
 split into a few instances under the 0.10 m instance voxel; their AABBs stay
 inside the part's), room structure (floor, walls; no
 ceiling) at :data:`STRUCTURE_DENSITY` per m².
 
-* :func:`room_prior_worlds` — an honest, non-learned generative prior. It
+* :func:`room_prior_hypotheses` — an honest, non-learned generative prior. It
   sees only what a robot at the door has: the visible cloud, the doorway
   (its jambs and lintel are in view: ``shell.door``), the wall height and
   thickness (the ceiling and the door reveal are in view), the camera pose
@@ -19,21 +21,17 @@ ceiling) at :data:`STRUCTURE_DENSITY` per m².
   it, (4) the room's extent: the far wall from the visible wall points when
   seen, else from the type's size range; the wall on the non-completion side
   likewise; the completion side's extent from the type's size range
-  (:data:`.layout.ROOM_SIZES`), at least covering what was seen, (5) a
+  (:func:`.layout.sample_room_dims`), at least covering what was seen, (5) a
   furniture layout from the prior (:func:`.layout.sample_layout`) restricted
   to the hidden part (the visible part is already the fused observation),
   with the queried object forced into the hidden part when
   ``conditioned=True``.
-* :func:`noisy_oracle_worlds` — the GT layout with known noise: each GT
+* :func:`noisy_oracle_hypotheses` — the GT layout with known noise: each GT
   instance kept with probability ``1 − miss``, its parts translated together
   by ``N(0, jitter² I₂)`` in the floor plane (clipped to stay in the room),
   on the GT room structure. A sanity check, not a method.
 
-The worlds file is the core format (``points`` f32[T N M 4], ``task_ids``),
-padded to :func:`mdjax.worlds.bucket_size` of the largest world unless
-``max_points`` caps it (excess hypothesis rows are dropped uniformly at
-random, the visible rows never). Memory is T·N·M·16 bytes: choose N and
-``max_points`` for the machine.
+A whole benchmark through any source into a worlds file: :mod:`mdjax.synthdoor.sample`.
 """
 
 from __future__ import annotations
@@ -48,7 +46,6 @@ from mdjax.synthdoor.generator import hidden_polygon
 from mdjax.synthdoor.prior import prior_matrix, room_posterior
 from mdjax.tasks import ROOMS, read_tasks
 from mdjax.vocab import DEFAULT_VOCAB
-from mdjax.worlds import bucket_size, pad_clouds
 
 OBJECT_DENSITY = 80.0
 STRUCTURE_DENSITY = 12.0
@@ -139,7 +136,8 @@ def load_benchmark(bench_dir):
 def shell_of(rec) -> L.Shell:
     """The GT room shell of a context record."""
     s = rec["shell"]
-    return L.Shell(s["width"], s["depth"], s["height"], s["thickness"], tuple(s["door"]))
+    return L.Shell(s["width"], s["depth"], s["height"], s["thickness"], tuple(s["door"]),
+                   None if s.get("notch") is None else tuple(s["notch"]))
 
 
 def _context_of(task_id: str) -> str:
@@ -178,7 +176,7 @@ def _observed_extent(rec, visible: np.ndarray):
 
 
 def room_prior_sample(rec, target: str | None, rng: np.random.Generator, *, posterior=None,
-                      conditioned: bool = True):
+                      conditioned: bool = True, prior=None, wall_prob: float = 1.0):
     """One room-prior hypothesis for a context (module docstring, steps 3–5).
 
     Returns:
@@ -187,22 +185,22 @@ def room_prior_sample(rec, target: str | None, rng: np.random.Generator, *, post
     """
     visible = rec["visible_points"]
     if posterior is None:
-        posterior = room_posterior(seen_classes(visible))
+        posterior = room_posterior(seen_classes(visible), prior=prior)
     room = ROOMS[int(rng.choice(len(ROOMS), p=posterior))]
-    (w0, w1), (d0, d1) = L.ROOM_SIZES[room]
+    _, w_draw, d_draw, _ = L.sample_room_dims(room, rng)  # the generator's room-size law
     s = rec["shell"]
     x0, x1 = s["door"][0], s["door"][1]
     dw = x1 - x0
     far, near = _observed_extent(rec, visible)
     vis_in = visible[visible[:, 1] > 0.02]
     vmax_y = float(vis_in[:, 1].max()) if len(vis_in) else 0.5
-    depth = far if far is not None else max(rng.uniform(d0, d1), vmax_y + 0.05)
+    depth = far if far is not None else max(d_draw, vmax_y + 0.05)
     margin = None
     if near is not None:
         margin = (x0 - near) if rec["side"] == "right" else (near - x1)
     if margin is None or margin <= 0:
         margin = rng.uniform(*L.DOOR_MARGIN)
-    width = rng.uniform(w0, w1)
+    width = w_draw
     if len(vis_in):
         seen_span = (vis_in[:, 0].max() - (x0 - margin)) if rec["side"] == "right" else ((x1 + margin) - vis_in[:, 0].min())
         width = max(width, float(seen_span) + 0.05)
@@ -213,7 +211,8 @@ def room_prior_sample(rec, target: str | None, rng: np.random.Generator, *, post
     cam = np.asarray(rec["camera"]["cam_to_world"])[:2, 3] - [west, 0.0]
     hidden = hidden_polygon(shell, rec["side"], cam)
     force = target if conditioned else None
-    instances = L.sample_layout(shell, room, rng, prior=prior_matrix(), force=force, force_region=hidden,
+    instances = L.sample_layout(shell, room, rng, prior=prior_matrix() if prior is None else prior, force=force,
+                                force_region=hidden, wall_prob=wall_prob,
                                 region=hidden)
     sb, sl = structure_boxes(shell)
     struct = box_surface_points(sb, sl, STRUCTURE_DENSITY, rng)
@@ -224,20 +223,14 @@ def room_prior_sample(rec, target: str | None, rng: np.random.Generator, *, post
 
 
 def room_prior_hypotheses(rec, target: str, num_samples: int, rng: np.random.Generator, *,
-                          conditioned: bool = True) -> list[np.ndarray]:
-    """``num_samples`` room-prior hypotheses (each f32[P_i 4], without the visible cloud) for one task."""
-    post = room_posterior(seen_classes(rec["visible_points"]))
-    return [room_prior_sample(rec, target, rng, posterior=post, conditioned=conditioned)[0]
+                          conditioned: bool = True, prior=None, wall_prob: float = 1.0) -> list[np.ndarray]:
+    """``num_samples`` room-prior hypotheses (each f32[P_i 4], without the visible cloud) for one task;
+    ``prior`` (f[10 5], default π) and ``wall_prob`` (:func:`.layout.sample_layout`) let a
+    misspecified sampler (:mod:`.misspecified`) reuse every other step."""
+    post = room_posterior(seen_classes(rec["visible_points"]), prior=prior)
+    return [room_prior_sample(rec, target, rng, posterior=post, conditioned=conditioned, prior=prior,
+                              wall_prob=wall_prob)[0]
             for _ in range(num_samples)]
-
-
-def room_prior_worlds(rec, target: str, num_samples: int, rng: np.random.Generator, *,
-                      conditioned: bool = True) -> list[np.ndarray]:
-    """``num_samples`` worlds (each f32[P_i 4], the visible cloud fused) for one task: the
-    registered source ``room_prior`` (:data:`mdjax.sources.SOURCES`)."""
-    from mdjax.sources import SOURCES
-
-    return SOURCES.worlds("room_prior", None, rec, num_samples, rng, conditioned=conditioned)
 
 
 # -- noisy oracle ---------------------------------------------------------------
@@ -294,65 +287,5 @@ def noisy_oracle_hypotheses(rec, num_samples: int, rng: np.random.Generator, *, 
             for lay in layouts]
 
 
-def noisy_oracle_worlds(rec, num_samples: int, rng: np.random.Generator, *, miss: float = 0.2,
-                        jitter: float = 0.3) -> list[np.ndarray]:
-    """``num_samples`` noisy-oracle worlds (each f32[P_i 4], the visible cloud fused): the registered
-    source ``noisy_oracle``."""
-    from mdjax.sources import SOURCES
-
-    return SOURCES.worlds("noisy_oracle", None, rec, num_samples, rng, miss=miss, jitter=jitter)
-
-
-# -- whole benchmark ------------------------------------------------------------
-def sample_benchmark(bench_dir, method: str, *, num_samples: int = 100, seed: int = 0, max_points: int | None = None,
-                     progress: bool = True, **params):
-    """Runs a registered world source (:data:`mdjax.sources.SOURCES`) over every task of a benchmark.
-
-    Args:
-      bench_dir: a directory written by :func:`.generator.write_benchmark`.
-      method: a source name (``SOURCES.names()``: ``room_prior``, ``noisy_oracle``, the baselines,
-        ``perception`` when the perception package is installed).
-      num_samples: N worlds per task (>= 1); a deterministic source (one hypothesis) writes N = 1.
-      seed: sampler seed (task t draws from ``SeedSequence([seed, t])``).
-      max_points: optional cap M on points per world (:func:`mdjax.sources.cap_world`).
-      **params: the source's own keywords (noisy oracle ``miss``, ``jitter``; room prior ``conditioned``).
-
-    Returns:
-      ``(points f32[T N M 4], task_ids list[T])``.
-    """
-    from mdjax.sources import SOURCES
-
-    SOURCES.get(method)
-    if isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1:
-        raise ValueError(f"num_samples: expected an int >= 1, got {num_samples!r}")
-    tasks, contexts = load_benchmark(bench_dir)
-    it = list(enumerate(tasks))
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(it, desc=f"synthdoor sample {method}", unit="task")
-    per_task = []
-    for t, task in it:
-        rec = contexts.get(_context_of(task.task_id))
-        if rec is None:
-            raise ValueError(f"task {task.task_id!r}: no context {_context_of(task.task_id)!r} in contexts.jsonl")
-        rng = np.random.default_rng(np.random.SeedSequence([int(seed), t]))
-        per_task.append(SOURCES.worlds(method, task, rec, num_samples, rng, max_points=max_points, **params))
-    m = max(len(w) for ws in per_task for w in ws)
-    m = max_points if max_points is not None else bucket_size(m)
-    points = np.stack([pad_clouds(ws, m) for ws in per_task])
-    return points, [t.task_id for t in tasks]
-
-
-def write_samples(bench_dir, method: str, out, **kwargs) -> dict:
-    """:func:`sample_benchmark` then an atomic worlds ``.npz`` (:func:`mdjax.io.save_worlds`)."""
-    from mdjax.io import save_worlds
-
-    points, ids = sample_benchmark(bench_dir, method, **kwargs)
-    save_worlds(out, points, task_ids=ids)
-    return {"worlds": str(out), "method": method, "shape": list(points.shape), "bytes": int(points.nbytes)}
-
-
 __all__ = ["box_surface_points", "load_benchmark", "seen_classes", "shell_of", "room_prior_sample",
-           "room_prior_hypotheses", "room_prior_worlds", "noisy_oracle_layouts", "noisy_oracle_hypotheses",
-           "noisy_oracle_worlds", "sample_benchmark", "write_samples"]
+           "room_prior_hypotheses", "noisy_oracle_layouts", "noisy_oracle_hypotheses"]
