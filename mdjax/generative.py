@@ -35,7 +35,7 @@ Definitions and intervals (recorded in the report's ``config``):
   are a family of size T: each holds on its own at ``1 − delta``, and the
   ``*_family`` ones hold for all tasks at once (Bonferroni, ``num_hypotheses =
   T``, labelled ``family_wise``).
-* ``deterministic=True`` (one-hypothesis baselines, N = 1): no Monte-Carlo
+* ``deterministic=True`` (one-hypothesis baselines: N = 1 or identical copies): no Monte-Carlo
   interval and no anytime stopping; task-level intervals remain.
 * ``stop_width=ε``: per task and indicator metric, an anytime-valid betting
   confidence sequence (:func:`mdjax.bounds.betting_cs`) and the N at which
@@ -100,7 +100,8 @@ class GenConfig:
       metrics: names of registered metrics to report (None: all that apply).
       d_target: ``"instance"`` (GT box 0, the paper's, default) or ``"class"``
         (nearest GT box of the class).
-      deterministic: the worlds are one hypothesis (N = 1): no Monte-Carlo interval.
+      deterministic: the worlds are one hypothesis (N = 1, or identical copies): no Monte-Carlo
+        interval, no U-statistic energy.
       cluster: task field naming the bootstrap cluster (default ``context``;
         tasks without it are their own cluster; ``task``: no clustering).
       family: simultaneous per-task intervals: ``bonferroni`` or ``none``.
@@ -145,10 +146,7 @@ class GenConfig:
             if w > 1:
                 validate.fail("stop_width", "a width in (0, 1]", self.stop_width)
         if self.deterministic:
-            if num_worlds != 1:
-                validate.fail("deterministic", "one world per task (a one-hypothesis baseline is one sample; "
-                              "copies are not independent samples)", f"N = {num_worlds}")
-            if tuple(self.ks) == PAPER_KS:
+            if tuple(self.ks) == PAPER_KS and num_worlds == 1:
                 self = dataclasses.replace(self, ks=(1,))
             if self.stop_width is not None:
                 validate.fail("stop_width", "None for deterministic worlds (nothing to stop)", self.stop_width)
@@ -501,8 +499,15 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
         jnp.asarray(stats["d"]), jnp.asarray(stats["centre"]), jnp.asarray(stats["detected"]),
         jnp.asarray(target), ks, taus))
     det = stats["detected"]
+    if cfg.deterministic and n > 1 and not (np.all(det == det[:, :1]) and np.all(
+            (stats["d"] == stats["d"][:, :1]) | (np.isinf(stats["d"]) & np.isinf(stats["d"][:, :1])))):
+        validate.fail("deterministic", "identical copies of one world per task (a one-hypothesis baseline)",
+                      "worlds that differ along the sample axis")
     p_det_t = det.mean(axis=1)
     mc = not cfg.deterministic
+    if cfg.deterministic:   # one hypothesis: the U-statistic needs two independent samples
+        fair = np.full_like(fair, np.nan)
+        fair_by_k = np.full_like(fair_by_k, np.nan)
     no_mc = "deterministic worlds (one hypothesis): no Monte-Carlo error"
     ti = _TaskIntervals(tasks, cfg)
     det_est = (bounds.interval(det.sum(axis=1).astype(int), n, method=cfg.interval, delta=cfg.delta)
@@ -676,6 +681,136 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
             "aggregate": aggregate, "tasks": per_task_json}
 
 
+def _average_leaves(vals):
+    """Mean of numeric leaves across several JSON trees (non-numeric leaves kept when equal, else None)."""
+    if all(isinstance(v, dict) for v in vals):
+        return {k: _average_leaves([v.get(k) for v in vals]) for k in vals[0]}
+    if all(isinstance(v, list) for v in vals) and len({len(v) for v in vals}) == 1:
+        return [_average_leaves([v[i] for v in vals]) for i in range(len(vals[0]))]
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        return float(np.mean(vals))
+    return vals[0] if all(v == vals[0] for v in vals) else None
+
+
+def pool_seed_reports(tasks: Sequence[Task], stats_list: Sequence[dict], cfg: GenConfig,
+                      metrics: tuple[Metric, ...], vocab: Vocabulary = DEFAULT_VOCAB) -> dict:
+    """One report for several independent seeds of the same sampler (e.g. the uniform baseline).
+
+    Values are the mean over seeds of each seed's report (the paper averages
+    metrics over seeds). Intervals are computed once on the pooled draws,
+    never by averaging per-seed endpoints: ``mc_worlds`` from the pooled
+    indicators (p_det and indicator metrics: all T·S·N worlds; mOPR@K: T·S·K
+    hits; bOPR@K and C_K: T·S best-of-K indicators), ``tasks`` from the
+    cluster bootstrap of the per-task seed-averaged values. D_sem's task
+    interval uses the pooled presence rates. The per-task section is seed 0's.
+
+    Args:
+      tasks: the tasks, in the statistics' order.
+      stats_list: per-seed outputs of :func:`per_sample_statistics` (same T and N).
+      cfg: the validated :class:`GenConfig`; metrics: the registered metrics evaluated.
+    """
+    if not stats_list:
+        validate.fail("stats_list", "at least one seed's statistics", "none")
+    shapes = {st["d"].shape for st in stats_list}
+    if len(shapes) != 1:
+        validate.fail("stats_list", "seeds with the same [T, N]", sorted(shapes))
+    reports = [summarise(tasks, st, cfg, metrics, vocab) for st in stats_list]
+    if len(reports) == 1:
+        return reports[0]
+    s, (t_total, n) = len(reports), stats_list[0]["d"].shape
+    out = dict(reports[0])
+    agg = _average_leaves([r["aggregate"] for r in reports])
+    ti = _TaskIntervals(tasks, cfg)
+    ids = [t.task_id for t in tasks]
+
+    def per_task(key):
+        return np.nanmean(np.stack([np.asarray([np.nan if r["tasks"][i][key] is None else r["tasks"][i][key]
+                                                for i in ids], np.float64) for r in reports]), axis=0)
+
+    mc = not cfg.deterministic
+    det = np.concatenate([st["detected"] for st in stats_list], axis=1)
+    iv = agg["intervals"]
+    pooled_det = (_mc_json(bounds.interval(int(det.sum()), int(det.size), method=cfg.interval, delta=cfg.delta),
+                           f"p_det over all T*S*N worlds of {s} pooled seeds, tasks fixed") if mc else
+                  _mc_none("deterministic worlds (one hypothesis): no Monte-Carlo error"))
+    iv["p_det"] = {"value": agg["p_det"], "mc_worlds": pooled_det, "tasks": ti(per_task("p_det"))}
+    agg["p_det_interval"] = pooled_det
+    ks_a = np.asarray(cfg.ks)
+    for name, n_mc in (("mOPR", t_total * s * ks_a[:, None]), ("bOPR", t_total * s)):
+        vals = np.stack([np.asarray([r["tasks"][i][name] for i in ids], np.float64) for r in reports]).mean(0)
+        iv[name] = {"value": agg[name], "mc_worlds": _mc_mean(vals.mean(0), n_mc, cfg, f"{name}, {s} seeds pooled")
+                    if mc else iv[name]["mc_worlds"], "tasks": ti(vals)}
+    for name in ("energy", "energy_fair", "chamfer", "chamfer_min"):
+        if name in iv:
+            iv[name] = dict(iv[name], value=agg[name], tasks=ti(per_task(name)))
+    pooled = {k: np.concatenate([st[k] for st in stats_list], axis=1) for k in ("presence",)}
+    sem, sem_stat = _semantic(tasks, pooled["presence"], cfg, vocab)
+    if sem_stat is not None and "D_sem" in iv:
+        iv["D_sem"] = dict(iv["D_sem"], value=agg["D_sem"], value_pooled=sem["D_sem"],
+                           tasks=ti(statistic=sem_stat, num_tasks=t_total))
+    for m in metrics:
+        key = f"metric/{m.name}"
+        if f"metric/{m.name}" not in iv or agg["metrics"].get(m.name) is None:
+            continue
+        need_vol = "search_volume" in m.requires
+        rows = np.array([t.search_volume is not None for t in tasks]) if need_vol else np.ones(t_total, bool)
+        labels = [lab for lab, r in zip(ti.labels, rows) if r]
+        pt = np.stack([np.asarray([np.nan if (r["tasks"][i]["metrics"].get(m.name) is None) else
+                                   (r["tasks"][i]["metrics"][m.name]["value"] if r["tasks"][i]["metrics"][m.name]
+                                    ["value"] is not None else np.nan) for i in ids], np.float64)
+                       for r in reports]).mean(0)
+        entry = agg["metrics"][m.name]
+        entry["task_interval"] = ti(pt[rows], labels=labels)
+        if m.indicator:
+            v = np.concatenate([st[key] for st in stats_list], axis=1)[rows]
+            entry["interval"] = (_mc_json(bounds.interval(int(v.sum()), int(v.size), method=cfg.interval,
+                                                          delta=cfg.delta), f"{m.name}, {s} seeds pooled")
+                                 if mc else entry["interval"])
+        iv[key] = {"value": entry["value"], "mc_worlds": entry.get("interval"), "tasks": entry["task_interval"]}
+    if agg.get("coverage") is not None and "coverage_C_K" in iv:
+        vol = np.array([t.search_volume is not None for t in tasks])
+        hb = np.mean([(np.cumsum(st["metric/joint_hit"][vol] > 0.5, axis=1) > 0)[:, ks_a - 1]
+                      for st in stats_list], axis=0)
+        iv["coverage_C_K"] = {"value": agg["coverage"]["C_K"],
+                              "mc_worlds": _mc_mean(hb.mean(0), int(vol.sum()) * s, cfg, f"C_K, {s} seeds pooled")
+                              if mc else iv["coverage_C_K"]["mc_worlds"],
+                              "tasks": ti(hb, labels=[lab for lab, v in zip(ti.labels, vol) if v])}
+    agg["num_seeds"] = s
+    agg["seed_pooling"] = ("values: mean over seeds; intervals: computed once on the pooled draws of all seeds "
+                           "(not averaged endpoints)")
+    out["aggregate"] = agg
+    return out
+
+
+def summary_intervals(report: dict, *, k_index: int = -1, tau_index: int | None = None) -> dict:
+    """Compact ``{metric: {"value", "mc_worlds": [lo, hi] | None, "tasks": [lo, hi] | None}}`` of a report,
+    the K × τ metrics taken at ``(k_index, tau_index)`` (default: the largest K and τ), for summary tables."""
+    ivs = report["aggregate"].get("intervals") or {}
+    ti = len(report["tau"]) - 1 if tau_index is None else tau_index
+
+    def pick(x, grid):
+        if x is None:
+            return None
+        if grid == 2:
+            return x[k_index][ti]
+        if grid == 1:
+            return x[k_index]
+        return x
+
+    out = {}
+    for name, iv in ivs.items():
+        grid = 2 if name in ("mOPR", "bOPR") else 1 if name == "coverage_C_K" else 0
+        row = {"value": pick(iv.get("value"), grid)}
+        for cov in ("mc_worlds", "tasks"):
+            r = iv.get(cov)
+            lo = None if not r or r.get("lo") is None else pick(r["lo"], grid)
+            hi = None if not r or r.get("hi") is None else pick(r["hi"], grid)
+            row[cov] = None if lo is None or hi is None else [lo, hi]
+        out[name] = row
+    out["_labels"] = report["aggregate"].get("interval_labels")
+    return out
+
+
 def _reduce_np(vals, reduction):
     return {"mean": np.mean, "sum": np.sum, "min": np.min, "max": np.max}[reduction](vals, axis=1)
 
@@ -737,6 +872,11 @@ def evaluate_gen(tasks: Sequence[Task], worlds: Worlds, *, task_ids: Sequence[st
         worlds = Worlds(worlds.points[None], worlds.vocab)
     t_total, n = worlds.points.shape[0], worlds.points.shape[1]
     cfg = config.validated(n)
+    if cfg.deterministic and n > 1:
+        pts = np.asarray(worlds.points)
+        if not np.array_equal(pts, np.broadcast_to(pts[:, :1], pts.shape)):
+            validate.fail("deterministic", "one world per task, or identical copies of it (a one-hypothesis "
+                          "baseline; copies are not independent samples)", f"N = {n} different worlds")
     tasks = align_tasks(tasks, task_ids, t_total)
     for t in tasks:
         if not 0 <= t.label < worlds.vocab.num_labels:

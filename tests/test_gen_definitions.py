@@ -69,8 +69,38 @@ def test_deterministic_worlds_have_no_monte_carlo_interval(several_chairs):
     assert r["aggregate"]["intervals"]["mOPR"]["mc_worlds"]["lo"] is None
     assert r["tasks"]["t0"]["p_det_interval"]["lo"] is None and r["tasks"]["t0"]["p_det_interval_family"] is None
     assert r["aggregate"]["intervals"]["p_det"]["tasks"]["covers"] == "tasks"
-    with pytest.raises(ValueError, match="^deterministic"):
-        evaluate_gen(tasks, worlds, config=GenConfig(deterministic=True, chamfer="none"), progress=False)
+    with pytest.raises(ValueError, match="^deterministic"):     # two different worlds are not one hypothesis
+        evaluate_gen(tasks, worlds, config=GenConfig(ks=(1, 2), deterministic=True, chamfer="none"), progress=False)
+    # identical copies (a tiled one-hypothesis baseline): values of one world, no interval, no U-statistic
+    tiled = Worlds.from_numpy(np.repeat(np.asarray(worlds.points)[:, 1:], 5, axis=1))
+    rt = evaluate_gen(tasks, tiled, config=GenConfig(ks=(1, 5), deterministic=True, chamfer="none",
+                                                     num_resamples=20), progress=False)
+    assert rt["aggregate"]["p_det_interval"]["lo"] is None and rt["tasks"]["t0"]["energy_fair"] is None
+    assert rt["tasks"]["t0"]["energy"] == pytest.approx(np.linalg.norm([1.5, 0, 0]), abs=1e-4)
+
+
+def test_seeds_are_pooled_before_the_interval(several_chairs):
+    from mdjax.generative import per_sample_statistics, pool_seed_reports, summary_intervals
+    from mdjax.registry import METRICS
+
+    tasks, _ = several_chairs
+    chair = tasks[0].label
+    empty = np.zeros((0, 4), np.float32)
+    hit = render_box(NEAR_A, chair)
+    seeds = [[hit, empty, empty, hit], [hit, hit, hit, empty]]          # 2 + 3 detections of 8 pooled worlds
+    cfg = GenConfig(ks=(1, 4), chamfer="none", interval="clopper_pearson", num_resamples=20).validated(4)
+    metrics = tuple(METRICS)
+    stats = [per_sample_statistics(tasks, _worlds([w]), cfg, metrics, progress=False) for w in seeds]
+    r = pool_seed_reports(tasks, stats, cfg, metrics)
+    lo, hi = proportion_confint(5, 8, alpha=0.05, method="beta")
+    iv = r["aggregate"]["p_det_interval"]
+    assert r["aggregate"]["p_det"] == pytest.approx(5 / 8) and r["aggregate"]["num_seeds"] == 2
+    assert iv["lo"] == pytest.approx(lo, abs=1e-9) and iv["hi"] == pytest.approx(hi, abs=1e-9)
+    # not the average of the per-seed endpoints
+    e = [proportion_confint(k, 4, alpha=0.05, method="beta") for k in (2, 3)]
+    assert abs(iv["lo"] - np.mean([a for a, _ in e])) > 0.05
+    s = summary_intervals(r)
+    assert s["p_det"]["mc_worlds"] == [iv["lo"], iv["hi"]] and s["mOPR"]["value"] == r["aggregate"]["mOPR"][-1][-1]
 
 
 @pytest.fixture(scope="module")
