@@ -128,3 +128,22 @@ def test_reference_draws_condition_on_the_observed_classes(bench):
                      np.asarray(rec["crop"]))
     for draw in r["hidden"]:  # an accepted draw contributes only what is not in the crop
         assert all(G.visibility_split(b, K, pose, crop) == "not_in_crop" for _, b in draw)
+
+
+def test_composition_counts_match_the_files(bench, tmp_path):
+    from mdjax.synthdoor import composition as CO
+
+    tasks, _ = bench
+    d = tmp_path / "c"
+    _, ctx = bench  # the fixture's directory, through a context record
+    bench_dir = next(iter(ctx.values()))["bench_dir"]
+    files = CO.write_composition(bench_dir, d)
+    comp = CO.composition(CO.read_queries(bench_dir))
+    assert comp["total"]["instances"] == len(tasks)
+    for room, row in comp["by_room"].items():  # brute force from the tasks
+        assert row["instances"] == sum(t.room == room for t in tasks)
+        assert row["partially_in_crop"] == sum(t.room == room and t.split == "partially_in_crop" for t in tasks)
+    for obj, row in comp["by_object"].items():
+        assert row["queries"] == 3 and row["instances"] == sum(t.object == obj for t in tasks)
+    assert comp["matterdoor"]["kitchen"] == {"contexts": 18, "queries": 180, "gt_queries": 41, "instances": 56}
+    assert "| kitchen |" in open(files["table"]).read()
