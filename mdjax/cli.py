@@ -1,6 +1,7 @@
 """The ``mdjax`` command line (typer).
 
-Sub-command modules register themselves through ``register(app, eval_app)``.
+Sub-command modules register themselves through ``register(app, eval_app)``; those of packages above
+mdjax (perception) are announced through the ``mdjax.cli`` entry-point group.
 """
 
 from __future__ import annotations
@@ -16,12 +17,17 @@ app.add_typer(eval_app, name="eval")
 def _register_all() -> None:
     import importlib
 
+    from importlib.metadata import entry_points
+
     for name in ("mdjax.cli_gen", "mdjax.cli_collide", "mdjax.cli_plan", "mdjax.cli_synthdoor", "mdjax.cli_reproduce",
-                 "mdjax.cli_matterport", "perception.cli"):
+                 "mdjax.cli_matterport"):
+        importlib.import_module(name).register(app, eval_app)
+    # command groups of packages above mdjax (perception), announced in pyproject.toml; never imported by name
+    for ep in entry_points(group="mdjax.cli"):
         try:
-            mod = importlib.import_module(name)
+            mod = ep.load()
         except ModuleNotFoundError as e:
-            if e.name == name:
+            if e.name and ep.value.startswith(e.name):
                 continue
             raise
         mod.register(app, eval_app)

@@ -1,4 +1,4 @@
-"""``mdjax synthdoor generate`` and ``mdjax synthdoor sample`` (issue 4 §1–2)."""
+"""``mdjax synthdoor generate`` and ``mdjax synthdoor sample`` (any registered world source, :mod:`mdjax.sources`)."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def generate(
 
 def sample(
     bench: Path = typer.Option(..., "--bench", help="Benchmark directory (from `synthdoor generate`)."),
-    method: str = typer.Option(..., "--method", help="room_prior | noisy_oracle | perception (render-backed perception chain)."),
+    method: str = typer.Option(..., "--method", help="A world source of mdjax.sources.SOURCES: room_prior, noisy_oracle, perception (render-backed perception chain), the baselines (uniform, centroid, frontier, no_generation, object_everywhere, everything_everywhere, gt_oracle; one-hypothesis baselines write N = 1)."),
     out: Path = typer.Option(..., "--out", help="Worlds .npz to write (points [T,N,M,4], task_ids)."),
     samples: int = typer.Option(100, "--samples", help="Worlds per task (N)."),
     seed: int = typer.Option(0, "--seed", help="Sampler seed."),
@@ -44,12 +44,17 @@ def sample(
     jitter: float = typer.Option(0.3, help="noisy_oracle: horizontal jitter std (m)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ):
-    """Samples N worlds per task with a SynthDoor sampler and writes a worlds file."""
-    from mdjax.synthdoor.sampler import write_samples
+    """Samples N worlds per task with a registered world source and writes a worlds file."""
+    import inspect
+
+    from mdjax.sources import SOURCES
+    from mdjax.synthdoor.sample import write_samples
 
     try:
-        info = write_samples(bench, method, out, num_samples=samples, seed=seed, max_points=max_points, miss=miss,
-                             jitter=jitter, progress=progress)
+        accepted = inspect.signature(SOURCES.get(method).fn).parameters
+        params = {k: v for k, v in (("miss", miss), ("jitter", jitter)) if k in accepted}
+        info = write_samples(bench, method, out, num_samples=samples, seed=seed, max_points=max_points,
+                             progress=progress, **params)
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)

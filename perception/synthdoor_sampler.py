@@ -36,7 +36,7 @@ Per task, :func:`perception_batch`:
    camera height) — both ≈ 0 when depth and floor labels are exact.
 5. *Fusion*: the visible observed cloud, deduplicated on the room-prior
    sampler's 0.10 m grid, is appended to every world (the registry's
-   ``fuse_visible``, as for :func:`mdjax.synthdoor.sampler.room_prior_worlds`).
+   ``fuse_visible``, as for the ``room_prior`` source).
 
 Default lift settings (:data:`LIFT`): every pixel (``pixel_stride=1``; the
 SynthDoor render is ~1/4 of the paper's resolution per axis), the chain's
@@ -244,8 +244,8 @@ def perception_batch(rec, target: str | None, num_samples: int, rng: np.random.G
 def perception_worlds(rec, target: str, num_samples: int, rng: np.random.Generator, **kw) -> list[np.ndarray]:
     """``num_samples`` perception-backed worlds (each f32[M_i 4], the visible cloud fused) for one task.
 
-    Same contract as :func:`mdjax.synthdoor.sampler.room_prior_worlds`; keyword arguments go to
-    :func:`perception_batch`.
+    The visible cloud is fused last, as the registry does for every ``fuse_visible`` source; keyword
+    arguments go to :func:`perception_batch`.
     """
     return perception_batch(rec, target, num_samples, rng, **kw).worlds
 

@@ -1,11 +1,11 @@
-"""experiments/paper_tables.py and paper_figures.py on planted results: every cell equals the planted value
+"""The paper tables and figures (mdjax.reproduce.tables / .figures, and the experiments/ scripts that call
+them) on planted results: every cell equals the planted value
 (or a brute-force loop over the planted per-task values), every figure is a readable PNG, and missing
 inputs skip their tables and figures instead of failing."""
 
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import subprocess
 import sys
@@ -21,20 +21,12 @@ SPLITS = ("partially_in_crop", "not_in_crop")
 KS = [1, 2, 4, 8]
 TAUS = [0.25, 0.5, 1.0]
 N = 8
-PLAN_METHODS = ("uniform", "one_sample", "ours", "gt_oracle")
+PLAN_METHODS = ("uniform", "one_sample", "room_prior", "gt_oracle")
 CATS = ("MC", "MS", "RC", "RS")
 
 
-def _load(name):
-    """Loads an experiments script by path, as ``mdjax reproduce`` does."""
-    spec = importlib.util.spec_from_file_location(f"test_{name}", ROOT / "experiments" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-tables = _load("paper_tables")
-figures = _load("paper_figures")
+from mdjax.reproduce import figures, tables  # the installed modules (no loading by path)
+from mdjax.reproduce.common import ROOM_PRIOR_NAME
 
 
 def _maybe_none(rng, x, p=0.15):
@@ -89,7 +81,7 @@ def _plan(rng, task_ids, meta, gate=True):
                       "methods": methods, "runtime_s": rt})
     paired = {}
     for b in ("uniform", "one_sample"):
-        paired[f"ours_vs_{b}"] = {
+        paired[f"room_prior_vs_{b}"] = {
             "bootstrap": {f: {"mean_delta": float(rng.normal()), "lo": -1.25, "hi": 0.5, "num_tasks": len(tasks)}
                           for f in ("p_tgt", "p_coll", "safe_reach", "d_tgt", "chi_gt", "c_f", "spl", "d_traj")},
             "counts": {k: int(rng.integers(0, 20)) for k in ("lower_d_tgt", "higher_chi", "higher_c_f", "avoid_coll",
@@ -108,8 +100,8 @@ def planted(tmp_path_factory):
     ids = [f"c{i:03d}_{OBJECTS[i % 5]}_{i}" for i in range(24)]
     meta = {t: {"room": ROOMS[int(rng.integers(0, 5))], "object": OBJECTS[i % 5], "split": SPLITS[i % 2]}
             for i, t in enumerate(ids)}
-    gen = {m: _gen_report(rng, m, ids, meta) for m in ("ours", "uniform", "centroid", "frontier", "no_generation",
-                                                       "oracle")}
+    gen = {m: _gen_report(rng, m, ids, meta) for m in ("room_prior", "uniform", "centroid", "frontier", "no_generation",
+                                                       "gt_oracle")}
     for m, r in gen.items():
         (res / "gen" / f"{m}.json").write_text(json.dumps(r))
     plan = _plan(rng, ids, meta)
@@ -167,7 +159,7 @@ def test_every_table_written_in_three_formats(written):
             assert (written["out"] / f"{n}.{ext}").stat().st_size > 0
     tex = (written["out"] / "gen_overall.tex").read_text()
     assert r"\toprule" in tex and r"\midrule" in tex and r"\bottomrule" in tex
-    assert r"\textbf{Ours}" in tex and r"\label{tab:gen_overall}" in tex
+    assert rf"\textbf{{{ROOM_PRIOR_NAME}}}" in tex and r"\label{tab:gen_overall}" in tex
     tex = (written["out"] / "planning_ablation_room_delta.tex").read_text()
     assert r"$\Delta$ $d_{\rm tgt}$" in tex and "Δ" not in tex and "Living room" in tex
 
@@ -175,11 +167,11 @@ def test_every_table_written_in_three_formats(written):
 def test_gen_overall_cells_equal_planted(planted, written):
     _header, rows = _csv(written["out"], "gen_overall")
     by = {r[0]: r for r in rows}
-    agg = planted["gen"]["ours"]["aggregate"]
+    agg = planted["gen"]["room_prior"]["aggregate"]
     ki, ti = len(KS) - 1, TAUS.index(1.0)
     for j, v in enumerate([agg["D_sem"], agg["p_det"], agg["mOPR"][ki][ti], agg["bOPR"][ki][ti], agg["chamfer"],
                            agg["energy"]]):
-        _close(by["Ours"][j + 1], v)
+        _close(by[ROOM_PRIOR_NAME][j + 1], v)
     _close(by["Unif. obj. prior"][1], 0.642)
     u = planted["gen"]["uniform"]["aggregate"]
     # the box baselines' p_det / D_sem / Chamfer are not applicable: blank although the report has numbers
@@ -188,7 +180,7 @@ def test_gen_overall_cells_equal_planted(planted, written):
     _close(by["Unif. random"][6], u["energy"])
     md = (written["out"] / "gen_overall.md").read_text()
     assert "| Unif. random | -- | -- |" in md
-    assert f"| Ours | {agg['D_sem']:.3f} |" in md
+    assert f"| {ROOM_PRIOR_NAME} | {agg['D_sem']:.3f} |" in md
     # the unmasked table prints everything the report holds
     _, rows = _csv(written["out"], "gen_all_methods")
     _close({r[0]: r for r in rows}["Unif. random"][3], u["p_det"])
@@ -199,7 +191,7 @@ def test_gen_breakdown_is_mean_over_group_tasks(planted, written, field, order):
     _, rows = _csv(written["out"], "gen_breakdown")
     label = {"room": "By scene", "object": "By object"}[field]
     got = {r[1]: r for r in rows if r[0] == label}
-    ours = planted["gen"]["ours"]
+    ours = planted["gen"]["room_prior"]
     ki, ti = len(KS) - 1, 2
     names = {"room": {"bathroom": "Bathroom", "bedroom": "Bedroom", "kitchen": "Kitchen",
                       "living_room": "Living room", "office": "Office"}, "object": {"tv": "TV"}}[field]
@@ -214,33 +206,33 @@ def test_gen_breakdown_is_mean_over_group_tasks(planted, written, field, order):
         _close(r[3], ours["aggregate"]["D_sem_by_room"][g] if field == "room" else None)
         for col, f in ((4, "p_det"), (5, "chamfer"), (6, "energy")):
             _close(r[col], _mean(ours["tasks"][t][f] for t in tids))
-        for col, m in ((7, "uniform"), (8, "centroid"), (9, "frontier"), (10, "ours")):
+        for col, m in ((7, "uniform"), (8, "centroid"), (9, "frontier"), (10, "room_prior")):
             _close(r[col], _mean(planted["gen"][m]["tasks"][t]["bOPR"][ki][ti] for t in tids))
     assert seen == len(got)
 
 
 def test_budget_table_and_split_averages(planted, written):
     _, rows = _csv(written["out"], "app_bbox_budget")
-    agg = planted["gen"]["ours"]["aggregate"]
+    agg = planted["gen"]["room_prior"]["aggregate"]
     for i, k in enumerate(KS):
         r = rows[i]
         assert r[0] == f"K={k}" and int(r[1]) == 24
         for j in range(len(TAUS)):
             _close(r[2 + j], agg["bOPR"][i][j])
     oracle = {r[0]: r for r in rows}["GT oracle"]
-    _close(oracle[4], planted["gen"]["oracle"]["aggregate"]["bOPR"][-1][2])
+    _close(oracle[4], planted["gen"]["gt_oracle"]["aggregate"]["bOPR"][-1][2])
     _, rows = _csv(written["out"], "main_task_averages")
-    ours = planted["gen"]["ours"]["tasks"]
+    ours = planted["gen"]["room_prior"]["tasks"]
     for r, s in zip(rows, SPLITS):
         tids = [t for t, v in ours.items() if v["split"] == s]
         assert int(r[1]) == len(tids)
         _close(r[3], _mean(ours[t]["chamfer"] for t in tids))
-        _close(r[9], _mean(planted["gen"]["oracle"]["tasks"][t]["bOPR"][-1][2] for t in tids))
+        _close(r[9], _mean(planted["gen"]["gt_oracle"]["tasks"][t]["bOPR"][-1][2] for t in tids))
 
 
 def test_bbox_gap_and_first_hit(planted, written):
     _, rows = _csv(written["out"], "app_bbox_object")
-    ours = planted["gen"]["ours"]["tasks"]
+    ours = planted["gen"]["room_prior"]["tasks"]
     for r in rows:
         obj = {"TV": "tv"}.get(r[0], r[0])
         ts = [v for v in ours.values() if v["object"] == obj]
@@ -259,7 +251,7 @@ def test_first_hit_matches_coverage_kernel(planted, written):
     from mdjax_kernels import coverage as cov_k
 
     _, rows = _csv(written["out"], "app_first_hit_object")  # objects: groups of 5 or 4 tasks, two compiles
-    ours = planted["gen"]["ours"]["tasks"]
+    ours = planted["gen"]["room_prior"]["tasks"]
     assert len(rows) == len(OBJECTS)
     for r in rows:
         obj = {"TV": "tv"}.get(r[0], r[0])
@@ -282,14 +274,14 @@ def _pm(t, m, f):
 def test_planning_tables_equal_brute_force(planted, written):
     tasks = planted["plan"]["tasks"]
     _header, rows = _csv(written["out"], "planning_main")
-    assert [r[0] for r in rows] == ["Uniform", "1-sample", "Ours", "GT oracle"]
+    assert [r[0] for r in rows] == ["Uniform", "1-sample", ROOM_PRIOR_NAME, "GT oracle"]
     for r, m in zip(rows, PLAN_METHODS):
         for j, f in enumerate(("p_tgt", "p_coll", "d_tgt", "d_traj", "chi_gt", "c_f")):
             _close(r[1 + j], _mean(_pm(t, m, f) for t in tasks))
     _, rows = _csv(written["out"], "planning_ablation_visibility")
     for r in rows:
         split = {"Partially in crop": "partially_in_crop", "Not in crop": "not_in_crop"}[r[0].rsplit(" (", 1)[0]]
-        m = {"Uniform": "uniform", "1-sample": "one_sample", "Ours": "ours", "GT oracle": "gt_oracle"}[r[1]]
+        m = {"Uniform": "uniform", "1-sample": "one_sample", ROOM_PRIOR_NAME: "room_prior", "GT oracle": "gt_oracle"}[r[1]]
         ts = [t for t in tasks if t["split"] == split]
         assert r[0].endswith(f"({len(ts)})")
         _close(r[-1], _mean(_pm(t, m, "safe_reach") for t in ts))
@@ -298,11 +290,11 @@ def test_planning_tables_equal_brute_force(planted, written):
         room = {"Living room": "living_room"}.get(r[0], r[0].lower())
         ts = [t for t in tasks if t["room"] == room]
         assert int(r[1]) == len(ts)
-        _close(r[3], _mean(_pm(t, "ours", "p_coll") for t in ts))
-        _close(r[8], float(np.mean([_pm(t, "ours", "d_tgt") - _pm(t, "uniform", "d_tgt") for t in ts])))
+        _close(r[3], _mean(_pm(t, "room_prior", "p_coll") for t in ts))
+        _close(r[8], float(np.mean([_pm(t, "room_prior", "d_tgt") - _pm(t, "uniform", "d_tgt") for t in ts])))
         assert r[8].startswith(("+", "-"))
     _, rows = _csv(written["out"], "planning_ablation_gate_split")
-    assert {r[1] for r in rows} == {"Uniform", "1-sample", "Ours"}
+    assert {r[1] for r in rows} == {"Uniform", "1-sample", ROOM_PRIOR_NAME}
     n_pass = sum(t["gate_group"] == "pass" for t in tasks)
     assert rows[0][0] == f"VLM pass ({n_pass})"
 
@@ -310,16 +302,16 @@ def test_planning_tables_equal_brute_force(planted, written):
 def test_paired_tables_equal_summary(planted, written):
     paired = planted["plan"]["summary"]["paired"]
     _, rows = _csv(written["out"], "planning_ablation_paired_counts")
-    c = paired["ours_vs_uniform"]["counts"]
+    c = paired["room_prior_vs_uniform"]["counts"]
     assert rows[0][0] == "Ours vs. Uniform"
     assert rows[0][1] == f"{c['lower_d_tgt']}/24" and int(rows[0][5]) == c["new_coll"]
-    assert int(rows[1][-1]) == paired["ours_vs_one_sample"]["counts"]["lose_safe"]
+    assert int(rows[1][-1]) == paired["room_prior_vs_one_sample"]["counts"]["lose_safe"]
     _, rows = _csv(written["out"], "planning_ablation_paired_bootstrap")
     r = next(r for r in rows if r[0] == "Ours - 1-sample" and r[1] == "C_f")
-    _close(r[4], paired["ours_vs_one_sample"]["bootstrap"]["c_f"]["mean_delta"])
+    _close(r[4], paired["room_prior_vs_one_sample"]["bootstrap"]["c_f"]["mean_delta"])
     assert r[5] == "-1.250" and r[6] == "+0.500" and r[2] == "+"
     _, rows = _csv(written["out"], "planning_ablation_outcome_transitions")
-    tab = paired["ours_vs_uniform"]["transitions"]["table"]
+    tab = paired["room_prior_vs_uniform"]["transitions"]["table"]
     assert [[int(x) for x in r[2:]] for r in rows[:4]] == tab
     assert [r[1] for r in rows[:4]] == list(CATS)
 
@@ -340,13 +332,13 @@ def test_missing_inputs_skip(tmp_path, planted):
     skipped = []
     assert tables.write_tables(tmp_path / "nothing", tmp_path / "t0", skipped=skipped) == []
     assert {n for n, _ in skipped} == {n for n, *_ in tables.TABLES}
-    # only the ours gen report, no per-sample hits, no gate groups: the rest skip, the ours tables stay
+    # only the room-prior gen report, no per-sample hits, no gate groups: the rest skip, its tables stay
     res = tmp_path / "results"
     (res / "gen").mkdir(parents=True)
-    ours = json.loads(json.dumps(planted["gen"]["ours"]))
+    ours = json.loads(json.dumps(planted["gen"]["room_prior"]))
     for t in ours["tasks"].values():
         del t["joint_hit"]
-    (res / "gen" / "ours.json").write_text(json.dumps(ours))
+    (res / "gen" / "room_prior.json").write_text(json.dumps(ours))
     plan = json.loads(json.dumps(planted["plan"]))
     for t in plan["tasks"]:
         t["gate_group"] = None
@@ -380,7 +372,7 @@ def test_figures_are_pngs(planted, tmp_path):
 
 
 def test_best_distance_and_plan_pick(planted):
-    rep = planted["gen"]["ours"]
+    rep = planted["gen"]["room_prior"]
     got = figures.best_distance_by_k(rep)
     for j, k in enumerate(KS):
         best = [min([x for x in t["d"][:k] if x is not None], default=np.inf) for t in rep["tasks"].values()]
@@ -391,7 +383,7 @@ def test_best_distance_and_plan_pick(planted):
     ids = [t["task_id"] for t in tasks]
     pick = figures.pick_plan_tasks(tasks, ids, 4)
     assert len(pick) == 4 and len(set(pick)) == 4
-    reach = [i for i in pick if _pm(next(t for t in tasks if t["task_id"] == i), "ours", "p_tgt") > 0.5]
+    reach = [i for i in pick if _pm(next(t for t in tasks if t["task_id"] == i), "room_prior", "p_tgt") > 0.5]
     assert len(reach) == 2
 
 

@@ -1,4 +1,5 @@
-"""``mdjax reproduce``: an end-to-end tiny run, resuming, refusal, the checks, deterministic tiling."""
+"""``mdjax reproduce``: an end-to-end tiny run through every stage (with a toy world source registered
+for it), resuming, refusal, the checks, deterministic tiling."""
 
 from __future__ import annotations
 
@@ -9,21 +10,43 @@ import numpy as np
 import pytest
 
 from mdjax import reproduce as RP
+from mdjax.reproduce import generation as GEN
+from mdjax.sources import SOURCES
+
+
+TOY = "toy_gt_box"
+
+
+def _register_toy():
+    """A toy sampler, registered the way the README shows: the GT box 0, rendered with the queried
+    label, moved by 0 or 20 m along x (a fair coin per world), so its
+    scores are known in closed form (test below)."""
+    from mdjax.baselines import render_box
+
+    @SOURCES.register(TOY, replace=True)
+    def toy(task, context, num_worlds, rng):
+        shift = 20.0 * rng.integers(0, 2, num_worlds)
+        return [render_box(task.gt_boxes[0] + np.array([s, 0, 0, s, 0, 0], np.float32), task.label) for s in shift]
+
+    return toy
 
 
 def _tiny(**kw):
     base = dict(contexts=2, samples=4, uniform_seeds=2, plan_nodes=150, plan_k=10, shard_tasks=4,
-                methods=("ours", "no_generation", "uniform", "centroid", "oracle"), qualitative=2, gate=False)
+                methods=("room_prior", "no_generation", "uniform", "centroid", "gt_oracle", TOY), qualitative=2,
+                gate=False)
     base.update(kw)
     return RP.ReproduceConfig(**base)
 
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
+    _register_toy()
     out = tmp_path_factory.mktemp("reproduce")
     cfg = _tiny()
     summary = RP.reproduce(out, cfg, progress=False, log=lambda s: None)
-    return out, cfg, summary
+    yield out, cfg, summary
+    SOURCES.unregister(TOY)
 
 
 def test_tiny_run_writes_results_and_summary(tiny_run):
@@ -37,7 +60,7 @@ def test_tiny_run_writes_results_and_summary(tiny_run):
     for m in RP.PLAN_METHODS:
         assert set(on_disk["plan"][m]) >= {"p_tgt", "p_coll", "d_tgt", "d_traj", "chi_gt", "C_f"}
     # planted ground truth: the GT oracle is the ceiling, no generation the floor
-    o, g = on_disk["gen"]["oracle"], on_disk["gen"]["no_generation"]
+    o, g = on_disk["gen"]["gt_oracle"], on_disk["gen"]["no_generation"]
     assert o["bOPR@1m"] == 1.0 and o["mOPR@1m"] == 1.0 and o["energy"] == 0.0
     # grid Chamfer of the GT against itself: voxel centroids summed in another padding order can
     # differ in the last float32 bit, so 0 up to rounding (the summary check uses the same 1e-6 m)
@@ -46,12 +69,12 @@ def test_tiny_run_writes_results_and_summary(tiny_run):
     names = {c["check"]: c["holds"] for c in on_disk["checks"]}
     assert names["GT oracle scores the ceiling (OPR 1, Chamfer 0, energy 0)"] is True
     assert names["no generation scores 0"] is True
-    # the summary's ours numbers are the merged per-task values (brute force over the task entries)
-    rep = json.loads((out / "results" / "gen" / "ours.json").read_text())
+    # the summary's room-prior numbers are the merged per-task values (brute force over the task entries)
+    rep = json.loads((out / "results" / "gen" / "room_prior.json").read_text())
     ti = rep["tau"].index(1.0)
     d = np.array([[np.inf if v is None else v for v in t["d"]] for t in rep["tasks"].values()])
-    assert on_disk["gen"]["ours"]["bOPR@1m"] == pytest.approx(np.mean(d.min(1) <= 1.0))
-    assert on_disk["gen"]["ours"]["mOPR@1m"] == pytest.approx(np.mean(d <= 1.0))
+    assert on_disk["gen"]["room_prior"]["bOPR@1m"] == pytest.approx(np.mean(d.min(1) <= 1.0))
+    assert on_disk["gen"]["room_prior"]["mOPR@1m"] == pytest.approx(np.mean(d <= 1.0))
     assert rep["tau"][ti] == 1.0 and len(d[0]) == cfg.samples
 
 
@@ -59,23 +82,23 @@ def test_plan_tasks_carry_breakdown_fields(tiny_run):
     out, _, _ = tiny_run
     plan = json.loads((out / "results" / "plan.json").read_text())
     for r in plan["tasks"]:
-        assert {"room", "object", "split", "context"} <= set(r) and "oracle" in r["methods"]
-        assert "gt_oracle" not in r["methods"]
-        m = r["methods"]["ours"]["metrics"]
+        assert {"room", "object", "split", "context"} <= set(r) and "gt_oracle" in r["methods"]
+        assert "ours" not in r["methods"] and "oracle" not in r["methods"]
+        m = r["methods"]["room_prior"]["metrics"]
         assert m["p_tgt"] in (0.0, 1.0) and 0.0 <= m["chi_gt"] <= 1.0
 
 
 def test_resume_recomputes_only_missing_shards(tiny_run, tmp_path):
     out, cfg, summary = tiny_run
-    shards = sorted((out / "state" / "gen" / "ours").glob("shard_*.npz"))
+    shards = sorted((out / "state" / "gen" / "room_prior").glob("shard_*.npz"))
     assert len(shards) >= 2
     keep = {p: p.stat().st_mtime_ns for p in shards[1:]}
-    before = json.loads((out / "results" / "gen" / "ours.json").read_text())
+    before = json.loads((out / "results" / "gen" / "room_prior.json").read_text())
     os.remove(shards[0])
     RP.reproduce(out, cfg, progress=False, log=lambda s: None)
     assert shards[0].is_file()
     assert all(p.stat().st_mtime_ns == t for p, t in keep.items())   # untouched
-    after = json.loads((out / "results" / "gen" / "ours.json").read_text())
+    after = json.loads((out / "results" / "gen" / "room_prior.json").read_text())
     assert after["aggregate"]["bOPR"] == before["aggregate"]["bOPR"]  # seeded: the same worlds again
     assert after["tasks"].keys() == before["tasks"].keys()
 
@@ -94,21 +117,21 @@ def test_deterministic_tiling_equals_copies(tiny_run):
     tasks, contexts = load_benchmark(out / "bench")
     sub = tasks[:3]
     recs = [contexts[t.task_id.split("_", 1)[0]] for t in sub]
-    one = [RP.method_worlds("centroid", t, r, i, cfg) for i, (t, r) in enumerate(zip(sub, recs))]
+    one = [GEN.method_worlds("centroid", t, r, i, cfg) for i, (t, r) in enumerate(zip(sub, recs))]
     assert all(len(w) == 1 for w in one)
-    gcfg = RP._gen_config("centroid", cfg)
-    tiled = RP._stats(sub, RP._pack_tasks(one), gcfg, cfg.samples)
-    copies = RP._stats(sub, RP._pack_tasks([w * cfg.samples for w in one]), gcfg, cfg.samples)
+    gcfg = GEN.gen_config("centroid", cfg)
+    tiled = GEN.stats(sub, GEN.pack_tasks(one), gcfg, cfg.samples)
+    copies = GEN.stats(sub, GEN.pack_tasks([w * cfg.samples for w in one]), gcfg, cfg.samples)
     assert tiled.keys() == copies.keys()
     for k in tiled:
         np.testing.assert_array_equal(tiled[k], copies[k], err_msg=k)
 
 
 def test_checks_report_numbers_and_failures():
-    gen = {"oracle": {"mOPR@1m": 1.0, "bOPR@1m": 1.0, "chamfer": 0.0, "energy": 0.0},
+    gen = {"gt_oracle": {"mOPR@1m": 1.0, "bOPR@1m": 1.0, "chamfer": 0.0, "energy": 0.0},
            "no_generation": {"p_det": 0.0, "mOPR@1m": 0.0, "bOPR@1m": 0.0},
-           "uniform": {"bOPR@1m": 0.9, "bOPR@1m_K1": 0.3}, "ours": {"bOPR@1m": 0.95, "bOPR@1m_K1": 0.8}}
-    plan = {"ours": {"p_tgt": 0.4, "p_coll": 0.2}, "uniform": {"p_tgt": 0.1, "p_coll": 0.5},
+           "uniform": {"bOPR@1m": 0.9, "bOPR@1m_K1": 0.3}, "room_prior": {"bOPR@1m": 0.95, "bOPR@1m_K1": 0.8}}
+    plan = {"room_prior": {"p_tgt": 0.4, "p_coll": 0.2}, "uniform": {"p_tgt": 0.1, "p_coll": 0.5},
             "one_sample": {"p_tgt": 0.5, "p_coll": 0.1}}
     got = {c["check"].split(" (")[0]: c["holds"] for c in RP.checks(gen, plan, {})}
     assert got["GT oracle scores the ceiling"] is True
@@ -120,11 +143,13 @@ def test_checks_report_numbers_and_failures():
 
 def test_bad_config_names_the_field():
     with pytest.raises(ValueError, match="methods"):
-        RP.ReproduceConfig(methods=("ours", "magic"))
+        RP.ReproduceConfig(methods=("room_prior", "magic"))
     with pytest.raises(ValueError, match="methods"):
         RP.ReproduceConfig(methods=("uniform",))
     with pytest.raises(ValueError, match="samples"):
         RP.ReproduceConfig(samples=0)
+    with pytest.raises(ValueError, match=r"methods.*room_prior"):
+        RP.ReproduceConfig(methods=("ours",))           # the old name is not an alias
 
 
 def test_compiled_kernels_are_dropped_only_above_the_map_limit():
@@ -133,9 +158,32 @@ def test_compiled_kernels_are_dropped_only_above_the_map_limit():
 
     f = jax.jit(lambda x: x * 2 + 1)
     f(jnp.ones(3))
-    n = RP._num_maps()
+    n = GEN.num_maps()
     assert n is not None and n > 0
-    assert RP._clear_compiled_if_needed(limit=n + 10_000) is False
+    assert GEN.clear_compiled_if_needed(limit=n + 10_000) is False
     assert f._cache_size() == 1                    # kept below the limit
-    assert RP._clear_compiled_if_needed(limit=1) is True
+    assert GEN.clear_compiled_if_needed(limit=1) is True
     assert f._cache_size() == 0                    # dropped above it
+
+
+def test_toy_source_runs_through_every_stage(tiny_run):
+    """The toy sampler registered above went through gen, merge and report: its report, its summary
+    entry and its table row exist, and its numbers are the closed form of its construction."""
+    out, cfg, summary = tiny_run
+    rep = json.loads((out / "results" / "gen" / f"{TOY}.json").read_text())
+    # each world is the GT box (d ~ 0) or the box 20 m away (d >= 10 m > tau = 1 m, or undefined): per world,
+    # hit at 1 m <=> no shift, so mOPR@1m is the mean of the 0/1 shifts and bOPR@1m is "any unshifted"
+    tasks = list(rep["tasks"].values())
+    ti = rep["tau"].index(1.0)
+    d = np.array([[np.inf if v is None else v for v in t["d"]] for t in tasks])
+    hit = d <= 1.0
+    assert np.all((d <= 0.05) | (d >= 10.0))
+    assert summary["gen"][TOY]["mOPR@1m"] == pytest.approx(hit.mean())
+    assert summary["gen"][TOY]["bOPR@1m"] == pytest.approx(hit.any(1).mean())
+    assert rep["aggregate"]["chamfer"] is None               # no scene: undefined
+    # the same worlds again, written out here from the seed rule (SeedSequence([seed, t]))
+    for t, (tid, row) in enumerate(rep["tasks"].items()):
+        shift = 20.0 * np.random.default_rng(np.random.SeedSequence([cfg.seed, t])).integers(0, 2, cfg.samples)
+        np.testing.assert_array_equal(hit[t], shift == 0, err_msg=tid)
+    rows = (out / "tables" / "gen_all_methods.csv").read_text().splitlines()
+    assert any(r.startswith(TOY) for r in rows)

@@ -12,6 +12,7 @@ from mdjax.io import load_worlds
 from mdjax.sources import SOURCES
 from mdjax.synthdoor import generator as G
 from mdjax.synthdoor import layout as L
+from mdjax.synthdoor import sample as SB
 from mdjax.synthdoor import sampler as S
 from mdjax.worlds import Worlds
 
@@ -37,7 +38,7 @@ def _rows(a):
 @pytest.mark.parametrize("method", [n for n in SOURCES.names() if SOURCES.get(n).fuse_visible])
 def test_worlds_valid_with_visible_fused(bench, loaded, method):
     tasks, contexts = loaded
-    points, ids = S.sample_benchmark(bench, method, num_samples=3, seed=0, progress=False)
+    points, ids = SB.sample_benchmark(bench, method, num_samples=3, seed=0, progress=False)
     assert points.shape[:2] == (len(tasks), 3) and points.dtype == np.float32
     Worlds.from_numpy(points)  # mdjax validation
     assert ids == [t.task_id for t in tasks]
@@ -49,10 +50,10 @@ def test_worlds_valid_with_visible_fused(bench, loaded, method):
 
 
 def test_sampler_deterministic_and_file(bench, tmp_path):
-    a, _ = S.sample_benchmark(bench, "room_prior", num_samples=2, seed=4, progress=False)
-    b, _ = S.sample_benchmark(bench, "room_prior", num_samples=2, seed=4, progress=False)
+    a, _ = SB.sample_benchmark(bench, "room_prior", num_samples=2, seed=4, progress=False)
+    b, _ = SB.sample_benchmark(bench, "room_prior", num_samples=2, seed=4, progress=False)
     np.testing.assert_array_equal(a, b)
-    info = S.write_samples(bench, "noisy_oracle", tmp_path / "w.npz", num_samples=2, max_points=12288, progress=False)
+    info = SB.write_samples(bench, "noisy_oracle", tmp_path / "w.npz", num_samples=2, max_points=12288, progress=False)
     w, ids, _ = load_worlds(tmp_path / "w.npz")
     assert w.points.shape[2] == 12288 and info["shape"][1] == 2 and len(ids) == w.points.shape[0]
 
@@ -116,7 +117,7 @@ def test_noisy_oracle_statistics(loaded):
 def test_end_to_end_smoke(bench, loaded):
     tasks, _ = loaded
     cfg = GenConfig(ks=(1, 2, 4), taus=(0.5, 1.0), chamfer="none", task_batch=4)
-    pts, ids = S.sample_benchmark(bench, "room_prior", num_samples=4, progress=False)
+    pts, ids = SB.sample_benchmark(bench, "room_prior", num_samples=4, progress=False)
     rep = evaluate_gen(tasks, Worlds.from_numpy(pts), task_ids=ids, config=cfg, progress=False)
     agg = rep["aggregate"]
     assert 0.0 <= agg["p_det"] <= 1.0 and agg["num_tasks"] == len(tasks)
@@ -138,6 +139,6 @@ def test_bad_input(bench, kw, field):
     args = dict(method="room_prior", num_samples=1, progress=False)
     args.update(kw)
     with pytest.raises(ValueError, match=field):
-        S.sample_benchmark(bench, **args)
+        SB.sample_benchmark(bench, **args)
     with pytest.raises(ValueError, match="bench"):
         S.load_benchmark(bench / "nope")

@@ -1,8 +1,8 @@
-"""Shared helpers of the paper table and figure scripts (experiments/paper_tables.py, paper_figures.py).
+"""Shared helpers of the paper tables and figures (:mod:`mdjax.reproduce.tables`, :mod:`mdjax.reproduce.figures`).
 
 Conventions (one place):
 
-* Inputs are the ``OUT/results/`` files of ``mdjax reproduce`` (.notes/reproduce-layout.md):
+* Inputs are the ``OUT/results/`` files of ``mdjax reproduce`` (:mod:`mdjax.reproduce`):
   ``gen/<method>.json`` (:func:`mdjax.generative.evaluate_gen` reports), ``plan.json``
   (:func:`mdjax.planning.plan_task` outputs plus ``room``/``object``/``split``/``context``/``gate_group``
   and :func:`mdjax.planning.summarize`), ``runtime.json``, ``qualitative/<task_id>.npz``.
@@ -10,8 +10,8 @@ Conventions (one place):
   CSV. Floats print with 3 decimals, ints as ints; signed deltas carry their sign.
 * Means over tasks skip undefined values (``nanmean``), as :func:`mdjax.generative.summarise` does.
 * OPR headline numbers are read at τ = 1 m (:data:`TAU_HEADLINE`) and the largest budget K of the report.
-
-This file is loaded by path (``importlib``) from its sibling scripts, so it must not import them.
+* Method keys are world-source names (:data:`mdjax.sources.SOURCES`): ``room_prior`` is the paper's
+  "Ours" row in this repository, printed as the well-specified reference (:data:`GEN_NAMES`).
 """
 
 from __future__ import annotations
@@ -40,20 +40,23 @@ OBJECT_NAMES = {"tv": "TV"}
 #: Visibility splits (the generator's task "split") and printed names.
 SPLITS = ("partially_in_crop", "not_in_crop")
 SPLIT_NAMES = {"partially_in_crop": "Partially in crop", "not_in_crop": "Not in crop"}
+#: Printed name of the room-prior sampler: the paper's "Ours" row, here the well-specified reference
+#: (the benchmark's worlds are drawn from the same prior family).
+ROOM_PRIOR_NAME = "Room prior (Ours, well-specified ref.)"
 #: Generative methods: results/gen/<key>.json, printed name; main-table order first.
-GEN_METHODS = ("no_generation", "uniform", "centroid", "frontier", "ours", "oracle")
+GEN_METHODS = ("no_generation", "uniform", "centroid", "frontier", "room_prior", "gt_oracle")
 GEN_EXTRA = ("noisy_oracle", "perception", "object_everywhere", "everything_everywhere")
 GEN_NAMES = {"no_generation": "No generation", "uniform": "Unif. random", "centroid": "Centroid",
-             "frontier": "Frontier", "ours": "Ours", "oracle": "GT oracle", "noisy_oracle": "Noisy oracle",
+             "frontier": "Frontier", "room_prior": ROOM_PRIOR_NAME, "gt_oracle": "GT oracle", "noisy_oracle": "Noisy oracle",
              "perception": "Perception", "object_everywhere": "Object-everywhere",
              "everything_everywhere": "Everything-everywhere"}
 #: Planning methods (mdjax.planning.METHODS) and printed names.
-PLAN_METHODS = ("uniform", "one_sample", "ours", "gt_oracle")
-PLAN_NAMES = {"uniform": "Uniform", "one_sample": "1-sample", "ours": "Ours", "gt_oracle": "GT oracle"}
+PLAN_METHODS = ("uniform", "one_sample", "room_prior", "gt_oracle")
+PLAN_NAMES = {"uniform": "Uniform", "one_sample": "1-sample", "room_prior": ROOM_PRIOR_NAME, "gt_oracle": "GT oracle"}
 TAU_HEADLINE = 1.0
 UNDEF = "--"
 #: first-cell values printed in bold in LaTeX
-BOLD = ("Ours",)
+BOLD = (ROOM_PRIOR_NAME,)
 
 
 def room_name(r: str) -> str:

@@ -2,21 +2,20 @@
 
 Usage::
 
-    python experiments/paper_figures.py --results OUT/results --bench OUT/bench --out OUT/figures
+    python experiments/paper_figures.py   # or: python -m mdjax.reproduce.figures --results OUT/results --bench OUT/bench --out OUT/figures
 
 Each ``fig_<name>(results, bench_dir) -> matplotlib.figure.Figure`` draws one figure; a missing input raises
-:class:`_common.Missing` and :func:`write_figures` skips that figure (logged; listed in ``skipped``).
+:class:`mdjax.reproduce.common.Missing` and :func:`write_figures` skips that figure (logged; listed in ``skipped``).
 Figures are built on :class:`matplotlib.figure.Figure` with the Agg canvas (no pyplot, no global backend
 switch) and written as PNG (``formats`` adds e.g. PDF). The gate heat maps and the γ sweep are drawn by
 :mod:`mdjax.synthdoor.gate` into ``results/gate/``.
 
-Headline OPR is bOPR at τ = 1 m (see ``experiments/_common.py``).
+Headline OPR is bOPR at τ = 1 m (see :mod:`mdjax.reproduce.common`).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import logging
 import sys
@@ -27,26 +26,15 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon, Rectangle
 
+from mdjax.reproduce import common as C
 
-def _load_common():
-    """The sibling ``_common.py``, loaded by path (works as a script and via ``spec_from_file_location``)."""
-    name = "_mdjax_experiments_common"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("_common.py"))
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
-
-
-C = _load_common()
 Missing = C.Missing
 
-STYLE = {"ours": {"color": "C3", "lw": 2.2, "marker": "o"}, "uniform": {"color": "C0", "marker": "s"},
+STYLE = {"room_prior": {"color": "C3", "lw": 2.2, "marker": "o"}, "uniform": {"color": "C0", "marker": "s"},
          "centroid": {"color": "C2", "marker": "^"}, "frontier": {"color": "C4", "marker": "v"},
-         "no_generation": {"color": "0.4", "marker": "x"}, "oracle": {"color": "k", "ls": "--"},
+         "no_generation": {"color": "0.4", "marker": "x"}, "gt_oracle": {"color": "k", "ls": "--"},
          "noisy_oracle": {"color": "C5", "marker": "d"}, "perception": {"color": "C1", "marker": "P"}}
-PLAN_STYLE = {"ours": {"color": "C3", "lw": 2.4, "zorder": 6}, "uniform": {"color": "C0", "lw": 1.2, "ls": "--"},
+PLAN_STYLE = {"room_prior": {"color": "C3", "lw": 2.4, "zorder": 6}, "uniform": {"color": "C0", "lw": 1.2, "ls": "--"},
               "one_sample": {"color": "C2", "lw": 1.2, "ls": ":"}, "gt_oracle": {"color": "k", "lw": 1.2, "ls": "-."}}
 #: room of a room-type heat map (qualitative plots): target-support density
 HEAT_BINS = 0.1  # m
@@ -73,7 +61,7 @@ def _arr(x):
 
 def fig_opr_budget_thresholds(results, bench_dir=None) -> Figure:
     """fig:app_opr_budget_thresholds — Ours bOPR vs K, one curve per τ (mOPR dotted)."""
-    ours = C.need_gen(results, "ours")
+    ours = C.need_gen(results, "room_prior")
     ks, taus = ours["K"], ours["tau"]
     b = np.array(ours["aggregate"]["bOPR"], float)
     m = np.array(ours["aggregate"]["mOPR"], float)
@@ -92,7 +80,7 @@ def fig_opr_budget_thresholds(results, bench_dir=None) -> Figure:
 
 def fig_opr_budget_baselines(results, bench_dir=None) -> Figure:
     """fig:app_opr_budget_baselines — bOPR@1m vs K of Ours and every baseline report."""
-    C.need_gen(results, "ours")
+    C.need_gen(results, "room_prior")
     fig = _figure()
     ax = fig.add_subplot()
     ks_all = set()
@@ -127,7 +115,7 @@ def best_distance_by_k(rep: dict, stat: str = "median") -> np.ndarray:
 def fig_distance_budget_curve(results, bench_dir=None) -> Figure:
     """fig:app_distance_budget_curve — median and mean over tasks of the best-of-K placement distance
     (:func:`best_distance_by_k`) vs K; the median is often 0 (boxes touching), so the mean is shown too."""
-    C.need_gen(results, "ours")
+    C.need_gen(results, "room_prior")
     fig = _figure(8.0, 3.2)
     axes = fig.subplots(1, 2)
     ks_all = set()
@@ -149,10 +137,10 @@ def fig_distance_budget_curve(results, bench_dir=None) -> Figure:
 
 def fig_semantic_kl_by_room(results, bench_dir=None) -> Figure:
     """fig:app_semantic_kl_by_room — per-room D_sem of each report that has it; dashed: uniform object prior."""
-    C.need_gen(results, "ours")
+    C.need_gen(results, "room_prior")
     reps = [(m, results["gen"][m]["aggregate"]["D_sem_by_room"])
-            for m in C.ordered(results["gen"], ("ours", "oracle") + C.GEN_EXTRA)
-            if m in ("ours", "oracle") + C.GEN_EXTRA and results["gen"][m]["aggregate"].get("D_sem_by_room")]
+            for m in C.ordered(results["gen"], ("room_prior", "gt_oracle") + C.GEN_EXTRA)
+            if m in ("room_prior", "gt_oracle") + C.GEN_EXTRA and results["gen"][m]["aggregate"].get("D_sem_by_room")]
     if not reps:
         raise Missing("aggregate.D_sem_by_room in gen/ours.json")
     rooms = C.ordered({r for _, d in reps for r, v in d.items() if v is not None}, C.ROOMS)
@@ -163,7 +151,7 @@ def fig_semantic_kl_by_room(results, bench_dir=None) -> Figure:
     for i, (m, d) in enumerate(reps):
         ax.bar(x + (i - (len(reps) - 1) / 2) * w, _arr(d.get(r) for r in rooms), w, label=C.GEN_NAMES.get(m, m),
                color=STYLE.get(m, {}).get("color"))
-    du = C.num(results["gen"]["ours"]["aggregate"].get("D_sem_uniform"))
+    du = C.num(results["gen"]["room_prior"]["aggregate"].get("D_sem_uniform"))
     if du is not None:
         ax.axhline(du, color="0.5", ls="--", lw=1, label="uniform object prior (all rooms)")
     ax.set_xticks(x)
@@ -185,7 +173,7 @@ def _group_bopr(rep, field, order, name):
 
 
 def _budget_lines(results, field, order, name, title) -> Figure:
-    ours = C.need_gen(results, "ours")
+    ours = C.need_gen(results, "room_prior")
     fig = _figure()
     ax = fig.add_subplot()
     for g, n, y in _group_bopr(ours, field, order, name):
@@ -210,7 +198,7 @@ def fig_opr_budget_by_task(results, bench_dir=None) -> Figure:
 
 def fig_opr_budget_by_object(results, bench_dir=None) -> Figure:
     """fig:app_opr_budget_by_object — heat map, objects (rows) × K (columns), bOPR@1m."""
-    ours = C.need_gen(results, "ours")
+    ours = C.need_gen(results, "room_prior")
     rows = _group_bopr(ours, "object", C.OBJECTS, C.object_name)
     z = np.stack([y for _, _, y in rows])
     fig = _figure(5.5, 0.35 * len(rows) + 1.2)
@@ -244,8 +232,8 @@ def pick_plan_tasks(plan_tasks: list, available, k: int = 4) -> list[str]:
     """Representative tasks: up to ⌈k/2⌉ where Ours reached the target (closest first), then the rest
     by largest d_tgt (failures), among tasks with a qualitative file; ties by task id."""
     by_id = {t["task_id"]: t for t in plan_tasks if t["task_id"] in set(available)}
-    d = {i: C.plan_metric(t, "ours", "d_tgt") for i, t in by_id.items()}
-    reach = sorted((i for i, t in by_id.items() if (C.plan_metric(t, "ours", "p_tgt") or 0) > 0.5),
+    d = {i: C.plan_metric(t, "room_prior", "d_tgt") for i, t in by_id.items()}
+    reach = sorted((i for i, t in by_id.items() if (C.plan_metric(t, "room_prior", "p_tgt") or 0) > 0.5),
                    key=lambda i: (d[i] if d[i] is not None else np.inf, i))
     miss = sorted((i for i in by_id if i not in reach), key=lambda i: (-(d[i] or 0.0), i))
     pick = reach[: (k + 1) // 2]
@@ -303,9 +291,9 @@ def draw_plan(ax, q: dict, task: dict | None, *, radius: float = 1.0):
 def _plan_title(tid, task):
     if task is None:
         return tid
-    d = C.plan_metric(task, "ours", "d_tgt")
-    reach = (C.plan_metric(task, "ours", "p_tgt") or 0) > 0.5
-    coll = (C.plan_metric(task, "ours", "p_coll") or 0) > 0.5
+    d = C.plan_metric(task, "room_prior", "d_tgt")
+    reach = (C.plan_metric(task, "room_prior", "p_tgt") or 0) > 0.5
+    coll = (C.plan_metric(task, "room_prior", "p_coll") or 0) > 0.5
     ds = "--" if d is None else f"{d:.2f} m"
     return f"{tid}\nOurs: {'reach' if reach else 'miss'}, {'collision' if coll else 'safe'}, d_tgt {ds}"
 

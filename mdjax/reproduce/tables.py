@@ -2,13 +2,13 @@
 
 Usage::
 
-    python experiments/paper_tables.py --results OUT/results --out OUT/tables
+    python experiments/paper_tables.py   # or: python -m mdjax.reproduce.tables --results OUT/results --out OUT/tables
 
-Each ``table_<name>(results) -> (header, rows)`` reads the dict of :func:`_common.load_results`; a table whose
-input is missing raises :class:`_common.Missing` and :func:`write_tables` skips it (logged, and listed in
+Each ``table_<name>(results) -> (header, rows)`` reads the dict of :func:`mdjax.reproduce.common.load_results`; a table whose
+input is missing raises :class:`mdjax.reproduce.common.Missing` and :func:`write_tables` skips it (logged, and listed in
 ``skipped`` when given). Every table is written as ``<name>.md``, ``<name>.csv`` and ``<name>.tex``
 (booktabs float labelled ``tab:<paper label>``). Conventions (undefined ``--``, 3 decimals, τ = 1 m and
-the largest K for headline OPR) are in ``experiments/_common.py``.
+the largest K for headline OPR) are in :mod:`mdjax.reproduce.common`.
 
 Aggregation: a group's value is the mean over that group's tasks of the per-task values of the
 reports (undefined values skipped), which is how :func:`mdjax.generative.summarise` and
@@ -18,26 +18,15 @@ reports (undefined values skipped), which is how :func:`mdjax.generative.summari
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import logging
 import sys
 from pathlib import Path
 
 import numpy as np
 
-
-def _load_common():
-    """The sibling ``_common.py``, loaded by path (works as a script and via ``spec_from_file_location``)."""
-    name = "_mdjax_experiments_common"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("_common.py"))
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
+from mdjax.reproduce import common as C
 
 
-C = _load_common()
 Missing = C.Missing
 S = C.Signed
 
@@ -70,7 +59,7 @@ def _gen_row(rep: dict, *, mask: set | None) -> list:
 
 
 def _uniform_object_prior(results: dict):
-    for m in ("ours", *results["gen"]):
+    for m in ("room_prior", *results["gen"]):
         v = results["gen"].get(m, {}).get("aggregate", {}).get("D_sem_uniform")
         if v is not None:
             return C.num(v)
@@ -79,7 +68,7 @@ def _uniform_object_prior(results: dict):
 
 def table_gen_overall(results):
     """tab:gen_overall — Method, D_s, p_det, mOPR@1m, bOPR@1m (largest K), Chamfer, energy."""
-    C.need_gen(results, "ours")
+    C.need_gen(results, "room_prior")
     header = ["Method", "D_s", "p_d", "mOPR@1m", "bOPR@1m", "CD (m)", "E (m)"]
     rows = [["Unif. obj. prior", _uniform_object_prior(results), None, None, None, None, None]]
     for m in C.GEN_METHODS:
@@ -90,7 +79,7 @@ def table_gen_overall(results):
 
 def table_gen_all_methods(results):
     """tab:app_full_ablation_details — every gen report, no applicability mask (all reported values)."""
-    C.need_gen(results, "ours")
+    C.need_gen(results, "room_prior")
     header = ["Method", "N", "D_s", "p_d", "mOPR@1m", "bOPR@1m", "CD (m)", "E (m)"]
     rows = [["Unif. obj. prior", None, _uniform_object_prior(results), None, None, None, None, None]]
     for m in C.ordered(results["gen"], C.GEN_METHODS + C.GEN_EXTRA):
@@ -124,7 +113,7 @@ def _task_mean(rep: dict, tids, field: str):
 
 def table_gen_breakdown(results):
     """tab:gen_breakdown — by room and object: n, D_s, p_det, CD, E (Ours) and bOPR@1m of U, C, F, Ours."""
-    ours = C.need_gen(results, "ours")
+    ours = C.need_gen(results, "room_prior")
     base = {m: results["gen"].get(m) for m in ("uniform", "centroid", "frontier")}
     header = ["Breakdown", "Name", "n", "D_s", "p_d", "CD (m)", "E (m)", "U", "C", "F", "Ours"]
     by_room = ours["aggregate"].get("D_sem_by_room") or {}
@@ -143,7 +132,7 @@ def table_gen_breakdown(results):
 
 def table_main_task_averages(results):
     """tab:main_task_averages — by visibility split: n, p_det, CD, E (Ours), bOPR@1m of baselines, Ours, GT."""
-    ours = C.need_gen(results, "ours")
+    ours = C.need_gen(results, "room_prior")
     groups = _tasks_by(ours, "split")
     if not any(g is not None for g in groups):
         raise Missing("task 'split' in gen/ours.json")
@@ -154,18 +143,18 @@ def table_main_task_averages(results):
         rows.append([C.split_name(g), len(tids), _task_mean(ours, tids, "p_det"), _task_mean(ours, tids, "chamfer"),
                      _task_mean(ours, tids, "energy"),
                      *(_task_bopr(results["gen"].get(m), tids) for m in ("uniform", "centroid", "frontier")),
-                     _task_bopr(ours, tids), _task_bopr(results["gen"].get("oracle"), tids)])
+                     _task_bopr(ours, tids), _task_bopr(results["gen"].get("gt_oracle"), tids)])
     return header, rows
 
 
 def table_bbox_budget(results):
     """tab:app_bbox_budget_current — bOPR over the K × τ grid for Ours; baselines at their largest K."""
-    ours = C.need_gen(results, "ours")
+    ours = C.need_gen(results, "room_prior")
     taus = ours["tau"]
     header = ["Method / K", "n"] + [f"OPR@{t:g}m" for t in taus]
     n = ours["aggregate"].get("num_tasks", len(ours["tasks"]))
     rows = [[f"K={k}", n, *(C.num(v) for v in ours["aggregate"]["bOPR"][i])] for i, k in enumerate(ours["K"])]
-    for m in ("no_generation", "uniform", "centroid", "frontier", "oracle"):
+    for m in ("no_generation", "uniform", "centroid", "frontier", "gt_oracle"):
         rep = results["gen"].get(m)
         if rep is None:
             continue
@@ -188,7 +177,7 @@ def _coverage_header(first: str, ks):
 
 def table_first_hit_global(results):
     """tab:app_first_hit_global_current — C_K, median / P90 first joint hit, mean hits (Ours)."""
-    ours = C.need_gen(results, "ours")
+    ours = C.need_gen(results, "room_prior")
     cov = ours["aggregate"].get("coverage")
     if not cov:
         raise Missing("aggregate.coverage in gen/ours.json")
@@ -220,7 +209,7 @@ def coverage_of(hits: list, ks) -> dict:
 
 
 def _first_hit_by(results, field, order, name, first):
-    ours = C.need_gen(results, "ours")
+    ours = C.need_gen(results, "room_prior")
     hits = {tid: _task_hits(t) for tid, t in ours["tasks"].items()}
     hits = {k: v for k, v in hits.items() if v is not None}
     if not hits:
@@ -265,7 +254,7 @@ def _finite_or_none(x):
 
 
 def _bbox_by(results, field, order, name, first):
-    ours = C.need_gen(results, "ours")
+    ours = C.need_gen(results, "room_prior")
     ki = C.k_index(ours)
     groups = _tasks_by(ours, field)
     if not any(g is not None for g in groups):
@@ -300,7 +289,7 @@ def table_bbox_task(results):
 
 
 def _gt_metrics_by(results, field, order, name, first):
-    ours = C.need_gen(results, "ours")
+    ours = C.need_gen(results, "room_prior")
     groups = _tasks_by(ours, field)
     header = [first, "n", "Partial", "Not in crop", "p_det", "CD (m)", "CD_min (m)"]
 
@@ -369,7 +358,7 @@ def _paired(results) -> dict:
 
 
 def _comparisons(paired):
-    return [(b, paired[f"ours_vs_{b}"]) for b in ("uniform", "one_sample") if f"ours_vs_{b}" in paired]
+    return [(b, paired[f"room_prior_vs_{b}"]) for b in ("uniform", "one_sample") if f"room_prior_vs_{b}" in paired]
 
 
 def table_planning_paired_counts(results):
@@ -450,10 +439,10 @@ def table_planning_gate_split(results):
     fields = (("p_tgt", "Final tgt."), ("p_coll", "Coll."), ("d_tgt", "d_tgt (m)"), ("c_f", "C_f"),
               ("safe_reach", "Safe reach"))
     return _grouped_methods(results, "gate_group", tuple(GATE_NAMES), lambda g: GATE_NAMES.get(g, str(g)), fields,
-                            methods=("uniform", "one_sample", "ours"), first="Gate group")
+                            methods=("uniform", "one_sample", "room_prior"), first="Gate group")
 
 
-def _delta(ts, field, a="ours", b="uniform"):
+def _delta(ts, field, a="room_prior", b="uniform"):
     """Mean over tasks (both defined) of metric(a) − metric(b)."""
     d = [C.plan_metric(t, a, field) - C.plan_metric(t, b, field) for t in ts
          if C.plan_metric(t, a, field) is not None and C.plan_metric(t, b, field) is not None]
@@ -470,7 +459,7 @@ def _delta_by(results, field, order, name, first):
     fs = ("p_tgt", "p_coll", "d_tgt", "c_f")
     header = [first, "n", "Ours tgt.", "Ours coll.", "Ours d_tgt", "Ours C_f", "Δ tgt.", "Δ coll.", "Δ d_tgt",
               "Δ C_f"]
-    rows = [[name(g), len(groups[g]), *(_plan_mean(groups[g], "ours", f) for f in fs),
+    rows = [[name(g), len(groups[g]), *(_plan_mean(groups[g], "room_prior", f) for f in fs),
              *(_delta(groups[g], f) for f in fs)] for g in C.ordered(groups, order)]
     return header, rows
 

@@ -1,0 +1,169 @@
+"""Settings and on-disk state of a reproduce run: :class:`ReproduceConfig`, the run directory's
+``state/config.json`` guard, shard ranges and shard file paths, atomic ``.npz`` state files."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from mdjax import validate
+from mdjax.io import atomic_path, write_json
+
+#: The source whose worlds the planner uses (planning with all N worlds) and whose tasks are plotted.
+PLAN_SOURCE = "room_prior"
+#: Planning priors reported (``mdjax.planning`` names its all-worlds prior ``ours``; reproduce names it by
+#: the source of its worlds, :data:`PLAN_SOURCE`).
+PLAN_METHODS = ("uniform", "one_sample", PLAN_SOURCE, "gt_oracle")
+DEFAULT_METHODS = ("room_prior", "no_generation", "uniform", "centroid", "frontier", "gt_oracle", "noisy_oracle",
+                   "perception")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReproduceConfig:
+    """Settings of a reproduce run.
+
+    Attributes:
+      contexts: benchmark contexts (10 queries each).
+      samples: N worlds per task.
+      seed: benchmark, sampler and planner seed.
+      shard_tasks: tasks per shard (the unit of resumable work).
+      uniform_seeds: seeds a ``replicated`` source (the uniform baseline) is averaged over.
+      plan: run the planning evaluation.
+      gate: run the gate study.
+      plan_nodes, plan_k: PRM size.
+      methods: world sources to evaluate (names of :data:`mdjax.sources.SOURCES`; must include
+        :data:`PLAN_SOURCE`, whose worlds the planner uses).
+      perception_samples: N for the perception-backed sampler (its worlds are
+        the slowest to make: ~0.4 s CPU each, render + lift); ``None``: ``samples``.
+      width, height: benchmark render size.
+      chamfer_voxel: grid Chamfer voxel h.
+      max_points: cap on points per sampled world (None: no cap; :func:`mdjax.sources.cap_world`).
+      qualitative: number of tasks whose target-support data are kept for plots.
+    """
+
+    contexts: int = 100
+    samples: int = 100
+    seed: int = 0
+    shard_tasks: int = 8
+    uniform_seeds: int = 3
+    plan: bool = True
+    gate: bool = True
+    plan_nodes: int = 3000
+    plan_k: int = 30
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    perception_samples: int | None = 10
+    width: int = 320
+    height: int = 256
+    chamfer_voxel: float = 0.20
+    max_points: int | None = None
+    qualitative: int = 6
+
+    def __post_init__(self):
+        from mdjax.sources import SOURCES
+
+        for f in ("contexts", "samples", "shard_tasks", "uniform_seeds", "plan_nodes", "plan_k", "width", "height"):
+            validate.as_ints([getattr(self, f)], field=f, minimum=1)
+        validate.as_ints([self.seed], field="seed", minimum=0)
+        validate.as_ints([self.qualitative], field="qualitative", minimum=0)
+        validate.as_positive(self.chamfer_voxel, field="chamfer_voxel")
+        if self.max_points is not None:
+            validate.as_ints([self.max_points], field="max_points", minimum=1)
+        if self.perception_samples is not None:
+            validate.as_ints([self.perception_samples], field="perception_samples", minimum=1)
+        if isinstance(self.methods, str) or not self.methods:
+            validate.fail("methods", f"a non-empty list of names in {SOURCES.names()}", self.methods)
+        for m in self.methods:
+            SOURCES.get(m, field="methods")
+        if len(set(self.methods)) != len(self.methods):
+            validate.fail("methods", "distinct names", list(self.methods))
+        if PLAN_SOURCE not in self.methods:
+            validate.fail("methods", f"a list that includes {PLAN_SOURCE!r} (the planner uses its worlds)",
+                          list(self.methods))
+
+    @classmethod
+    def quick(cls, **overrides) -> "ReproduceConfig":
+        """The ``--quick`` variant: 10 contexts, N = 32, 3 uniform seeds, 1500 PRM nodes."""
+        base = dict(contexts=10, samples=32, uniform_seeds=3, plan_nodes=1500, perception_samples=8)
+        base.update(overrides)
+        return cls(**base)
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["methods"] = list(self.methods)
+        return d
+
+    def samples_of(self, method: str) -> int:
+        """N for one source (the perception sampler has its own, smaller N)."""
+        if method == "perception" and self.perception_samples is not None:
+            return min(self.perception_samples, self.samples)
+        return self.samples
+
+    def replicates_of(self, method: str) -> range:
+        """Replicate seeds of a source: ``uniform_seeds`` of them for a ``replicated`` source, else one."""
+        from mdjax.sources import SOURCES
+
+        return range(self.uniform_seeds) if SOURCES.get(method).replicated else range(1)
+
+
+# -- files ------------------------------------------------------------------------------
+def save_npz(path: Path, arrays: dict) -> None:
+    """Writes arrays to ``path`` atomically (temp file + rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+
+def load_npz(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def shards(num: int, size: int) -> list[tuple[int, int]]:
+    """``[lo, hi)`` task ranges of ``size`` tasks."""
+    return [(lo, min(lo + size, num)) for lo in range(0, num, size)]
+
+
+def gen_shard_path(state: Path, method: str, shard: int, replicate: int = 0, *, replicated: bool = False) -> Path:
+    """``state/gen/<method>/shard_<k>.npz`` (``shard_<k>_seed<u>.npz`` for a replicated source's seeds)."""
+    name = f"shard_{shard:03d}" + (f"_seed{replicate}" if replicated else "")
+    return state / "gen" / method / f"{name}.npz"
+
+
+def plan_shard_path(state: Path, shard: int) -> Path:
+    return state / "plan" / f"shard_{shard:03d}.json"
+
+
+def progress_bar(total, desc, progress, unit="shard"):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, disable=not progress, dynamic_ncols=True)
+
+
+def context_of(task_id: str) -> str:
+    return task_id.split("_", 1)[0]
+
+
+def check_state(out: Path, cfg: ReproduceConfig, force: bool) -> None:
+    """Refuses to resume ``out`` with other settings (the differing fields named) unless ``force``,
+    which discards the old state; then records ``cfg`` in ``state/config.json``."""
+    state = out / "state"
+    path = state / "config.json"
+    want = cfg.to_json()
+    if path.is_file():
+        have = json.loads(path.read_text())
+        diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))
+        if diff and not force:
+            raise ValueError(
+                f"out: {out} holds a run made with other settings ({', '.join(f'{k}: {have.get(k)!r} -> {want.get(k)!r}' for k in diff)}); "
+                "use another --out or --force to discard it")
+        if diff and force:
+            for sub in ("state", "results", "tables", "figures", "bench"):
+                if (out / sub).exists():
+                    shutil.rmtree(out / sub)
+    state.mkdir(parents=True, exist_ok=True)
+    write_json(path, want)

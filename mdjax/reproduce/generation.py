@@ -1,0 +1,246 @@
+"""Generation and evaluation stages of a reproduce run.
+
+* :func:`stage_bench` — the SynthDoor benchmark into ``OUT/bench`` (its ``manifest.json``, written
+  last, marks it done).
+* :func:`stage_gen` — per world source and shard of tasks: the source's worlds
+  (:func:`method_worlds`, through :data:`mdjax.sources.SOURCES`), the per-sample kernels
+  (:func:`mdjax.generative.per_sample_statistics`) into ``state/gen/<method>/shard_<k>.npz``; the
+  planner's source (:data:`.config.PLAN_SOURCE`) also plans every task of the shard with the four
+  planning priors (``state/plan/shard_<k>.json``) from the same worlds, so its worlds are sampled once
+  and never stored whole. A finished shard is a file written atomically and never recomputed.
+
+A deterministic source (one hypothesis) is evaluated on its one world and its per-sample statistics
+are tiled to N — identical to evaluating N copies, since every statistic is per sample — and never
+counted as N draws. Chamfer is the grid form (voxel centroids at ``chamfer_voxel`` = 0.20 m, the
+kernel's default: a-priori error <= 3*sqrt(3)*h, observed 0.01-0.03 m on room clouds) for sources that
+emit scene geometry (``scene``); the others have no Chamfer ("--").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from mdjax.io import write_json
+from mdjax.reproduce.config import (
+    PLAN_SOURCE,
+    ReproduceConfig,
+    context_of,
+    gen_shard_path,
+    plan_shard_path,
+    progress_bar,
+    save_npz,
+    shards,
+)
+from mdjax.tasks import Task
+from mdjax.worlds import pad_clouds
+
+
+def stage_bench(out: Path, cfg: ReproduceConfig, *, progress: bool = True) -> dict:
+    """Generates ``OUT/bench`` unless its manifest says it is done with these settings."""
+    from mdjax.synthdoor.generator import GENERATOR_VERSION, GeneratorConfig, write_benchmark
+
+    bench = out / "bench"
+    man = bench / "manifest.json"
+    gcfg = GeneratorConfig(width=cfg.width, height=cfg.height)
+    if man.is_file():
+        m = json.loads(man.read_text())
+        if (m.get("contexts") == cfg.contexts and m.get("seed") == cfg.seed
+                and m.get("generator") == GENERATOR_VERSION and m.get("config") == dataclasses.asdict(gcfg)):
+            return m
+        if (out / "state" / "gen").exists():
+            raise ValueError(f"out: {bench} was made by another generator version or settings than the "
+                             f"results in {out / 'state'}; use another --out or --force")
+    return write_benchmark(bench, contexts=cfg.contexts, seed=cfg.seed, config=gcfg, progress=progress)
+
+
+
+def method_worlds(method: str, task: Task, rec: dict, t: int, cfg: ReproduceConfig, *, replicate: int = 0
+                  ) -> list[np.ndarray]:
+    """The worlds of one source for one task (each f32[M_i 4]; one world for a deterministic source).
+
+    ``t`` is the task's global index: the source draws from ``SeedSequence([seed, t])`` (replicate
+    ``u > 0`` of a replicated source: ``SeedSequence([seed, t, u])``), the same as ``mdjax synthdoor sample``.
+    """
+    from mdjax.sources import SOURCES
+
+    key = [int(cfg.seed), int(t)] + ([int(replicate)] if replicate else [])
+    rng = np.random.default_rng(np.random.SeedSequence(key))
+    return SOURCES.worlds(method, task, rec, cfg.samples_of(method), rng, max_points=cfg.max_points)
+
+
+def pack_tasks(per_task: Sequence[Sequence[np.ndarray]], minimum: int = 0) -> np.ndarray:
+    """Pads to ``f32[T N M 4]`` with M a bucketed size ≥ ``minimum``: a run keeps a running
+    maximum per method, so consecutive shards share one shape (one compile per kernel)."""
+    from mdjax_kernels.common import bucket_size
+
+    m = max(bucket_size(max(1, max(len(w) for ws in per_task for w in ws))), minimum)
+    return np.stack([pad_clouds(ws, m) for ws in per_task])
+
+
+def gen_config(method: str, cfg: ReproduceConfig):
+    """The :class:`mdjax.generative.GenConfig` of a source: the paper's K below N, and N; the paper's τ."""
+    from mdjax.generative import PAPER_KS, PAPER_TAUS, GenConfig
+    from mdjax.sources import SOURCES
+
+    n = cfg.samples_of(method)
+    ks = tuple(k for k in PAPER_KS if k < n) + (n,)
+    return GenConfig(ks=ks, taus=PAPER_TAUS, chamfer="grid" if SOURCES.get(method).scene else "none",
+                     chamfer_voxel=cfg.chamfer_voxel)
+
+
+def registered_metrics():
+    from mdjax.registry import METRICS
+
+    return tuple(METRICS)
+
+
+def stats(tasks: Sequence[Task], points: np.ndarray, gcfg, num_samples: int, gt_size: int | None = None) -> dict:
+    """Per-sample statistics ``[T N ...]``; a single world per task is tiled to ``num_samples``."""
+    from mdjax.generative import per_sample_statistics
+    from mdjax.worlds import Worlds
+
+    metrics = registered_metrics()
+    if points.shape[1] == 1 and any(m.level == "task" for m in metrics):
+        points = np.repeat(points, num_samples, axis=1)   # a task-level metric may depend on N
+    one = points.shape[1] == 1
+    st = per_sample_statistics(tasks, Worlds.from_numpy(points), dataclasses.replace(gcfg, ks=(1,)) if one
+                               else gcfg.validated(points.shape[1]), metrics, progress=False, gt_size=gt_size)
+    st.pop("_chunks_run", None)
+    if one and num_samples > 1:
+        st = {k: np.repeat(v, num_samples, axis=1) if v.ndim >= 2 else v for k, v in st.items()}
+    return st
+
+
+def _qualitative(task: Task, rec: dict, worlds: Sequence[np.ndarray], rng: np.random.Generator) -> dict:
+    xy = np.concatenate([w[np.round(w[:, 3]) == task.label, :2] for w in worlds] + [np.zeros((0, 2), np.float32)])
+    if len(xy) > 20_000:
+        xy = xy[np.sort(rng.choice(len(xy), 20_000, replace=False))]
+    return {"target_xy": xy.astype(np.float32), "gt_box": task.gt_boxes[0].astype(np.float32),
+            "polygon": task.search_volume.polygon.astype(np.float32),
+            "hidden_polygon": np.asarray(rec["hidden_polygon"], np.float32),
+            "start": np.asarray(task.start, np.float32)}
+
+
+def plan_config(cfg: ReproduceConfig):
+    from mdjax.planning import PlanConfig
+
+    return PlanConfig(num_nodes=cfg.plan_nodes, k=min(cfg.plan_k, cfg.plan_nodes - 1), seed=cfg.seed)
+
+
+def _plan_shard(tasks, recs, worlds_per_task, offsets, pcfg, minimum: int = 0) -> list[dict]:
+    from mdjax.planning import plan_task
+
+    out = []
+    for task, rec, ws, t in zip(tasks, recs, worlds_per_task, offsets):
+        t0 = time.perf_counter()
+        r = plan_task(task, pack_tasks([ws], minimum)[0], task.gt_points, visible=rec["visible_points"], config=pcfg, task_index=t)
+        r["wall_s"] = time.perf_counter() - t0
+        r.update(room=task.room, object=task.object, split=task.split, context=context_of(task.task_id))
+        out.append(r)
+    return out
+
+
+def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: dict, *,
+              progress: bool = True) -> dict:
+    """Per source and shard: worlds → per-sample statistics (and, for :data:`PLAN_SOURCE`, plans). Returns seconds."""
+    from mdjax.sources import SOURCES
+    from mdjax_kernels.common import bucket_size
+
+    state = out / "state"
+    ranges = shards(len(tasks), cfg.shard_tasks)
+    seconds: dict = {}
+    pcfg = plan_config(cfg) if cfg.plan else None
+    qual_ids = _qualitative_ids(tasks, cfg.qualitative)
+    gt_size = bucket_size(max(len(t.gt_points) for t in tasks))
+    for method in cfg.methods:
+        m_run = 0
+        runs = cfg.replicates_of(method)
+        replicated = SOURCES.get(method).replicated
+        todo = []
+        for s, (lo, hi) in enumerate(ranges):
+            for u in runs:
+                f = gen_shard_path(state, method, s, u, replicated=replicated)
+                p = plan_shard_path(state, s)
+                need_plan = method == PLAN_SOURCE and cfg.plan and not p.is_file()
+                if not f.is_file() or need_plan:
+                    todo.append((s, lo, hi, u, f, p, need_plan))
+        bar = progress_bar(len(ranges) * len(runs), f"gen {method}", progress)
+        bar.update(len(ranges) * len(runs) - len(todo))
+        for s, lo, hi, u, f, p, need_plan in todo:
+            t0 = time.perf_counter()
+            sub = list(tasks[lo:hi])
+            recs = [contexts[context_of(t.task_id)] for t in sub]
+            ws = [method_worlds(method, t, r, lo + i, cfg, replicate=u) for i, (t, r) in enumerate(zip(sub, recs))]
+            t_worlds = time.perf_counter() - t0
+            pts = pack_tasks(ws, m_run)
+            m_run = pts.shape[2]
+            if not f.is_file():
+                st = stats(sub, pts, gen_config(method, cfg), cfg.samples_of(method), gt_size)
+                st["seconds"] = np.array([t_worlds, time.perf_counter() - t0 - t_worlds])
+                save_npz(f, st)
+            if method == PLAN_SOURCE:
+                for i, t in enumerate(sub):
+                    if t.task_id in qual_ids:
+                        rng = np.random.default_rng(lo + i)
+                        save_npz(out / "results" / "qualitative" / f"{t.task_id}.npz",
+                                  _qualitative(t, recs[i], ws[i], rng))
+            if need_plan:
+                t1 = time.perf_counter()
+                plans = _plan_shard(sub, recs, ws, range(lo, hi), pcfg, m_run)
+                write_json(p, {"tasks": plans, "seconds": time.perf_counter() - t1})
+            seconds[method] = seconds.get(method, 0.0) + time.perf_counter() - t0
+            del pts
+            bar.update(1)
+            clear_compiled_if_needed()
+        bar.close()
+    return seconds
+
+
+#: Memory maps of this process above which jax's in-process executables are dropped.
+MAX_MAPS = 30_000
+
+
+def num_maps() -> int | None:
+    try:
+        with open("/proc/self/maps", "rb") as fh:
+            return sum(1 for _ in fh)
+    except OSError:
+        return None
+
+
+def clear_compiled_if_needed(limit: int = MAX_MAPS) -> bool:
+    """Drops jax's in-process executables when this process holds more than ``limit`` memory
+    maps. A 45-minute full run accumulated enough XLA:CPU executables (each with its own LLVM
+    code mappings) to reach the kernel's 65 530 memory-map limit ("LLVM compilation error:
+    Cannot allocate memory", then a segfault). Clearing only near the limit keeps the
+    compiled kernels of a normal run (clearing every 8 shards made ``--quick`` 45 % slower:
+    every kernel was compiled again). Where ``/proc`` is missing, nothing is cleared."""
+    n = num_maps()
+    if n is None or n <= limit:
+        return False
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+    return True
+
+
+def _qualitative_ids(tasks: Sequence[Task], count: int) -> set[str]:
+    """A few tasks for qualitative plots: alternate visibility splits, distinct contexts."""
+    picked, seen = [], set()
+    for want in ("partially_in_crop", "not_in_crop") * count:
+        for t in tasks:
+            c = context_of(t.task_id)
+            if t.split == want and c not in seen and len(picked) < count:
+                picked.append(t.task_id)
+                seen.add(c)
+                break
+    return set(picked)

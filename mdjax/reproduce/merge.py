@@ -1,0 +1,110 @@
+"""Merge stage of a reproduce run: generative shards → ``results/gen/<method>.json``
+(:func:`mdjax.generative.summarise`; a replicated source's seeds averaged), plan shards →
+``results/plan.json`` (:func:`mdjax.planning.summarize`, each task with its gate group)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from mdjax.io import write_json
+from mdjax.reproduce.config import PLAN_SOURCE, ReproduceConfig, gen_shard_path, load_npz, plan_shard_path, shards
+from mdjax.reproduce.generation import gen_config, plan_config, registered_metrics
+from mdjax.tasks import Task
+
+
+def _concat(files: Sequence[Path]) -> dict:
+    """Concatenates shard statistics along the task axis (``seconds`` are summed)."""
+    missing = [str(f) for f in files if not f.is_file()]
+    if missing:
+        raise ValueError(f"state: shard files missing ({missing[:3]}...); run the gen stage again")
+    parts = [load_npz(f) for f in files]
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "seconds"}
+    out["seconds"] = np.sum([p["seconds"] for p in parts], axis=0)
+    return out
+
+
+def _average_reports(reports: Sequence[dict]) -> dict:
+    """Averages the numeric leaves of several reports' ``aggregate`` (nulls stay null if any is null)."""
+
+    def avg(vals):
+        if all(isinstance(v, dict) for v in vals):
+            return {k: avg([v[k] for v in vals]) for k in vals[0]}
+        if all(isinstance(v, list) for v in vals) and len({len(v) for v in vals}) == 1:
+            return [avg([v[i] for v in vals]) for i in range(len(vals[0]))]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+            return float(np.mean(vals))
+        return vals[0] if all(v == vals[0] for v in vals) else None
+
+    out = dict(reports[0])
+    out["aggregate"] = avg([r["aggregate"] for r in reports])
+    out["aggregate"]["num_seeds"] = len(reports)
+    return out
+
+
+def stage_merge(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task]) -> dict:
+    """Writes ``results/gen/<method>.json``; returns compute seconds per method."""
+    from mdjax.generative import summarise
+    from mdjax.sources import SOURCES
+
+    state = out / "state"
+    res = out / "results"
+    ranges = shards(len(tasks), cfg.shard_tasks)
+    seconds = {}
+    for method in cfg.methods:
+        gcfg = gen_config(method, cfg).validated(cfg.samples_of(method))
+        replicated = SOURCES.get(method).replicated
+        reports, sec = [], np.zeros(2)
+        for u in cfg.replicates_of(method):
+            files = [gen_shard_path(state, method, s, u, replicated=replicated) for s in range(len(ranges))]
+            st = _concat(files)
+            sec += st.pop("seconds")
+            reports.append(summarise(tasks, st, gcfg, registered_metrics()))
+        rep = _average_reports(reports) if len(reports) > 1 else reports[0]
+        rep["method"] = method
+        rep["num_samples"] = cfg.samples_of(method)
+        seconds[method] = {"worlds": float(sec[0]), "metrics": float(sec[1])}
+        rep["seconds"] = seconds[method]
+        write_json(res / "gen" / f"{method}.json", rep)
+    return seconds
+
+
+def rename_plan_methods(obj):
+    """``mdjax.planning``'s name of its all-worlds prior (``ours``, also in ``ours_vs_<b>``) → the name of
+    the source of those worlds (:data:`.config.PLAN_SOURCE`), in keys and string values, recursively."""
+    def name(x):
+        if x == "ours":
+            return PLAN_SOURCE
+        if isinstance(x, str) and x.startswith("ours_vs_"):
+            return PLAN_SOURCE + x[4:]
+        return x
+
+    if isinstance(obj, dict):
+        return {name(k): rename_plan_methods(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(rename_plan_methods(v) for v in obj)
+    return name(obj)
+
+
+def merge_plans(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], *, gate_groups: dict | None = None
+                ) -> tuple[dict, float]:
+    """Concatenates plan shards, summarises them (:func:`mdjax.planning.summarize`), names the
+    all-worlds prior by its source (:func:`rename_plan_methods`), adds each task's gate group and
+    writes ``results/plan.json``; returns it and the planning compute seconds."""
+    from mdjax import planning as P
+
+    results, secs = [], 0.0
+    for s in range(len(shards(len(tasks), cfg.shard_tasks))):
+        d = json.loads(plan_shard_path(out / "state", s).read_text())
+        results += d["tasks"]
+        secs += d["seconds"]
+    summary = rename_plan_methods(P.summarize(results))
+    results = rename_plan_methods(results)
+    for r in results:
+        r["gate_group"] = (gate_groups or {}).get(r["task_id"])
+    plan = {"config": plan_config(cfg).to_json(), "tasks": results, "summary": summary}
+    write_json(out / "results" / "plan.json", plan)
+    return plan, secs

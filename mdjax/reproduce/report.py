@@ -1,0 +1,92 @@
+"""Report stage of a reproduce run: every registered output writer (:data:`OUTPUTS`: the paper
+tables, the paper figures, the gate study's files), then ``OUT/summary.json`` (headline numbers,
+runtime, :func:`.checks.checks`) and ``OUT/index.html``.
+
+Adding a table or figure: a ``table_<name>`` in :mod:`mdjax.reproduce.tables` listed in its
+``TABLES`` (or a ``fig_<name>`` in :data:`mdjax.reproduce.figures.FIGURES`) appears in ``OUT/tables``
+(``OUT/figures``) and in ``index.html``; a new kind of output is one :func:`register_output`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable
+
+from mdjax.io import write_json
+from mdjax.reproduce.checks import checks
+from mdjax.reproduce.config import ReproduceConfig
+from mdjax.reproduce.html import write_index
+
+#: name -> ``writer(out: Path) -> list[Path]`` of files it wrote (``.csv`` tables and ``.png`` figures are
+#: shown in ``index.html``); run in order by :func:`stage_report`.
+OUTPUTS: dict[str, Callable[[Path], list]] = {}
+
+
+def register_output(name: str):
+    """Decorator adding a writer ``fn(out) -> paths`` to :data:`OUTPUTS`."""
+    def deco(fn):
+        OUTPUTS[name] = fn
+        return fn
+
+    return deco
+
+
+@register_output("tables")
+def _tables(out: Path) -> list:
+    from mdjax.reproduce.tables import write_tables
+
+    return list(write_tables(out / "results", out / "tables"))
+
+
+@register_output("figures")
+def _figures(out: Path) -> list:
+    from mdjax.reproduce.figures import write_figures
+
+    return list(write_figures(out / "results", out / "bench", out / "figures"))
+
+
+@register_output("gate")
+def _gate_files(out: Path) -> list:
+    gate = out / "results" / "gate"
+    return sorted(gate.glob("*.csv")) + sorted(gate.glob("*.png")) if gate.is_dir() else []
+
+
+def summary_json(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
+    """``OUT/summary.json``: headline generative and planning numbers, runtime, checks."""
+    res = out / "results"
+    gen = {}
+    for method in cfg.methods:
+        f = res / "gen" / f"{method}.json"
+        if not f.is_file():
+            continue
+        r = json.loads(f.read_text())
+        agg = r["aggregate"]
+        ki = len(r["K"]) - 1                       # K = N
+        ti = r["tau"].index(1.0)
+        gen[method] = {"p_det": agg["p_det"], "mOPR@1m": agg["mOPR"][ki][ti], "bOPR@1m": agg["bOPR"][ki][ti],
+                       "bOPR@1m_K1": agg["bOPR"][0][ti], "chamfer": agg["chamfer"], "energy": agg["energy"],
+                       "D_sem": agg["D_sem"], "D_sem_uniform": agg["D_sem_uniform"], "num_samples": r["num_samples"],
+                       "num_tasks": agg["num_tasks"]}
+    plan = {}
+    paired = {}
+    pf = res / "plan.json"
+    if pf.is_file():
+        p = json.loads(pf.read_text())
+        for m, row in p["summary"]["means"].items():
+            plan[m] = {"p_tgt": row["p_tgt"], "p_coll": row["p_coll"], "d_tgt": row["d_tgt"],
+                       "d_traj": row["d_traj"], "chi_gt": row["chi_gt"], "C_f": row["c_f"],
+                       "safe_reach": row["safe_reach"], "p_plan": row["p_plan"]}
+        paired = {k: {f: v["bootstrap"][f] for f in ("p_tgt", "p_coll")} for k, v in p["summary"]["paired"].items()}
+    summary = {"config": cfg.to_json(), "gen": gen, "plan": plan, "plan_paired_bootstrap": paired,
+               "runtime": runtime, "checks": checks(gen, plan, paired)}
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+def stage_report(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
+    """Runs every :data:`OUTPUTS` writer, then writes ``summary.json`` and ``index.html``."""
+    files = [Path(p) for fn in OUTPUTS.values() for p in fn(out)]
+    summary = summary_json(out, cfg, runtime)
+    write_index(out, summary, [p for p in files if p.suffix == ".csv"], [p for p in files if p.suffix == ".png"])
+    return summary
