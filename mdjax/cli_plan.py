@@ -163,6 +163,7 @@ def format_table(summary: dict) -> list[str]:
     cl = summary["cluster"]
     lines = [f"planning: {summary['num_tasks']} tasks, {cl['num_clusters']} clusters (field {cl['field']!r}); "
              f"[lo, hi] = {round(100 * summary['level'])} % interval over tasks (cluster bootstrap)",
+             *([f"WARNING: {cl['warning']}"] if cl.get("warning") else []),
              "means over ALL tasks (no path = robot stays at start: p_coll 0, chi 1); "
              "p_plan_in_sample is OPTIMISTIC (path selected on the same worlds)"]
     for m, row in summary["means"].items():

@@ -603,6 +603,8 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     }
 
 
+#: Below this many clusters the summary warns that its bootstrap intervals are unreliable.
+FEW_CLUSTERS = 20
 #: Metrics reported over all tasks and over the tasks with a path.
 MEAN_METRICS = PAIRED_METRICS + ("length",)
 
@@ -759,7 +761,8 @@ def summarize(results: Sequence[dict], *, key=None, num_resamples: int = 10_000,
                      "num_tasks": int(mask[:, j].sum()), "covers": "tasks", "level": level}
             if mask[:, j].any():
                 col_b = bm[:, j][np.isfinite(bm[:, j])]
-                p = min(1.0, 2.0 * min(np.mean(col_b <= 0), np.mean(col_b >= 0))) if len(col_b) else 1.0
+                nb = len(col_b)  # two-sided percentile-bootstrap p-value, floored at 1 / (B + 1)
+                p = min(1.0, 2.0 * min(1 + np.sum(col_b <= 0), 1 + np.sum(col_b >= 0)) / (nb + 1)) if nb else 1.0
                 family.append((f"ours_vs_{b}", f, bm[:, j], float(p)))
 
         def metrics_of(m):
@@ -793,7 +796,9 @@ def summarize(results: Sequence[dict], *, key=None, num_resamples: int = 10_000,
            "1 - (1 - level)/size); Holm step-down adjusted bootstrap p-values for H0: mean delta = 0"}
     return {"num_tasks": t, "level": level, "num_resamples": num_resamples, "covers": COVERS,
             "cluster": {"field": cluster, "num_clusters": num_clusters, "tasks_without_field": fallback,
-                        "note": "whole clusters are resampled; a task without the field is its own cluster"},
+                        "note": "whole clusters are resampled; a task without the field is its own cluster",
+                        "warning": (f"only {num_clusters} clusters: percentile-bootstrap intervals over so few "
+                                    "clusters undercover" if num_clusters < FEW_CLUSTERS else None)},
             "means": means, "means_over": "all tasks (a method without a path stays at the start: p_coll 0, "
                                           "chi_gt = c_f = 1)",
             "task_intervals": task_iv, "means_with_path": with_path, "p_plan_heldout": heldout,

@@ -131,6 +131,8 @@ def test_summary_splits_no_path_tasks_and_labels_intervals():
                 bf = e["bonferroni"]
                 assert bf["covers"] == "family_wise" and bf["lo"] <= e["lo"] + 1e-9 and bf["hi"] >= e["hi"] - 1e-9
                 assert bf["level_each"] == pytest.approx(1 - 0.05 / fam["size"])
+                assert 1 / 501 <= e["p_value"] <= e["p_holm"] <= 1.0
+    assert "6 clusters" in s["cluster"]["warning"]
     # no context field: every task is its own cluster
     for r in res:
         r.pop("context")
