@@ -549,6 +549,10 @@ def cluster_ids(labels) -> tuple[np.ndarray, int]:
     return inv.astype(np.int64), int(inv.max()) + 1 if len(inv) else 0
 
 
+#: Below this many clusters a bootstrap interval carries a note (it tends to under-cover).
+FEW_CLUSTERS = 10
+
+
 def cluster_bootstrap(values=None, clusters=None, *, statistic=None, num_tasks: int | None = None,
                       delta: float = 0.05, num_resamples: int = 2000, seed: int = 0) -> dict:
     """Percentile bootstrap interval over tasks, resampling clusters with replacement.
@@ -623,9 +627,13 @@ def cluster_bootstrap(values=None, clusters=None, *, statistic=None, num_tasks: 
         a = np.asarray(a)
         return _json_number(a) if a.ndim == 0 else [js(x) for x in a]
 
-    return {"value": js(point), "lo": js(lo), "hi": js(hi), "covers": "tasks",
-            "method": "cluster_bootstrap_percentile" if clusters is not None else "bootstrap_percentile",
-            "num_clusters": int(nc), "num_tasks": int(t), "num_resamples": b, "delta": d}
+    out = {"value": js(point), "lo": js(lo), "hi": js(hi), "covers": "tasks",
+           "method": "cluster_bootstrap_percentile" if clusters is not None else "bootstrap_percentile",
+           "num_clusters": int(nc), "num_tasks": int(t), "num_resamples": b, "delta": d}
+    if nc < FEW_CLUSTERS:
+        out["note"] = (f"only {nc} clusters: a percentile bootstrap with fewer than {FEW_CLUSTERS} clusters "
+                       "tends to under-cover")
+    return out
 
 
 def family(name: str, size: int, *, delta: float, method: str = "bonferroni") -> dict:

@@ -174,6 +174,32 @@ def p_det(worlds, label, *, delta: float = 0.05, method: str = "hoeffding", num_
     return _estimates(ind, batched, **kw)
 
 
+def anytime_interval(indicators, *, delta: float = 0.05, stop_width: float | None = None) -> dict:
+    """Anytime-valid confidence sequence for a mean of [0, 1] indicators in sample order, and the stop.
+
+    :func:`mdjax.bounds.betting_cs` after every sample (valid at all N at once,
+    so a data-dependent stopping rule keeps coverage); with ``stop_width`` the
+    first N at which the width is ``<= stop_width`` and the interval there.
+    Works for any per-world indicator, e.g. :func:`detection_indicators` or
+    :func:`predicate_indicators` output.
+
+    Args:
+      indicators: bool/f[N] (one task) or [T N] values in [0, 1].
+      delta: miss probability over all N (per task).
+      stop_width: ε of the rule "stop when width <= ε" (None: no stop reported).
+
+    Returns:
+      ``{"lo", "hi"}`` arrays shaped like ``indicators`` and, with
+      ``stop_width``, ``"n_stop"`` (0 = never reached), ``"lo_stop"``, ``"hi_stop"``.
+    """
+    x = np.asarray(indicators, np.float64)
+    lo, hi = bounds.betting_cs(x, delta)
+    out = {"lo": lo, "hi": hi, "covers": "mc_worlds_anytime", "delta": delta}
+    if stop_width is not None:
+        out["n_stop"], out["lo_stop"], out["hi_stop"] = bounds.stopping_time(lo, hi, stop_width)
+    return out
+
+
 def p_det_reg(worlds, label, region, *, delta: float = 0.05, method: str = "hoeffding",
               num_hypotheses: int = 1, tv: float = 0.0):
     """``p_det_reg(r) = (1/N) Σ_i 1[E_o(w_i) ∩ r ≠ ∅]`` with its interval.
@@ -382,5 +408,5 @@ def semantic_kl(model, rooms: Sequence[str], gt, *, alpha: float = 1.0,
             "alpha": alpha}
 
 
-__all__ = ["p_det", "p_det_reg", "empirical_prior", "first_hit_coverage", "semantic_kl", "predicate_indicators", "detection_indicators",
+__all__ = ["p_det", "p_det_reg", "anytime_interval", "empirical_prior", "first_hit_coverage", "semantic_kl", "predicate_indicators", "detection_indicators",
            "as_points", "as_label", "as_labels", "as_region"]

@@ -190,3 +190,21 @@ def test_cluster_bootstrap_nan_and_custom_statistic():
         bounds.cluster_bootstrap(v, ["a"])
     fam = bounds.family("per-task p_det", 10, delta=0.05)
     assert fam["per_member_delta"] == pytest.approx(0.005) and fam["covers"] == "family_wise"
+
+
+def test_estimators_anytime_interval_on_planted_detections():
+    from mdjax import estimators
+
+    rng = np.random.default_rng(7)
+    det = rng.uniform(size=300) < 0.8
+    worlds = np.zeros((300, 2, 4), np.float32)
+    worlds[:, :, 3] = -1
+    worlds[det, 0] = [1.0, 1.0, 1.0, 1.0]            # label 1 (bed) present exactly where planted
+    ind = estimators.detection_indicators(worlds, "bed")
+    np.testing.assert_array_equal(ind, det)
+    out = estimators.anytime_interval(ind, delta=0.05, stop_width=0.3)
+    assert 0 < out["n_stop"] <= 300 and out["hi_stop"] - out["lo_stop"] <= 0.3
+    assert out["lo"][-1] <= 0.8 <= out["hi"][-1] and out["covers"] == "mc_worlds_anytime"
+    lo, hi = bounds.betting_cs(det.astype(float), 0.05)
+    np.testing.assert_array_equal(out["lo"], lo)
+    assert out["n_stop"] == int(np.argmax(hi - lo <= 0.3)) + 1
