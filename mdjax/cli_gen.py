@@ -9,6 +9,7 @@ from typing import Optional
 import numpy as np
 import typer
 
+from mdjax import cli_options as O
 from mdjax import report
 
 
@@ -23,25 +24,34 @@ def eval_gen(
     tasks: Path = typer.Option(..., "--tasks", help="Tasks JSON Lines file."),
     worlds: Path = typer.Option(..., "--worlds", help="Worlds .npz (points [T,N,M,4], task_ids [T])."),
     out: Path = typer.Option(..., "--out", help="Write the JSON report here (atomically)."),
-    k: str = typer.Option("1,2,4,8,16,32,64,100", "--K", help="Sample budgets, comma-separated (each <= N)."),
+    budgets: Optional[str] = typer.Option(None, "--budgets", help=f"Sample budgets K, comma-separated "
+                                                                  f"(default {O.PAPER_BUDGETS}); budgets above "
+                                                                  "the N sampled worlds are clipped to N."),
+    budgets_alias: Optional[str] = typer.Option(None, "--K", hidden=True, help="Alias of --budgets."),
     tau: str = typer.Option("0.25,0.5,1.0", "--tau", help="OPR tolerances in metres, comma-separated."),
-    voxel: float = typer.Option(0.10, help="Instance-splitting voxel (m)."),
-    chamfer: str = typer.Option("exact", help="Chamfer mode: exact | grid | none."),
+    instance_voxel: Optional[float] = typer.Option(None, "--instance-voxel",
+                                                   help="Instance-splitting voxel (m) (default 0.1)."),
+    voxel_alias: Optional[float] = typer.Option(None, "--voxel", hidden=True, help="Alias of --instance-voxel."),
+    chamfer: O.ChamferMode = typer.Option("exact", help="Chamfer mode."),
     chamfer_voxel: float = typer.Option(0.05, help="Grid-mode Chamfer voxel h (a priori error <= 3*sqrt(3)*h)."),
-    chamfer_form: str = typer.Option("diff", help="Exact-mode distances: diff (exact) | dot (~3x faster)."),
+    chamfer_form: O.ChamferForm = typer.Option("diff", help="Exact-mode distances: diff (exact) | dot (~3x faster)."),
     delta: float = typer.Option(0.05, help="Interval miss probability."),
-    interval: str = typer.Option("hoeffding", help="hoeffding | wilson | clopper_pearson | bernstein."),
+    interval: O.IntervalMethod = typer.Option("hoeffding", help="Monte-Carlo interval of the indicators."),
     task_batch: int = typer.Option(8, help="Tasks per jitted chunk."),
-    fuse_visible: bool = typer.Option(False, help="Fuse the file's 'visible' cloud into every world."),
+    fuse_visible: bool = typer.Option(O.FUSE_VISIBLE, help=O.FUSE_VISIBLE_HELP),
     checkpoint: Optional[Path] = typer.Option(None, help="Checkpoint directory (resume an interrupted run)."),
     metrics: Optional[str] = typer.Option(None, help="Registered metrics to report (default: all)."),
-    d_target: str = typer.Option("instance", "--d-target",
+    plugin: Optional[list[Path]] = typer.Option(None, "--plugin", help="Python file registering extra metrics on "
+                                                                      "mdjax.registry.METRICS (repeatable); "
+                                                                      "installed 'mdjax.metrics' entry points are "
+                                                                      "loaded too."),
+    d_target: O.DTarget = typer.Option("instance", "--d-target",
                                  help="Placement distance to: instance (the task's own GT box 0, paper) | class "
                                       "(nearest GT box of the class)."),
     deterministic: bool = typer.Option(False, help="One-hypothesis worlds (N = 1): no Monte-Carlo interval."),
     cluster: str = typer.Option("context", help="Task field naming the bootstrap cluster of the task-level "
                                                 "intervals (tasks without it: their own cluster; 'task': none)."),
-    family: str = typer.Option("bonferroni", help="Simultaneous per-task intervals: bonferroni | none."),
+    family: O.Family = typer.Option("bonferroni", help="Simultaneous per-task intervals."),
     resamples: int = typer.Option(2000, help="Bootstrap resamples of the task-level intervals."),
     stop_width: Optional[float] = typer.Option(
         None, "--stop-width", help="Report per task the N at which 'stop when the anytime-valid interval's width "
@@ -54,8 +64,11 @@ def eval_gen(
     Every interval says what it covers: mc_worlds (Monte-Carlo over the sampled worlds, tasks fixed),
     tasks (bootstrap over tasks, clustered by --cluster), family_wise (simultaneous over a family).
     """
+    import dataclasses
+
     from mdjax.generative import GenConfig, evaluate_gen
     from mdjax.io import load_worlds, write_json
+    from mdjax.plugins import metric_plugins
     from mdjax.runlock import check_output_file, check_run_dir
     from mdjax.tasks import read_tasks
 
@@ -66,17 +79,26 @@ def eval_gen(
             check_run_dir(checkpoint, field="--checkpoint")
             if out.absolute().is_relative_to(checkpoint.absolute()):
                 raise ValueError(f"--out: expected a path outside the checkpoint directory, got {out}")
-        cfg = GenConfig(ks=_split(k, int, "K"), taus=_split(tau, float, "tau"), voxel=voxel, chamfer=chamfer,
-                        chamfer_voxel=chamfer_voxel, chamfer_form=chamfer_form, delta=delta, interval=interval,
-                        task_batch=task_batch,
+        ks = O.parse_list(O.aliased(budgets, budgets_alias, default=O.PAPER_BUDGETS, flag="--budgets",
+                                    alias_flag="--K"), int, "--budgets")
+        voxel = O.aliased(instance_voxel, voxel_alias, default=0.10, flag="--instance-voxel", alias_flag="--voxel")
+        cfg = GenConfig(ks=ks, taus=_split(tau, float, "tau"), voxel=voxel, chamfer=O.value(chamfer),
+                        chamfer_voxel=chamfer_voxel, chamfer_form=O.value(chamfer_form), delta=delta,
+                        interval=O.value(interval), task_batch=task_batch,
                         metrics=None if metrics is None else _split(metrics, str, "metrics"),
-                        d_target=d_target, deterministic=deterministic, cluster=cluster, family=family,
-                        num_resamples=resamples, stop_width=stop_width)
+                        d_target=O.value(d_target), deterministic=deterministic, cluster=cluster,
+                        family=O.value(family), num_resamples=resamples, stop_width=stop_width)
         task_list = read_tasks(tasks, allow_path_outside=allow_path_outside)
         check_output_file(out, field="--out", inputs=[tasks.parent / t.gt_points_path for t in task_list
                                                       if t.gt_points_path is not None])
         w, ids, _ = load_worlds(worlds, fuse_visible=fuse_visible)
-        result = evaluate_gen(task_list, w, task_ids=ids, config=cfg, checkpoint_dir=checkpoint, progress=progress)
+        clipped, note = O.clip_budgets(cfg.ks, int(w.points.shape[1]))
+        if note is not None:
+            typer.echo(note, err=True)
+            cfg = dataclasses.replace(cfg, ks=clipped)
+        with metric_plugins(plugin or ()):
+            result = evaluate_gen(task_list, w, task_ids=ids, config=cfg, checkpoint_dir=checkpoint,
+                                  progress=progress)
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)
@@ -141,7 +163,7 @@ def interval_table(result: dict) -> str:
     notes = [f"mc_worlds: {lab.get('mc_worlds', '')}", f"tasks: {lab.get('tasks', '')}",
              "per-task families: " + ", ".join(f"{f['family']} (size {f['size']}, {f['method']})"
                                                for f in (agg.get("families") or {}).values()),
-             agg.get("energy_note", "")]
+             agg.get("energy_note", "")] + [f"warning: {w}" for w in agg.get("warnings") or []]
     stop = agg.get("stopping")
     if stop:
         for name, st in stop.items():
@@ -175,8 +197,10 @@ def baseline(
     name: str = typer.Argument(..., help=f"One of: {', '.join(BASELINES)}."),
     tasks: Path = typer.Option(..., "--tasks", help="Tasks JSON Lines file."),
     out: Path = typer.Option(..., "--out", help="Worlds .npz to write (points [T,N,M,4], task_ids)."),
-    samples: int = typer.Option(100, help="Samples per task (uniform_random draws; the one-hypothesis baselines "
-                                          "write one world: evaluate them with --deterministic)."),
+    samples: Optional[int] = typer.Option(
+        None, help="Samples per task: uniform_random draws (default 100); the one-hypothesis baselines write one "
+                   "world by default, and SAMPLES identical copies when given (copies are not independent "
+                   "samples: evaluate them with --deterministic)."),
     seed: int = typer.Option(0, help="Seed (uniform_random)."),
 ):
     """Writes a SPEC §4 baseline as a worlds file, to evaluate with ``mdjax eval gen``."""
@@ -192,11 +216,13 @@ def baseline(
         raise typer.Exit(2)
     try:
         check_output_file(out, field="--out", inputs=[tasks])
+        if samples is None:
+            samples = 1 if name in baselines.DETERMINISTIC else 100
         if samples < 1:
             raise ValueError(f"--samples: expected an integer >= 1, got {samples}")
         task_list = read_tasks(tasks)
         fn = getattr(baselines, name)
-        kw = {"num_samples": 1 if name in baselines.DETERMINISTIC else samples}
+        kw = {"num_samples": samples}
         if name == "uniform_random":
             kw["seed"] = seed
         worlds = [fn(t, **kw) for t in task_list]

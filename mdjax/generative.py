@@ -633,6 +633,13 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
             else:
                 task_metrics[i][m.name] = None
     aggregate["metrics"] = metric_json
+    aggregate["warnings"] = []
+    if mc and n > 1 and np.all(det == det[:, :1]) and np.all(stats["presence"] == stats["presence"][:, :1]) and \
+            np.all((stats["d"] == stats["d"][:, :1]) | (np.isinf(stats["d"]) & np.isinf(stats["d"][:, :1]))):
+        aggregate["warnings"].append(
+            "every task's worlds are identical copies along the sample axis: if they are one hypothesis "
+            "(a deterministic baseline), the mc_worlds intervals treat copies as independent samples; "
+            "evaluate with deterministic=True (--deterministic)")
     aggregate["intervals"] = intervals
     aggregate["families"] = families
     aggregate["interval_labels"] = {

@@ -31,8 +31,8 @@ def test_bad_input_exits_2_with_a_named_field(tmp_path):
     write_example(tmp_path / "ex", num_tasks=1, num_worlds=3, density=15.0)
     base = ["eval", "gen", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--worlds",
             str(tmp_path / "ex" / "worlds.npz"), "--out", str(tmp_path / "r.json"), "--no-progress"]
-    res = runner.invoke(app, base + ["--K", "1,8"])
-    assert res.exit_code == 2 and "K" in res.output and "N = 3" in res.output
+    res = runner.invoke(app, base + ["--K", "0,1"])  # budgets above N are clipped (test_cli_vocabulary)
+    assert res.exit_code == 2 and "--budgets" in res.output and "positive" in res.output
     res = runner.invoke(app, base + ["--K", "1", "--delta", "2"])
     assert res.exit_code == 2 and "delta" in res.output
     res = runner.invoke(app, base[:4] + [str(tmp_path / "missing.npz")] + base[5:] + ["--K", "1"])
@@ -79,8 +79,8 @@ def test_deterministic_baseline_is_one_world_without_mc_interval(tmp_path):
     write_example(tmp_path / "ex", num_tasks=2, num_worlds=3, density=15.0)
     w = tmp_path / "c.npz"
     res = runner.invoke(app, ["baseline", "centroid_box", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"),
-                              "--out", str(w), "--samples", "8"])
-    assert res.exit_code == 0 and "points [2, 1," in res.output, res.output      # one hypothesis, not 8 copies
+                              "--out", str(w)])
+    assert res.exit_code == 0 and "points [2, 1," in res.output, res.output      # one hypothesis by default
     out = tmp_path / "r.json"
     base = ["eval", "gen", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--worlds", str(w), "--out", str(out),
             "--no-progress", "--chamfer", "none", "--resamples", "50"]
@@ -89,3 +89,14 @@ def test_deterministic_baseline_is_one_world_without_mc_interval(tmp_path):
     r = json.loads(out.read_text())
     assert r["aggregate"]["p_det_interval"]["lo"] is None and r["K"] == [1]
     assert all(t["p_det_interval"]["lo"] is None for t in r["tasks"].values())
+    # explicit copies: without --deterministic the report warns that the sample axis holds copies
+    res = runner.invoke(app, ["baseline", "centroid_box", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"),
+                              "--out", str(w), "--samples", "3"])
+    assert res.exit_code == 0 and "points [2, 3," in res.output, res.output
+    res = runner.invoke(app, base + ["--K", "1,3"])
+    assert res.exit_code == 0, res.output
+    assert "identical copies" in " ".join(json.loads(out.read_text())["aggregate"]["warnings"])
+    res = runner.invoke(app, base + ["--K", "1,3", "--deterministic"])
+    assert res.exit_code == 0, res.output
+    r = json.loads(out.read_text())
+    assert r["aggregate"]["p_det_interval"]["lo"] is None and not r["aggregate"]["warnings"]
