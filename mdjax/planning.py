@@ -408,11 +408,7 @@ def _frechet(pp, n, qq, m) -> float:
     return float(kr.frechet(jnp.asarray(a), jnp.int32(n), jnp.asarray(b), jnp.int32(m)))
 
 
-def _num(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
+from mdjax.formats import finite_or_none as _num  # noqa: E402  (JSON number or None for NaN/inf)
 
 
 def _interval_json(est: bounds.Estimate, covers: str) -> dict:
@@ -887,3 +883,30 @@ def roadmap_sensitivity(shared: Sequence[dict], per_prior: Sequence[dict], *, ke
                                                           "hi": _num(hi[j]), "covers": "tasks", "level": level}
     return {"num_tasks": len(shared), "cluster": {"field": cluster, "num_clusters": num_clusters},
             "difference": "per_prior − shared (paired by task)", "table": table}
+
+
+def headline_fields(summary: dict, method: str) -> dict:
+    """The planning fields a run summary reports for one method, each interval with ``covers``.
+
+    ``path_found`` (rate over tasks), ``p_plan_in_sample`` (optimistic, no
+    interval), ``p_plan_heldout`` (``value, lo, hi``: mean over tasks of the
+    held-out estimate with its between-task interval; None where undefined),
+    ``replayed_p_tgt_heldout_path`` and ``task_intervals`` for p_tgt, p_coll,
+    χ_GT, C_f and safe reach, and the same metrics over the tasks with a path.
+    """
+    ti = summary["task_intervals"][method]
+    h = summary.get("p_plan_heldout", {}).get(method)
+
+    def vlh(d):
+        return {k: d[k] for k in ("value", "lo", "hi", "num_tasks", "covers")}
+
+    wp = summary["means_with_path"][method]
+    keys = ("p_tgt", "p_coll", "chi_gt", "c_f", "safe_reach")
+    return {
+        "path_found": ti["path_found"]["value"],
+        "p_plan_in_sample": {"value": ti["p_plan_in_sample"]["value"], "optimistic": True},
+        "p_plan_heldout": None if h is None else vlh(h["mean"]),
+        "replayed_p_tgt_heldout_path": None if h is None else vlh(h["replayed_p_tgt"]),
+        "task_intervals": {k: vlh(ti[k]) for k in keys},
+        "with_path": {"num_tasks": wp["num_tasks"], **{k: vlh(wp[k]) for k in keys}},
+    }

@@ -170,3 +170,16 @@ def test_roadmap_sensitivity_paired_difference():
     assert s["table"]["uniform"]["path_found"]["per_prior"]["value"] == 0.0
     with pytest.raises(ValueError, match="per_prior"):
         P.roadmap_sensitivity(a, b[::-1])
+
+
+def test_headline_fields_take_the_summary_numbers():
+    rng = np.random.default_rng(9)
+    res = [_result(f"c{i // 2}_t{i}", f"c{i // 2}", rng, lambda m, i=i: m != "uniform" or i % 3) for i in range(10)]
+    s = P.summarize(res, num_resamples=100)
+    h = P.headline_fields(s, "ours")
+    assert h["p_plan_heldout"]["value"] == s["p_plan_heldout"]["ours"]["mean"]["value"]
+    assert h["p_plan_heldout"]["covers"] == "tasks" and h["p_plan_in_sample"]["optimistic"] is True
+    u = P.headline_fields(s, "uniform")
+    assert u["p_plan_heldout"] is None
+    assert u["path_found"] == pytest.approx(np.mean([bool(i % 3) for i in range(10)]))
+    assert u["with_path"]["p_coll"]["value"] == s["means_with_path"]["uniform"]["p_coll"]["value"]
