@@ -301,11 +301,7 @@ def bernstein_interval(mean, variance, n, delta, *, num_hypotheses=1):
 
 
 # -- the estimate record ----------------------------------------------------
-def _json_number(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
+from mdjax.formats import finite_or_none as _json_number  # noqa: E402  (JSON number or None for NaN/inf)
 
 
 @dataclasses.dataclass(frozen=True)

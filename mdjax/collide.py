@@ -360,8 +360,10 @@ def check_grid_size(shape: tuple[int, int], num_worlds: int, grid: GridConfig, v
 
 
 def _pad_polygon(poly: np.ndarray) -> np.ndarray:
-    p = max(8, -(-poly.shape[0] // 8) * 8)
-    return np.concatenate([poly, np.repeat(poly[-1:], p - poly.shape[0], 0)], 0).astype(np.float32)
+    """The polygon padded to a multiple of 8 vertices (>= 8) by :func:`mdjax_kernels.events.pad_polygon`."""
+    from mdjax_kernels.events import pad_polygon
+
+    return np.asarray(pad_polygon(poly, size=max(8, -(-poly.shape[0] // 8) * 8)))
 
 
 @functools.partial(jax.jit, static_argnames=("shape", "voxel", "subdiv", "ext", "levels", "run_levels",

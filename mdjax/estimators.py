@@ -332,9 +332,7 @@ def first_hit_coverage(worlds, label, volume, *, ks: Sequence[int]) -> dict[str,
     hits = _joint_hits_tn(pts, labels, jnp.asarray(reg[0]), jnp.asarray(reg[1]), vocab.floor)
     cov = _coverage_jit(hits, jnp.asarray(ks, jnp.int32))
 
-    def num(x):
-        x = float(x)
-        return x if np.isfinite(x) else None
+    from mdjax.formats import finite_or_none as num
 
     return {"K": list(ks), "coverage": [float(c) for c in np.asarray(cov.coverage)],
             "first": [int(f) if f > 0 else None for f in np.asarray(cov.first)],
@@ -398,9 +396,7 @@ def semantic_kl(model, rooms: Sequence[str], gt, *, alpha: float = 1.0,
     d, per = semantic_kernels.d_sem(gt_c, model_c, mask, alpha=alpha)
     du, per_u = semantic_kernels.d_sem_uniform(gt_c, mask, alpha=alpha)
 
-    def num(x):
-        x = float(x)
-        return x if np.isfinite(x) else None
+    from mdjax.formats import finite_or_none as num
 
     return {"d_sem": num(d), "d_sem_uniform": num(du),
             "by_room": {r: num(v) for r, v in zip(room_names, np.asarray(per))},

@@ -408,12 +408,7 @@ def _summaries(d, centre, detected, target, ks, taus):
     return mopr_t, bopr_t, energy, energy_k_, best, fair, fair_k
 
 
-def _num(x):
-    """JSON number or None for NaN/inf."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
+from mdjax.formats import finite_or_none as _num  # noqa: E402  (JSON number or None for NaN/inf)
 
 
 def _nanmean(x) -> float:

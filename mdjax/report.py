@@ -6,6 +6,8 @@ import csv
 import io
 from typing import Sequence
 
+from mdjax.formats import latex_escape
+
 
 def fmt(x, digits: int = 3) -> str:
     """A number for a table; ``None`` (undefined) prints as an en dash."""
@@ -30,7 +32,7 @@ def table(header: Sequence[str], rows: Sequence[Sequence], *, style: str = "text
         lines += ["| " + " | ".join(r) + " |" for r in cells]
         return "\n".join(lines) + "\n"
     if style == "latex":
-        esc = lambda s: s.replace("_", r"\_").replace("%", r"\%").replace("&", r"\&").replace("–", "--")
+        esc = lambda s: latex_escape(s).replace("–", "--")   # the undefined marker as a LaTeX dash
         spec = "l" + "r" * (len(header) - 1)
         lines = [rf"\begin{{tabular}}{{{spec}}}", r"\toprule", " & ".join(esc(h) for h in header) + r" \\",
                  r"\midrule"]

@@ -44,7 +44,7 @@ from mdjax.validate import fail
 from mdjax.vocab import DEFAULT_CLASSES
 from perception import _checks, _hf
 
-GAMMA = 0.40
+from mdjax.synthdoor.gate import GAMMA, gate_scores  # noqa: E402  (the gate score and gamma = 0.40, one place)
 SYSTEM = "You are a helpful assistant."
 ROOM_QUESTION = ("The image shows a doorway. What type of room is behind it? "
                  "Answer with one of: bathroom, bedroom, kitchen, living room, office.")
@@ -86,7 +86,7 @@ def gate_score(posterior, target: str, prior=None) -> float:
     pi = prior_matrix() if prior is None else np.asarray(prior, np.float64)
     if pi.shape != (len(DEFAULT_CLASSES), len(ROOMS)):
         fail("prior", f"f[{len(DEFAULT_CLASSES)} {len(ROOMS)}] π(o | r)", f"shape {pi.shape}")
-    return float(p @ pi[DEFAULT_CLASSES.index(target)])
+    return float(gate_scores(p[None], np.array([DEFAULT_CLASSES.index(target)]), prior=pi)[0])
 
 
 def clean_evidence(text: str, max_chars: int = 300) -> str:

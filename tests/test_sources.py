@@ -115,3 +115,25 @@ def test_toy_source_contract(loaded):
     assert all(len(w) == 2 + len(vis) for w in ws)
     np.testing.assert_array_equal(ws[0][2:], vis)
     assert reg.names() == ("toy", "toy2")
+
+
+def test_readme_adding_a_sampler_runs(loaded):
+    """The README's "Adding a sampler" block, run as written, then through the registry's call path."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text.split("### Adding a sampler", 1)[1]
+    code = re.search(r"```python\n(.*?)```", section, flags=re.S).group(1)
+    SOURCES.unregister("target_at_start")   # the README suite may have run it in this process
+    try:
+        exec(compile(code, "README.md", "exec"), {})
+        src = SOURCES.get("target_at_start")
+        assert src.deterministic and not src.scene
+        tasks, _ = loaded
+        (w,) = SOURCES.worlds("target_at_start", tasks[0], None, 8, np.random.default_rng(0))
+        assert w.shape == (50, 4) and np.all(w[:, 3] == tasks[0].label)
+        centre = np.array([tasks[0].start[0], tasks[0].start[1], 0.5], np.float32)
+        assert np.all(np.abs(w[:, :3] - centre) <= 0.2 + 1e-6)
+    finally:
+        SOURCES.unregister("target_at_start")

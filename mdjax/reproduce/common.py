@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import re
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -26,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from mdjax import report
+from mdjax.formats import finite_or_none, latex_escape
 from mdjax.io import atomic_write_text
 
 LOG = logging.getLogger("mdjax.experiments")
@@ -79,15 +79,8 @@ def ordered(values: Iterable, order: Sequence) -> list:
 
 # ----------------------------------------------------------------------------- numbers
 
-def num(x) -> float | None:
-    """A finite float or ``None`` (undefined)."""
-    if x is None:
-        return None
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        return None
-    return x if math.isfinite(x) else None
+#: A finite float or ``None`` (undefined).
+num = finite_or_none
 
 
 def nanmean(values: Iterable) -> float | None:
@@ -216,8 +209,7 @@ _LATEX_NAMES = ((r"CD\_min", r"CD$_{\min}$"), (r"p\_det", r"$p_{\rm det}$"), (r"
 
 def _latex_escape(s: str) -> str:
     """Escapes LaTeX specials, then typesets the metric names (``d_tgt``, ``C_8``, ``Δ``, ``->`` as math)."""
-    for a, b in (("\\", r"\textbackslash{}"), ("_", r"\_"), ("%", r"\%"), ("&", r"\&"), ("#", r"\#")):
-        s = s.replace(a, b)
+    s = latex_escape(s)
     for a, b in _LATEX_NAMES:
         s = s.replace(a, b)
     return re.sub(r"\bC\\_(\d+)\b", r"$C_{\1}$", s)

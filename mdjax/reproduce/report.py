@@ -68,18 +68,21 @@ def summary_json(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
                        "bOPR@1m_K1": agg["bOPR"][0][ti], "chamfer": agg["chamfer"], "energy": agg["energy"],
                        "D_sem": agg["D_sem"], "D_sem_uniform": agg["D_sem_uniform"], "num_samples": r["num_samples"],
                        "num_tasks": agg["num_tasks"]}
-    plan = {}
-    paired = {}
+    from mdjax import planning as P
+    from mdjax.reproduce.config import PLAN_SOURCE
+
+    plan, paired, plan_calibration = {}, {}, None
     pf = res / "plan.json"
     if pf.is_file():
         p = json.loads(pf.read_text())
         for m, row in p["summary"]["means"].items():
             plan[m] = {"p_tgt": row["p_tgt"], "p_coll": row["p_coll"], "d_tgt": row["d_tgt"],
                        "d_traj": row["d_traj"], "chi_gt": row["chi_gt"], "C_f": row["c_f"],
-                       "safe_reach": row["safe_reach"], "p_plan": row["p_plan"]}
+                       "safe_reach": row["safe_reach"], **P.headline_fields(p["summary"], m)}
         paired = {k: {f: v["bootstrap"][f] for f in ("p_tgt", "p_coll")} for k, v in p["summary"]["paired"].items()}
+        plan_calibration = P.calibration(p["tasks"], method=PLAN_SOURCE)
     summary = {"config": cfg.to_json(), "gen": gen, "plan": plan, "plan_paired_bootstrap": paired,
-               "runtime": runtime, "checks": checks(gen, plan, paired)}
+               "plan_calibration": plan_calibration, "runtime": runtime, "checks": checks(gen, plan, paired)}
     write_json(out / "summary.json", summary)
     return summary
 

@@ -249,10 +249,6 @@ def _first_within(t: dict, tau: float) -> int | None:
     return None
 
 
-def _finite_or_none(x):
-    return None if x is None or not np.isfinite(x) else float(x)
-
-
 def _bbox_by(results, field, order, name, first):
     ours = C.need_gen(results, "room_prior")
     ki = C.k_index(ours)
@@ -267,7 +263,7 @@ def _bbox_by(results, field, order, name, first):
         ts = [ours["tasks"][i] for i in groups[g]]
         gaps = np.array([_gap(t) for t in ts])
         firsts = [_first_within(t, t_first) for t in ts]
-        rows.append([name(g), len(ts), _finite_or_none(np.median(gaps)), _finite_or_none(np.quantile(gaps, 0.9)),
+        rows.append([name(g), len(ts), C.num(np.median(gaps)), C.num(np.quantile(gaps, 0.9)),
                      *(_task_bopr(ours, groups[g], ki, j) for j in range(len(taus))),
                      C.nanmedian(f for f in firsts if f is not None)])
     return header, rows

@@ -81,6 +81,7 @@ from typing import Protocol
 
 import numpy as np
 
+from mdjax.formats import finite_or_none
 from mdjax.io import atomic_path, atomic_write_text, write_json
 from mdjax.report import table
 from mdjax.synthdoor.prior import prior_matrix, room_posterior
@@ -665,8 +666,7 @@ def plot_reliability(before: dict, after: dict, ece: tuple[float, float], path: 
     _save_fig(fig, path)
 
 
-def _json_float(x):
-    return None if x is None or not np.isfinite(x) else float(x)
+_json_float = finite_or_none
 
 
 def gate_study(bench_dir, out_dir, *, gamma: float = GAMMA, gammas: Sequence[float] = GAMMAS,
