@@ -384,3 +384,41 @@ def test_fingerprint_sees_every_byte_the_old_strided_digest_skipped(tmp_path):
     c = gen_fingerprint(tasks, pts, GenConfig(ks=(1, 2)), ())
     with pytest.raises(ValueError, match="a run whose config differ"):
         check_fingerprint(tmp_path / "run", c)
+
+
+# -- reproduce's run directory -----------------------------------------------------------
+
+
+def test_reproduce_refuses_a_file_and_a_locked_directory_before_any_work(tmp_path):
+    from mdjax.reproduce import ReproduceConfig, reproduce
+
+    (tmp_path / "f").write_text("x")
+    r = runner.invoke(app, ["reproduce", "--out", str(tmp_path / "f"), "--quick", "--no-progress"])
+    _one_line_error(r, "--out: expected a directory, got an existing file")
+    run = tmp_path / "run"
+    proc = _hold(run)
+    try:
+        with pytest.raises(ValueError, match=rf"--out: .*locked by pid {proc.pid}"):
+            reproduce(run, ReproduceConfig.quick(), progress=False)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert sorted(p.name for p in run.iterdir()) == [".lock"]  # nothing else was written
+
+
+def test_reproduce_state_made_by_other_code_is_refused(tmp_path, monkeypatch):
+    import mdjax.runlock as R
+    from mdjax.reproduce import ReproduceConfig
+    from mdjax.reproduce.config import check_state
+
+    cfg = ReproduceConfig.quick()
+    monkeypatch.setattr(R, "code_version", lambda *m: "a" * 64)
+    check_state(tmp_path, cfg, False)
+    (tmp_path / "state" / "gen").mkdir()
+    check_state(tmp_path, cfg, False)  # same code: resumes
+    monkeypatch.setattr(R, "code_version", lambda *m: "b" * 64)
+    with pytest.raises(ValueError, match="made with other code"):
+        check_state(tmp_path, cfg, False)
+    check_state(tmp_path, cfg, True)  # --force discards the old state
+    assert not (tmp_path / "state" / "gen").exists()
+    assert json.loads((tmp_path / "state" / "code.json").read_text())["code"] == "b" * 64

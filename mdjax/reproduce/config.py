@@ -148,6 +148,12 @@ def context_of(task_id: str) -> str:
     return task_id.split("_", 1)[0]
 
 
+#: Modules whose source changes a reproduce run's numbers (fingerprinted in ``state/code.json``).
+REPRODUCE_CODE = ("mdjax_kernels", "mdjax.generative", "mdjax.registry", "mdjax.bounds", "mdjax.worlds",
+                  "mdjax.tasks", "mdjax.validate", "mdjax.collide", "mdjax.planning", "mdjax.sources",
+                  "mdjax.synthdoor", "mdjax.estimators", "mdjax.reproduce.generation", "mdjax.reproduce.merge")
+
+
 def check_state(out: Path, cfg: ReproduceConfig, force: bool) -> None:
     """Refuses to resume ``out`` with other settings (the differing fields named) unless ``force``,
     which discards the old state; then records ``cfg`` in ``state/config.json``."""
@@ -165,5 +171,17 @@ def check_state(out: Path, cfg: ReproduceConfig, force: bool) -> None:
             for sub in ("state", "results", "tables", "figures", "bench"):
                 if (out / sub).exists():
                     shutil.rmtree(out / sub)
+    # the code that computes the numbers (a shard made by other code is never mixed in)
+    from mdjax.runlock import code_version
+
+    code, code_path = code_version(*REPRODUCE_CODE), state / "code.json"
+    if code_path.is_file() and json.loads(code_path.read_text()).get("code") != code:
+        if not force:
+            raise ValueError(f"out: {out} holds a run made with other code (the source of {', '.join(REPRODUCE_CODE)} "
+                             "differs); use another --out or --force to discard it")
+        for sub in ("state", "results", "tables", "figures", "bench"):
+            if (out / sub).exists():
+                shutil.rmtree(out / sub)
     state.mkdir(parents=True, exist_ok=True)
     write_json(path, want)
+    write_json(code_path, {"code": code, "modules": list(REPRODUCE_CODE)})

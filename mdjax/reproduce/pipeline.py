@@ -125,9 +125,17 @@ def reproduce(out, cfg: ReproduceConfig = ReproduceConfig(), *, force: bool = Fa
               log: Callable[[str], None] | None = None, stages=None) -> dict:
     """Runs :data:`STAGES` (module docstring); returns the summary (also ``OUT/summary.json``).
 
-    ``stages`` (default :data:`STAGES`) replaces the list, e.g. to run a prefix of it.
+    ``stages`` (default :data:`STAGES`) replaces the list, e.g. to run a prefix of it. ``OUT``
+    is locked for the run (:class:`mdjax.runlock.RunLock`): a second process on it is refused
+    with the holder's pid, and ``OUT`` naming a file is refused before any work.
     """
-    out = Path(out)
+    from mdjax.runlock import RunLock
+
+    with RunLock(out, field="--out"):
+        return _reproduce(Path(out), cfg, force=force, progress=progress, log=log, stages=stages)
+
+
+def _reproduce(out: Path, cfg: ReproduceConfig, *, force: bool, progress: bool, log, stages) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     check_state(out, cfg, force)
     rt_path = out / "state" / "runtime.json"
