@@ -65,7 +65,8 @@ def _plan(rng, task_ids, meta, gate=True):
         for m in PLAN_METHODS:
             p_tgt, p_coll = float(rng.integers(0, 2)), float(rng.integers(0, 2))
             poses = np.cumsum(rng.normal(0, 0.2, (6, 3)), 0) + [1.0, -0.5, 0.0]
-            methods[m] = {"found": True, "poses": poses.tolist(), "p_plan": {"value": 0.5},
+            held = {"value": float(rng.random()), "metrics": {"p_tgt": p_tgt, "safe_reach": p_tgt * (1 - p_coll)}}
+            methods[m] = {"found": True, "poses": poses.tolist(), "p_plan": {"value": 0.5}, "p_plan_heldout": held,
                           "metrics": {"p_tgt": p_tgt, "p_coll": p_coll, "safe_reach": p_tgt * (1 - p_coll),
                                       "d_tgt": float(rng.uniform(0, 6)),
                                       "d_traj": _maybe_none(rng, float(rng.uniform(0, 6))),

@@ -324,6 +324,35 @@ def fig_plans(results, bench_dir=None, *, k: int = 4) -> Figure:
     return fig
 
 
+def fig_plan_calibration(results, bench_dir=None, *, num_bins: int = 5) -> Figure:
+    """Held-out p_plan (predicted) vs the same path's GT replay (observed p_tgt and safe reach), binned
+    over tasks (:func:`mdjax.planning.calibration`); marker area ∝ tasks per bin; no intervals (bins
+    are selected subsets of tasks)."""
+    from mdjax.planning import calibration
+
+    plan = results.get("plan") or {}
+    tasks = plan.get("tasks") or []
+    cal = {o: calibration(tasks, method="room_prior", num_bins=num_bins, outcome=o) for o in ("p_tgt", "safe_reach")}
+    if not cal["p_tgt"]["num_tasks"]:
+        raise Missing("methods.room_prior.p_plan_heldout in plan.json")
+    fig = _figure(4.2, 3.8)
+    ax = fig.subplots()
+    ax.plot([0, 1], [0, 1], color="0.6", lw=0.8, ls=":", label="calibrated")
+    for (o, c), color in zip(cal.items(), ("C3", "C0")):
+        rows = [b for b in c["bins"] if b["num_tasks"]]
+        x = [b["mean_p_plan_heldout"] for b in rows]
+        y = [b[f"mean_replayed_{o}"] for b in rows]
+        ax.plot(x, y, color=color, lw=1.0)
+        ax.scatter(x, y, s=[12 + 4 * b["num_tasks"] for b in rows], color=color, label=f"replayed {o}", zorder=3)
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("held-out p_plan (room prior, binned)")
+    ax.set_ylabel("GT replay of the held-out path")
+    ax.set_title(f"p_plan calibration ({cal['p_tgt']['num_tasks']} tasks)", fontsize=8)
+    ax.legend(fontsize=7, loc="upper left")
+    return fig
+
+
 def fig_doorway_views(results, bench_dir, *, k: int = 4) -> Figure:
     """Rendered doorway views (bench/images/<ctx>.npz rgb) with their crop rectangles
     (bench/contexts.jsonl ``crop`` [x0, y0, x1, y1], pixels); the first ``k`` contexts by id."""
@@ -368,6 +397,7 @@ FIGURES = (
     ("app_opr_budget_by_object", fig_opr_budget_by_object),
     ("app_opr_budget_by_task", fig_opr_budget_by_task),
     ("plans", fig_plans),
+    ("plan_calibration", fig_plan_calibration),
     ("doorway_views", fig_doorway_views),
 )
 
