@@ -422,3 +422,45 @@ def test_reproduce_state_made_by_other_code_is_refused(tmp_path, monkeypatch):
     check_state(tmp_path, cfg, True)  # --force discards the old state
     assert not (tmp_path / "state" / "gen").exists()
     assert json.loads((tmp_path / "state" / "code.json").read_text())["code"] == "b" * 64
+
+
+# -- fuzzing the tasks file -----------------------------------------------------------------
+
+from mdjax.tasks import ROOMS  # noqa: E402
+from mdjax.vocab import DEFAULT_VOCAB  # noqa: E402
+
+_coord = st.floats(-50, 50, allow_nan=False, width=32)
+
+
+@st.composite
+def _valid_task(draw):
+    lo = [draw(_coord) for _ in range(3)]
+    size = [draw(st.floats(0, 5, width=32)) for _ in range(3)]
+    obj = {"task_id": draw(st.text("abc123_", min_size=1, max_size=6)), "room": draw(st.sampled_from(ROOMS)),
+           "object": draw(st.sampled_from(DEFAULT_VOCAB.object_names)),
+           "gt_boxes": [lo + [a + b for a, b in zip(lo, size)]]}
+    if draw(st.booleans()):
+        p = draw(st.integers(3, 8))
+        ang = np.linspace(0, 2 * math.pi, p, endpoint=False) + draw(st.floats(0, 1))
+        r = draw(st.floats(0.5, 10))
+        obj["search_volume"] = {"polygon": (np.c_[np.cos(ang), np.sin(ang)] * r).tolist(), "z": [0.0, 2.0]}
+    return obj
+
+
+_BAD = {"gt_boxes": ["a", [[0, 0, 0, 1, 1]], [[1, 0, 0, 0, 1, 1]], [[0, 0, 0, 1, 1, 1e20]], [[0, 0, 0, 1, 1, None]]],
+        "room": ["garage", 3, None], "object": ["unicorn", 7],
+        "search_volume": [{"polygon": _star(), "z": [0, 1]}, {"polygon": [[0, 0], [1, 1]], "z": [0, 1]},
+                          {"polygon": [[0, 0], [1, 0], [1, 1]], "z": [1, 0]}, 5],
+        "gt_points": [5, "../x.npy", "/etc/passwd", ""], "start": [[0, 0], ["a", 0, 0], [1e20, 0, 0]],
+        "score_region": [[0, 0, 0, -1, 1, 1]]}
+
+
+@given(_valid_task(), st.sampled_from(sorted(_BAD)), st.data())
+def test_fuzzed_tasks_parse_or_fail_naming_the_field(tmp_path_factory, obj, field, data):
+    d = tmp_path_factory.mktemp("fuzz")
+    ok = read_tasks(_write(d / "t.jsonl", obj))[0]
+    assert ok.to_json()["gt_boxes"] == np.asarray(obj["gt_boxes"], np.float32).tolist()
+    bad = dict(obj, **{field: data.draw(st.sampled_from(_BAD[field]))})
+    with pytest.raises(ValueError) as e:
+        read_tasks(_write(d / "b.jsonl", bad))
+    assert str(e.value).startswith(f"task {str(obj['task_id'])!r}.{field}"), str(e.value)
