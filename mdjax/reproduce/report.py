@@ -54,6 +54,8 @@ def _gate_files(out: Path) -> list:
 
 def summary_json(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
     """``OUT/summary.json``: headline generative and planning numbers, runtime, checks."""
+    from mdjax.generative import summary_intervals
+
     res = out / "results"
     gen = {}
     for method in cfg.methods:
@@ -67,11 +69,13 @@ def summary_json(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
         gen[method] = {"p_det": agg["p_det"], "mOPR@1m": agg["mOPR"][ki][ti], "bOPR@1m": agg["bOPR"][ki][ti],
                        "bOPR@1m_K1": agg["bOPR"][0][ti], "chamfer": agg["chamfer"], "energy": agg["energy"],
                        "D_sem": agg["D_sem"], "D_sem_uniform": agg["D_sem_uniform"], "num_samples": r["num_samples"],
-                       "num_tasks": agg["num_tasks"]}
+                       "num_tasks": agg["num_tasks"],
+                       # per-metric intervals (mOPR/bOPR at K = N, tau = 1 m): mc_worlds and tasks (clustered)
+                       "intervals": summary_intervals(r, k_index=ki, tau_index=ti)}
     from mdjax import planning as P
     from mdjax.reproduce.config import PLAN_SOURCE
 
-    plan, paired, plan_calibration = {}, {}, None
+    plan, paired, plan_calibration, plan_sensitivity = {}, {}, None, None
     pf = res / "plan.json"
     if pf.is_file():
         p = json.loads(pf.read_text())
@@ -81,8 +85,10 @@ def summary_json(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
                        "safe_reach": row["safe_reach"], **P.headline_fields(p["summary"], m)}
         paired = {k: {f: v["bootstrap"][f] for f in ("p_tgt", "p_coll")} for k, v in p["summary"]["paired"].items()}
         plan_calibration = P.calibration(p["tasks"], method=PLAN_SOURCE)
+        plan_sensitivity = p["summary"].get("roadmap_sensitivity")
     summary = {"config": cfg.to_json(), "gen": gen, "plan": plan, "plan_paired_bootstrap": paired,
-               "plan_calibration": plan_calibration, "runtime": runtime, "checks": checks(gen, plan, paired)}
+               "plan_calibration": plan_calibration, "plan_roadmap_sensitivity": plan_sensitivity,
+               "runtime": runtime, "checks": checks(gen, plan, paired)}
     write_json(out / "summary.json", summary)
     return summary
 
