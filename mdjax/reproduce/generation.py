@@ -142,8 +142,26 @@ def _plan_shard(tasks, recs, worlds_per_task, offsets, pcfg, minimum: int = 0) -
         r = plan_task(task, pack_tasks([ws], minimum)[0], task.gt_points, visible=rec["visible_points"], config=pcfg, task_index=t)
         r["wall_s"] = time.perf_counter() - t0
         r.update(room=task.room, object=task.object, split=task.split, context=context_of(task.task_id))
+        r["per_prior"] = _per_prior_plan(task, rec, pack_tasks([ws], minimum)[0], t, pcfg)
         out.append(r)
     return out
+
+
+def _per_prior_plan(task, rec, worlds, t: int, pcfg) -> dict:
+    """The baselines and the GT oracle again, each on a roadmap in its own C_F (``roadmap="per_prior"``,
+    same sampler, seed and parameters; Ours is unchanged by the option), for the roadmap sensitivity
+    table (:func:`mdjax.planning.roadmap_sensitivity`); paths and poses dropped to keep plan.json small."""
+    from mdjax.planning import plan_task
+
+    t0 = time.perf_counter()
+    cfg = dataclasses.replace(pcfg, roadmap="per_prior", holdout=0.0)
+    r = plan_task(task, worlds, task.gt_points, visible=rec["visible_points"], config=cfg, task_index=t,
+                  methods=("uniform", "one_sample", "gt_oracle"))
+    for m in r["methods"].values():
+        m.pop("poses", None)
+        m.pop("path", None)
+    r.update(wall_s=time.perf_counter() - t0, context=context_of(task.task_id))
+    return r
 
 
 def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: dict, *,
