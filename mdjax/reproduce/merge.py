@@ -1,5 +1,6 @@
 """Merge stage of a reproduce run: generative shards → ``results/gen/<method>.json``
-(:func:`mdjax.generative.summarise`; a replicated source's seeds averaged), plan shards →
+(:func:`mdjax.generative.pool_seed_reports`: a replicated source's seeds averaged, its intervals computed
+once on the pooled draws; a deterministic source without Monte-Carlo intervals), plan shards →
 ``results/plan.json`` (:func:`mdjax.planning.summarize`, each task with its gate group)."""
 
 from __future__ import annotations
@@ -27,27 +28,11 @@ def _concat(files: Sequence[Path]) -> dict:
     return out
 
 
-def _average_reports(reports: Sequence[dict]) -> dict:
-    """Averages the numeric leaves of several reports' ``aggregate`` (nulls stay null if any is null)."""
-
-    def avg(vals):
-        if all(isinstance(v, dict) for v in vals):
-            return {k: avg([v[k] for v in vals]) for k in vals[0]}
-        if all(isinstance(v, list) for v in vals) and len({len(v) for v in vals}) == 1:
-            return [avg([v[i] for v in vals]) for i in range(len(vals[0]))]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
-            return float(np.mean(vals))
-        return vals[0] if all(v == vals[0] for v in vals) else None
-
-    out = dict(reports[0])
-    out["aggregate"] = avg([r["aggregate"] for r in reports])
-    out["aggregate"]["num_seeds"] = len(reports)
-    return out
-
-
 def stage_merge(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task]) -> dict:
     """Writes ``results/gen/<method>.json``; returns compute seconds per method."""
-    from mdjax.generative import summarise
+    import dataclasses
+
+    from mdjax.generative import pool_seed_reports
     from mdjax.sources import SOURCES
 
     state = out / "state"
@@ -56,14 +41,16 @@ def stage_merge(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task]) -> dict:
     seconds = {}
     for method in cfg.methods:
         gcfg = gen_config(method, cfg).validated(cfg.samples_of(method))
+        if SOURCES.get(method).deterministic:     # one hypothesis tiled to N: no Monte-Carlo interval
+            gcfg = dataclasses.replace(gcfg, deterministic=True)
         replicated = SOURCES.get(method).replicated
-        reports, sec = [], np.zeros(2)
+        stats_list, sec = [], np.zeros(2)
         for u in cfg.replicates_of(method):
             files = [gen_shard_path(state, method, s, u, replicated=replicated) for s in range(len(ranges))]
             st = _concat(files)
             sec += st.pop("seconds")
-            reports.append(summarise(tasks, st, gcfg, registered_metrics()))
-        rep = _average_reports(reports) if len(reports) > 1 else reports[0]
+            stats_list.append(st)
+        rep = pool_seed_reports(tasks, stats_list, gcfg, registered_metrics())
         rep["method"] = method
         rep["num_samples"] = cfg.samples_of(method)
         seconds[method] = {"worlds": float(sec[0]), "metrics": float(sec[1])}

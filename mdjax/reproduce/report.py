@@ -54,6 +54,8 @@ def _gate_files(out: Path) -> list:
 
 def summary_json(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
     """``OUT/summary.json``: headline generative and planning numbers, runtime, checks."""
+    from mdjax.generative import summary_intervals
+
     res = out / "results"
     gen = {}
     for method in cfg.methods:
@@ -67,7 +69,9 @@ def summary_json(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
         gen[method] = {"p_det": agg["p_det"], "mOPR@1m": agg["mOPR"][ki][ti], "bOPR@1m": agg["bOPR"][ki][ti],
                        "bOPR@1m_K1": agg["bOPR"][0][ti], "chamfer": agg["chamfer"], "energy": agg["energy"],
                        "D_sem": agg["D_sem"], "D_sem_uniform": agg["D_sem_uniform"], "num_samples": r["num_samples"],
-                       "num_tasks": agg["num_tasks"]}
+                       "num_tasks": agg["num_tasks"],
+                       # per-metric intervals (mOPR/bOPR at K = N, tau = 1 m): mc_worlds and tasks (clustered)
+                       "intervals": summary_intervals(r, k_index=ki, tau_index=ti)}
     from mdjax import planning as P
     from mdjax.reproduce.config import PLAN_SOURCE
 
