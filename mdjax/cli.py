@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(add_completion=True, no_args_is_help=True,
                   help="mdjax: planning and evaluation over sampled, semantically labelled 3D worlds.")
 eval_app = typer.Typer(add_completion=False, no_args_is_help=True, help="Evaluate sampled worlds against GT.")
 app.add_typer(eval_app, name="eval")

@@ -15,6 +15,8 @@ from typing import Optional
 import numpy as np
 import typer
 
+from mdjax import cli_options as O
+
 
 def _parse_polygon(text: str) -> np.ndarray:
     try:
@@ -46,13 +48,14 @@ def collide_cmd(
     width: float = typer.Option(0.33, help="footprint width (m)"),
     height: float = typer.Option(1.4, help="top of the height band = robot height (m)"),
     clearance: float = typer.Option(0.20, help="bottom of the height band (m); lower points are ignored"),
-    voxel: float = typer.Option(0.05, help="voxel edge (m)"),
+    voxel: float = typer.Option(O.VOXEL, help=O.VOXEL_HELP),
     bins: int = typer.Option(64, help="orientation bins over the full turn (method cspace)"),
     subdiv: int = typer.Option(2, help="C-space cells per voxel edge (method cspace)"),
-    method: str = typer.Option("exact", help="exact (voxel-exact footprint test) or cspace (per-bin C-space)"),
+    method: O.CollideMethod = typer.Option("exact", help="exact (voxel-exact footprint test) or cspace (per-bin "
+                                                         "C-space)"),
     polygon: Optional[str] = typer.Option(None, help="convex search polygon 'x,y;x,y;...' (default: points' xy box)"),
     bounds: Optional[str] = typer.Option(None, help="search box 'xmin,ymin,xmax,ymax' (alternative to --polygon)"),
-    fuse_visible: bool = typer.Option(True, help="fuse the file's observed cloud into every world"),
+    fuse_visible: bool = typer.Option(O.FUSE_VISIBLE, help=O.FUSE_VISIBLE_HELP),
     allow_outside: bool = typer.Option(False, help="poses outside the volume: judge colliding instead of failing"),
 ) -> None:
     """Writes the [B, N] collision verdicts of poses in every sampled world."""
@@ -86,7 +89,7 @@ def collide_cmd(
         poly = _parse_polygon(polygon) if polygon else (_parse_bounds(bounds) if bounds else None)
         volume = None if poly is None else {"polygon": poly.tolist(), "z": [clearance, height]}
         robot = C.RobotConfig(length=length, width=width, height=height, clearance=clearance)
-        grid = C.GridConfig(voxel=voxel, bins=bins, subdiv=subdiv, method=method)
+        grid = C.GridConfig(voxel=voxel, bins=bins, subdiv=subdiv, method=O.value(method))
         if volume is not None:
             volume = SearchVolume.parse(volume, field="--polygon")
         cs = C.build_cspace(ws[index], volume, robot=robot, grid=grid, require_floor=False)

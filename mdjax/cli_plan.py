@@ -51,6 +51,8 @@ from typing import Optional
 import numpy as np
 import typer
 
+from mdjax import cli_options as O
+
 GT_FORMAT = "worlds npz: points f32[T 1 M 4] (one GT world per task), task_ids [T]"
 
 
@@ -71,25 +73,27 @@ def eval_plan(
     gt: Optional[Path] = typer.Option(None, "--gt", help="GT worlds .npz (points [T,1,M,4], task_ids [T]); "
                                                         "default: the tasks' gt_points."),
     num_nodes: int = typer.Option(3000, help="PRM nodes (including the start)."),
-    k: int = typer.Option(30, help="PRM neighbours per node."),
+    neighbours: Optional[int] = typer.Option(None, "--neighbours", help="PRM roadmap neighbours per node "
+                                                                       "(default 30)."),
+    k_alias: Optional[int] = typer.Option(None, "--k", hidden=True, help="Alias of --neighbours."),
     seed: int = typer.Option(0, help="Roadmap / split / uniform-target seed."),
     goal_radius: float = typer.Option(0.25, help="Planning reach radius (m)."),
     threshold: float = typer.Option(1.0, help="GT replay success distance (m)."),
     delta: float = typer.Option(0.05, help="Hoeffding interval miss probability."),
     holdout: float = typer.Option(0.5, help="Fraction of worlds held out for p_plan_heldout (0: off); split "
                                             "before any roadmap is built."),
-    roadmap: str = typer.Option("shared", help="shared (paper: one roadmap in Ours' C_F) | per_prior (each "
+    roadmap: O.RoadmapMode = typer.Option("shared", help="shared (paper: one roadmap in Ours' C_F) | per_prior (each "
                                                "prior samples its own C_F roadmap, same seed and parameters)."),
     cluster: str = typer.Option("context", help="Task field whose values are resampled as whole clusters in "
                                                 "the bootstrap (tasks without it: one cluster each)."),
-    search: str = typer.Option("greedy", help="greedy | exact (small instances only)."),
+    search: O.SearchMode = typer.Option("greedy", help="Graph search (exact: small instances only)."),
     refine: int = typer.Option(2, help="Greedy goal-masked refinement passes."),
     length: float = typer.Option(0.34, help="Footprint length (m)."),
     width: float = typer.Option(0.33, help="Footprint width (m)."),
     height: float = typer.Option(1.4, help="Robot height = top of the height band (m)."),
     clearance: float = typer.Option(0.20, help="Bottom of the height band (m)."),
-    voxel: float = typer.Option(0.05, help="Voxel edge (m)."),
-    fuse_visible: bool = typer.Option(True, help="Fuse the worlds file's visible cloud into every world."),
+    voxel: float = typer.Option(O.VOXEL, help=O.VOXEL_HELP),
+    fuse_visible: bool = typer.Option(O.FUSE_VISIBLE, help=O.FUSE_VISIBLE_HELP),
     resamples: int = typer.Option(10_000, help="Bootstrap resamples."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ):
@@ -107,9 +111,10 @@ def eval_plan(
         check_output_file(out, field="--out", inputs=[tasks, worlds, gt])  # before any work
         robot = C.RobotConfig(length=length, width=width, height=height, clearance=clearance)
         cfg = P.PlanConfig(robot=robot, grid=C.GridConfig(voxel=voxel, goal_radius=max(goal_radius, 0.25)),
-                           num_nodes=num_nodes, k=k, seed=seed, goal_radius=goal_radius,
-                           success_threshold=threshold, delta=delta, holdout=holdout, roadmap=roadmap,
-                           search=search, refine=refine)
+                           num_nodes=num_nodes, k=O.aliased(neighbours, k_alias, default=30, flag="--neighbours",
+                                                            alias_flag="--k"),
+                           seed=seed, goal_radius=goal_radius, success_threshold=threshold, delta=delta,
+                           holdout=holdout, roadmap=O.value(roadmap), search=O.value(search), refine=refine)
         if resamples < 1:
             raise ValueError(f"--resamples: expected a positive integer, got {resamples}")
         task_list = read_tasks(tasks)

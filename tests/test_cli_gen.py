@@ -72,7 +72,7 @@ def test_eval_gen_prints_what_each_interval_covers_and_stops(tmp_path):
     res = runner.invoke(app, ["eval", "gen", "--tasks", str(tmp_path / "ex" / "tasks.jsonl"), "--worlds",
                               str(tmp_path / "ex" / "worlds.npz"), "--K", "1", "--out", str(out), "--no-progress",
                               "--d-target", "box"])
-    assert res.exit_code == 2 and "d_target" in res.output
+    assert res.exit_code == 2 and "--d-target" in res.output  # a checked choice: typer names the option
 
 
 def test_deterministic_baseline_is_one_world_without_mc_interval(tmp_path):

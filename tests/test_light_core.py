@@ -73,7 +73,7 @@ def inputs(tmp_path_factory):
         ["eval", "gen", "--tasks", str(ex / "tasks.jsonl"), "--worlds", str(ex / "worlds.npz"), "--K", "1,2",
          "--out", str(d / "gen.json"), "--no-progress", "--chamfer", "grid"],
         ["eval", "plan", "--tasks", str(d / "tasks.jsonl"), "--worlds", str(d / "worlds.npz"), "--gt",
-         str(d / "gt.npz"), "--out", str(d / "plan.json"), "--num-nodes", "60", "--k", "6", "--resamples", "50",
+         str(d / "gt.npz"), "--out", str(d / "plan.json"), "--num-nodes", "60", "--neighbours", "6", "--resamples", "50",
          "--no-progress"],
         ["collide", "--worlds", str(d / "worlds.npz"), "--configs", str(d / "c.npy"), "--out", str(d / "o.npy")],
     ], d
@@ -99,7 +99,7 @@ def test_core_commands_import_no_perception_stack(inputs):
     plan = json.loads((d / "plan.json").read_text())
     assert [t["task_id"] for t in plan["tasks"]] == ["t0"]
     # eval plan's JSON carries its provenance: the settings as given and the digests of its three inputs
-    assert plan["provenance"]["settings"]["num_nodes"] == 60 and plan["provenance"]["settings"]["k"] == 6
+    assert plan["provenance"]["settings"]["num_nodes"] == 60 and plan["provenance"]["settings"]["neighbours"] == 6
     assert set(plan["provenance"]["inputs"]) == {"tasks", "worlds", "gt"}
     assert np.load(d / "o.npy").shape == (1, 4)
 

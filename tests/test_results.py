@@ -36,7 +36,7 @@ def run_dir(tmp_path_factory):
     save_worlds(d / "gt.npz", gt[None, None], task_ids=["t0"])
     res = runner.invoke(app, ["eval", "plan", "--tasks", str(d / "tasks.jsonl"), "--worlds", str(d / "worlds.npz"),
                               "--gt", str(d / "gt.npz"), "--out", str(d / "results" / "plan.json"), "--num-nodes",
-                              "40", "--k", "6", "--resamples", "30", "--no-progress"])
+                              "40", "--neighbours", "6", "--resamples", "30", "--no-progress"])
     assert res.exit_code == 0, res.output
     (d / "results" / "summary.json").write_text(json.dumps({"not": "a report"}))  # ignored
     return d
