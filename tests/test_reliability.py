@@ -464,3 +464,41 @@ def test_fuzzed_tasks_parse_or_fail_naming_the_field(tmp_path_factory, obj, fiel
     with pytest.raises(ValueError) as e:
         read_tasks(_write(d / "b.jsonl", bad))
     assert str(e.value).startswith(f"task {str(obj['task_id'])!r}.{field}"), str(e.value)
+
+
+# -- size guards ----------------------------------------------------------------------------
+
+
+def test_collide_with_a_stray_far_point_is_a_one_line_error_before_any_kernel(tmp_path, monkeypatch):
+    import mdjax.collide as C
+
+    monkeypatch.setattr(C, "_build_cspace_jit", lambda *a, **k: (_ for _ in ()).throw(AssertionError("kernel ran")))
+    pts = np.zeros((1, 2, 64, 4), np.float32)
+    pts[..., :2] = np.random.default_rng(0).uniform(0, 4, (1, 2, 64, 2))
+    pts[..., 2], pts[..., 3] = 0.5, 1
+    pts[0, 0, 0, :2] = 3000.0  # one stray point 3 km away
+    save_worlds(tmp_path / "w.npz", pts, task_ids=["a"])
+    np.save(tmp_path / "c.npy", np.array([[1.0, 1.0, 0.0]], np.float32))
+    r = runner.invoke(app, ["collide", "--worlds", str(tmp_path / "w.npz"), "--configs", str(tmp_path / "c.npy"),
+                            "--out", str(tmp_path / "o.npy")])
+    _one_line_error(r, "grid: expected at most", "..3000, y", "remove far points")
+    # 300 m away: within int32 indices, but the estimate exceeds a 1 GB budget
+    pts[0, 0, 0, :2] = 300.0
+    save_worlds(tmp_path / "w.npz", pts, task_ids=["a"])
+    monkeypatch.setenv("MDJAX_MEMORY_LIMIT", str(1 << 30))
+    r = runner.invoke(app, ["collide", "--worlds", str(tmp_path / "w.npz"), "--configs", str(tmp_path / "c.npy"),
+                            "--out", str(tmp_path / "o.npy")])
+    _one_line_error(r, "grid: expected an occupancy grid of 2 worlds that fits in memory")
+    assert not (tmp_path / "o.npy").exists()
+
+
+def test_roadmap_size_and_k_are_checked_in_the_config():
+    from mdjax import planning as P
+    from mdjax.collide import roadmap_bytes
+
+    assert roadmap_bytes(50_000_000) > 1e16  # what XLA was asked for
+    with pytest.raises(ValueError, match=r"num_nodes: expected a roadmap that fits in memory .* 50000000 nodes"):
+        P.PlanConfig(num_nodes=50_000_000)
+    with pytest.raises(ValueError, match=r"k: expected integers in \[1, 99\], got 200"):
+        P.PlanConfig(num_nodes=100, k=200)  # was silently clamped to 99 while the config said 200
+    assert P.PlanConfig(num_nodes=100, k=99).k == 99
