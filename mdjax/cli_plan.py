@@ -96,6 +96,7 @@ def eval_plan(
     fuse_visible: bool = typer.Option(O.FUSE_VISIBLE, help=O.FUSE_VISIBLE_HELP),
     resamples: int = typer.Option(10_000, help="Bootstrap resamples."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
+    allow_path_outside: bool = typer.Option(False, help="Allow gt_points paths outside the tasks file's folder."),
 ):
     """Plans every task with Uniform, 1-sample, Ours and GT oracle; replays against GT."""
     from tqdm import tqdm
@@ -117,7 +118,7 @@ def eval_plan(
                            holdout=holdout, roadmap=O.value(roadmap), search=O.value(search), refine=refine)
         if resamples < 1:
             raise ValueError(f"--resamples: expected a positive integer, got {resamples}")
-        task_list = read_tasks(tasks)
+        task_list = read_tasks(tasks, allow_path_outside=allow_path_outside)
         w, ids, visible = load_worlds(worlds, fuse_visible=fuse_visible)
         gt_pts, gt_ids = None, None
         if gt is not None:
