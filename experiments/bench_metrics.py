@@ -20,7 +20,8 @@ Two comparisons, both printed, side by side, in one run:
 Compile time is measured separately (first call minus a steady call).
 Chamfer (ms/sample, M = P = 20 000) comes from ``experiments/chamfer_timing.py``.
 
-    python experiments/bench_metrics.py [--tasks 184 --samples 100 --points 20000] [--json PATH]
+    python experiments/bench_metrics.py [--tasks 184 --samples 100 --points 20000] [--layout sorted]
+        [--chamfer-samples 4 (0: skip)] [--json PATH]
 """
 
 from __future__ import annotations
@@ -157,8 +158,13 @@ def main(argv=None):
     ap.add_argument("--ref-tasks", type=int, default=None,
                     help="tasks timed for the reference loop (scaled to all tasks); default all")
     ap.add_argument("--chamfer-samples", type=int, default=4)
+    ap.add_argument("--layout", choices=("sorted", "unsorted"), default="sorted",
+                    help="worlds stored label-sorted (the canonical layout: the task's class is a slice "
+                         "found by binary search, presorted=True) or in generation order (prefix-sum "
+                         "compaction over all M rows)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
+    presorted = args.layout == "sorted"
     global KS
     KS = tuple(k for k in KS if k <= args.samples) or (1,)
     rng = np.random.default_rng(0)
@@ -174,14 +180,16 @@ def main(argv=None):
     for lo in range(0, args.tasks, args.chunk):
         t = min(args.chunk, args.tasks - lo)
         pts, labels, gt = make_chunk(rng, args.chunk, args.samples, args.points)  # full chunk: fixed shapes
+        if presorted:  # the storage layout, built when worlds are written (not timed); both sides read it
+            pts = np.take_along_axis(pts, np.argsort(pts[..., 3], axis=-1, kind="stable")[..., None], axis=2)
         jp, ctx = jnp.asarray(pts), ctx_for(labels, gt)
         if buffers is None:  # size the buffers on the first chunk (growing on overflow), then keep them
             buffers = _Buffers(jp, ctx.label, jnp.float32(VOXEL))
             t0 = time.perf_counter()
-            jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), False))
+            jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted))
             first = time.perf_counter() - t0
         t0 = time.perf_counter()
-        out = buffers.placement(jp, ctx, jnp.float32(VOXEL), False)  # re-runs a chunk that overflows
+        out = buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted)  # re-runs a chunk that overflows
         jax.block_until_ready(out)
         dt = time.perf_counter() - t0
         if compile_s is None:
@@ -228,11 +236,12 @@ def main(argv=None):
 
     from experiments.chamfer_timing import measure
 
-    cham = measure(args.chamfer_samples, args.points, args.points, 0)
+    cham = measure(args.chamfer_samples, args.points, args.points, 0) if args.chamfer_samples > 0 else {}
     ours_e2e = t_ours_place + t_ours_stats
     ref_e2e = t_ref_place + t_ref_stats
     fig = {
         "tasks": args.tasks, "samples": args.samples, "points": args.points, "K": list(KS), "tau": list(TAUS),
+        "layout": args.layout,
         "devices": [str(x) for x in jax.devices()], "cpu_count": os.cpu_count(),
         "ours_seconds_end_to_end": ours_e2e, "ref_seconds_end_to_end": ref_e2e,
         "ref_tasks_timed": ref_done,
@@ -255,7 +264,8 @@ def main(argv=None):
     print(f"placement per sample: ours {fig['ours_us_per_sample_placement']:.0f} us, "
           f"ref {fig['ref_us_per_sample_placement']:.0f} us; compile: placement {compile_s:.1f} s, "
           f"grid+energy {compile_stats:.2f} s")
-    print("chamfer ms/sample: " + ", ".join(f"{k}={v:.1f}" for k, v in cham.items() if k.endswith("_ms")))
+    if cham:
+        print("chamfer ms/sample: " + ", ".join(f"{k}={v:.1f}" for k, v in cham.items() if k.endswith("_ms")))
     print(f"chamfer_ratio_vs_ckdtree: {fig['chamfer_ratio_vs_ckdtree']}")
     if args.json:
         from mdjax.io import write_json

@@ -235,20 +235,42 @@ def placement(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presort
     return Placement(d, centre, detected, jnp.sum(root).astype(jnp.int32), count, extent, aliased)
 
 
+#: Worlds per step of the sequential map in :func:`placement_batch` on CPU.
+CPU_MAP_BATCH = 8
+
+
 def placement_batch(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presorted: bool = False,
-                    grid: tuple[int, int, int] = DEFAULT_GRID) -> Placement:
-    """:func:`placement` vmapped over tasks and samples.
+                    grid: tuple[int, int, int] = DEFAULT_GRID, map_batch: int | None = None) -> Placement:
+    """:func:`placement` over tasks and samples.
 
     Args:
       points: f32[T N M 4] worlds of T tasks.
       label: i32[T] queried label per task.
-      gt_boxes: f32[T G 6]; gt_mask: bool[T G].
+      gt_boxes: f32[T G 6]; gt_mask: bool[T G] (which boxes count for ``d``).
+      voxel, capacity, presorted, grid: as in :func:`placement`.
+      map_batch: static; the T·N worlds are visited by ``lax.map`` in groups
+        of this many (each group vmapped). ``None`` picks
+        :data:`CPU_MAP_BATCH` on CPU, where one vmap over every world
+        batches the while loop and the scatters of the components into one
+        slow program (≈ 3× slower, measured by ``experiments/bench_metrics.py``),
+        and a single vmap over all worlds on accelerators. The results do not
+        depend on it.
 
     Returns:
       :class:`Placement` with leading axes ``[T N]``.
     """
-    def per_world(pts, lab, gb, gm):
+    t, n = points.shape[:2]
+    if map_batch is None:
+        map_batch = CPU_MAP_BATCH if jax.default_backend() == "cpu" else t * n
+
+    def per_world(x):
+        pts, lab, gb, gm = x
         return placement(pts, lab, gb, gm, voxel=voxel, capacity=capacity, presorted=presorted, grid=grid)
 
-    per_task = jax.vmap(per_world, in_axes=(0, None, None, None))
-    return jax.vmap(per_task, in_axes=(0, 0, 0, 0))(points, label, gt_boxes, gt_mask)
+    rep = lambda a: jnp.repeat(a, n, axis=0)
+    flat = (points.reshape(t * n, *points.shape[2:]), rep(label), rep(gt_boxes), rep(gt_mask))
+    if map_batch >= t * n:
+        out = jax.vmap(per_world)(flat)
+    else:
+        out = jax.lax.map(per_world, flat, batch_size=int(map_batch))
+    return jax.tree_util.tree_map(lambda a: a.reshape((t, n) + a.shape[1:]), out)

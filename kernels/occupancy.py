@@ -29,14 +29,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mdjax_kernels import bitset
 from mdjax_kernels.common import labels, valid_mask
 
-WORD = 32
-
-
-def num_words(num_worlds: int) -> int:
-    """``ceil(N / 32)``: words per bitset over N worlds."""
-    return -(-int(num_worlds) // WORD)
+WORD = bitset.WORD
+num_words = bitset.num_words
 
 
 def _flat_cells(points, origin, *, shape, voxel):
@@ -162,43 +159,25 @@ def points_in_polygon(xy, polygon):
 
 
 def pack_worlds(mask):
-    """Packs a per-world mask into words.
+    """Packs a per-world mask whose *first* axis is the world into words.
 
     Args:
       mask: bool[N ...] one entry per world.
 
     Returns:
-      u32[... W] with bit ``i`` of word ``w`` = ``mask[32·w + i]``; W = ceil(N/32).
+      u32[... W] with bit ``i`` of word ``w`` = ``mask[32·w + i]``; W = ceil(N/32)
+      (:func:`mdjax_kernels.bitset.pack` of the mask with the world axis moved last).
     """
-    n = mask.shape[0]
-    w = num_words(n)
-    padded = jnp.zeros((w * WORD,) + mask.shape[1:], jnp.uint32).at[:n].set(mask.astype(jnp.uint32))
-    padded = padded.reshape((w, WORD) + mask.shape[1:])
-    shifts = jnp.arange(WORD, dtype=jnp.uint32).reshape((1, WORD) + (1,) * (mask.ndim - 1))
-    words = jnp.sum(padded << shifts, axis=1, dtype=jnp.uint32)  # bits are disjoint: sum == OR
-    return jnp.moveaxis(words, 0, -1)
+    return bitset.pack(jnp.moveaxis(jnp.asarray(mask, bool), 0, -1))
 
 
-def unpack_worlds(words, *, num_worlds):
-    """Inverse of :func:`pack_worlds`.
-
-    Args:
-      words: u32[... W] packed bits.
-      num_worlds: static N.
-
-    Returns:
-      bool[... N].
-    """
-    shifts = jnp.arange(WORD, dtype=jnp.uint32)
-    bits = (words[..., :, None] >> shifts) & jnp.uint32(1)
-    return bits.reshape(words.shape[:-1] + (-1,))[..., :num_worlds].astype(bool)
+#: Inverse of :func:`pack_worlds`: ``u32[... W]`` -> ``bool[... N]`` (worlds last).
+unpack_worlds = bitset.unpack
 
 
 def world_mask_words(*, num_worlds):
     """u32[W] with the bits of the N real worlds set (pad worlds 0)."""
-    return pack_worlds(jnp.ones((num_worlds,), bool))
+    return bitset.full(num_worlds=num_worlds)
 
 
-def popcount(words):
-    """i32[...]: number of set bits over the last (word) axis of ``u32[... W]``."""
-    return jnp.sum(jax.lax.population_count(words).astype(jnp.int32), axis=-1)
+popcount = bitset.popcount

@@ -32,8 +32,8 @@ general. Two solvers:
   ``lax.while_loop``; passes run one after another (vmapping them was
   slower on CPU) and a refinement pass stops as soon as no open label can
   beat the incumbent of the earlier passes, so refinement usually costs a
-  fraction of a pass. :func:`greedy_search_host` (numpy + heap) is the
-  same algorithm, kept as a reference: it is 2-3x slower at V = 3000.
+  fraction of a pass. A numpy + heap twin of the same algorithm, used as a
+  reference by the tests, lives in ``tests/search_reference.py``.
 * :func:`exact_search` — label-setting with dominance pruning: a node keeps
   every non-dominated surviving-world set (a label is dominated when a
   superset label exists at the same node; its extensions can never do
@@ -49,14 +49,16 @@ the optimal labels it keeps (not necessarily the shortest optimal path).
 
 from __future__ import annotations
 
-import heapq
+import heapq  # exact_search's label heap
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-WORD = 32
+from mdjax_kernels import bitset
+
+WORD = bitset.WORD
 
 
 class LabelBudgetExceeded(RuntimeError):
@@ -86,58 +88,15 @@ class PathResult(NamedTuple):
         return self.count > 0
 
 
-# -- bitsets -----------------------------------------------------------------
+# -- bitsets: the codec of mdjax_kernels.bitset, under this module's names -------
 
-def num_words(num_worlds: int) -> int:
-    """``W = ceil(N / 32)``."""
-    return (int(num_worlds) + WORD - 1) // WORD
-
-
-def pack_bits(mask):
-    """``bool[... N]`` -> ``u32[... W]`` (bit i of word w = world 32w+i)."""
-    mask = jnp.asarray(mask, bool)
-    n = mask.shape[-1]
-    w = num_words(n)
-    pad = jnp.zeros((*mask.shape[:-1], w * WORD - n), bool)
-    m = jnp.concatenate([mask, pad], axis=-1).reshape(*mask.shape[:-1], w, WORD)
-    shifts = jnp.arange(WORD, dtype=jnp.uint32)
-    return jnp.sum(m.astype(jnp.uint32) << shifts, axis=-1, dtype=jnp.uint32)
-
-
-def unpack_bits(bits, *, num_worlds: int):
-    """``u32[... W]`` -> ``bool[... N]``; inverse of :func:`pack_bits`."""
-    bits = jnp.asarray(bits, jnp.uint32)
-    shifts = jnp.arange(WORD, dtype=jnp.uint32)
-    m = ((bits[..., :, None] >> shifts) & jnp.uint32(1)).astype(bool)
-    return m.reshape(*bits.shape[:-1], bits.shape[-1] * WORD)[..., :num_worlds]
-
-
-def popcount(bits):
-    """``u32[... W]`` -> ``i32[...]`` number of set bits."""
-    return jnp.sum(jax.lax.population_count(bits).astype(jnp.int32), axis=-1)
-
-
-def pack_bits_np(mask: np.ndarray) -> np.ndarray:
-    """Host twin of :func:`pack_bits`."""
-    mask = np.asarray(mask, bool)
-    n = mask.shape[-1]
-    w = num_words(n)
-    m = np.zeros((*mask.shape[:-1], w * WORD), bool)
-    m[..., :n] = mask
-    m = m.reshape(*mask.shape[:-1], w, WORD).astype(np.uint32)
-    return np.sum(m << np.arange(WORD, dtype=np.uint32), axis=-1, dtype=np.uint32)
-
-
-def unpack_bits_np(bits: np.ndarray, *, num_worlds: int) -> np.ndarray:
-    """Host twin of :func:`unpack_bits`."""
-    bits = np.asarray(bits, np.uint32)
-    m = ((bits[..., :, None] >> np.arange(WORD, dtype=np.uint32)) & 1).astype(bool)
-    return m.reshape(*bits.shape[:-1], bits.shape[-1] * WORD)[..., :num_worlds]
-
-
-def full_bits_np(num_worlds: int) -> np.ndarray:
-    """``u32[W]`` with the first ``num_worlds`` bits set."""
-    return pack_bits_np(np.ones(num_worlds, bool))
+num_words = bitset.num_words
+pack_bits = bitset.pack
+unpack_bits = bitset.unpack
+popcount = bitset.popcount
+pack_bits_np = bitset.pack_np
+unpack_bits_np = bitset.unpack_np
+full_bits_np = bitset.full_np
 
 
 # -- graph helpers (host) ----------------------------------------------------
@@ -403,63 +362,6 @@ def _pad(a: np.ndarray, shape: tuple[int, ...], value) -> np.ndarray:
 def no_path(w: int) -> PathResult:
     """The defined "no path" result over ``w`` words."""
     return PathResult(np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(w, np.uint32), 0, 0.0)
-
-
-def greedy_search_host(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start: int = 0,
-                       refine: int = 2) -> PathResult:
-    """Host (numpy + heap) implementation of :func:`greedy_search`.
-
-    Same algorithm and tie-breaking; kept as a reference and for timing.
-    """
-    nbr, eid = np.asarray(nbr), np.asarray(eid)
-    edge_bits = np.asarray(edge_bits, np.uint32)
-    edge_len = np.asarray(edge_len, np.float32)
-    goal_bits = np.asarray(goal_bits, np.uint32)
-    init_bits = np.asarray(init_bits, np.uint32)
-    v_count, w = goal_bits.shape[0], init_bits.shape[0]
-    best = (0, np.inf, None)
-    for p, init in enumerate(_candidate_inits(goal_bits, init_bits, refine)):
-        floor = best[0] if p > 0 else 0
-        if p > 0 and int(np.bitwise_count(init).sum()) <= floor:
-            continue
-        labels = np.zeros((v_count, w), np.uint32)
-        count = np.full(v_count, -1, np.int64)
-        dist = np.full(v_count, np.inf, np.float32)
-        parent = np.full(v_count, -1, np.int32)
-        pedge = np.full(v_count, -1, np.int32)
-        done = np.zeros(v_count, bool)
-        labels[start], count[start], dist[start] = init, np.bitwise_count(init).sum(), 0.0
-        heap = [(-int(count[start]), 0.0, int(start))]
-        inc = 0
-        while heap:
-            negc, d0, v = heapq.heappop(heap)
-            if done[v] or -negc != count[v] or d0 != dist[v]:
-                continue
-            if count[v] <= 0 or count[v] < inc or count[v] <= floor:
-                break
-            done[v] = True
-            inc = max(inc, int(np.bitwise_count(labels[v] & goal_bits[v]).sum()))
-            m = nbr[v] >= 0
-            u, e = nbr[v][m], eid[v][m]
-            new = labels[v] & edge_bits[e]
-            c = np.bitwise_count(new).sum(-1).astype(np.int64)
-            d = (dist[v] + edge_len[e]).astype(np.float32)
-            better = ~done[u] & ((c > count[u]) | ((c == count[u]) & (d < dist[u])))
-            u, e, new, c, d = u[better], e[better], new[better], c[better], d[better]
-            labels[u], count[u], dist[u], parent[u], pedge[u] = new, c, d, v, e
-            for uu, cc, dd in zip(u.tolist(), c.tolist(), d.tolist()):
-                heapq.heappush(heap, (-cc, dd, uu))
-        succ = np.where(count >= 0, np.bitwise_count(labels & goal_bits).sum(-1).astype(np.int64), -1)
-        top = succ.max()
-        if top <= 0:
-            continue
-        cand = np.flatnonzero(succ == top)
-        t = int(cand[np.argmin(dist[cand])])
-        if top > best[0] or (top == best[0] and dist[t] < best[1]):
-            nodes, edges = trace_path(parent, pedge, t)
-            best = (int(top), float(dist[t]), PathResult(nodes, edges, labels[t] & goal_bits[t], int(top),
-                                                         float(dist[t])))
-    return best[2] if best[2] is not None else no_path(w)
 
 
 # -- exact (host) ------------------------------------------------------------

@@ -161,14 +161,17 @@ def test_padding_and_point_permutation_invariance(seed, pad):
     assert int(a.num_instances) == int(b.num_instances)
 
 
-def test_batch_vmap_equals_loop_and_eager():
+@pytest.mark.parametrize("map_batch", [None, 1, 4, 6])
+def test_batch_vmap_equals_loop_and_eager(map_batch):
+    # map_batch: worlds per lax.map step (6 = all of them: one vmap); None = the backend default.
     rng = np.random.default_rng(11)
     pts = np.stack([np.stack([scene(rng) for _ in range(3)]) for _ in range(2)])
     labels = np.array([3, 0], np.int32)
     gt = np.stack([GT, GT])
     mask = np.ones((2, 2), bool)
-    fn = jax.jit(placement_batch, static_argnames=("capacity", "presorted", "grid"))
-    out = fn(jnp.asarray(pts), jnp.asarray(labels), jnp.asarray(gt), jnp.asarray(mask), voxel=VOXEL, capacity=512)
+    fn = jax.jit(placement_batch, static_argnames=("capacity", "presorted", "grid", "map_batch"))
+    out = fn(jnp.asarray(pts), jnp.asarray(labels), jnp.asarray(gt), jnp.asarray(mask), voxel=VOXEL, capacity=512,
+             map_batch=map_batch)
     for t in range(2):
         for i in range(3):
             one = run(pts[t, i], label=int(labels[t]), gt=gt[t], capacity=512)

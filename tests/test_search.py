@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from mdjax_kernels import search as S
+from tests.search_reference import greedy_search_host
 
 
 def random_graph(rng, num_nodes, num_edges, num_worlds, *, p_edge=0.85, p_goal=0.2, tree=False):
@@ -152,7 +153,7 @@ def test_host_twin_matches_jit():
         init = S.full_bits_np(n)
         nbr, eid = S.adjacency(edges, num_nodes=v)
         a = S.greedy_search(nbr, eid, eb, el, gb, init, refine=1)
-        b = S.greedy_search_host(nbr, eid, eb, el, gb, init, refine=1)
+        b = greedy_search_host(nbr, eid, eb, el, gb, init, refine=1)
         assert a.count == b.count
         assert a.length == pytest.approx(b.length, rel=1e-5)
 
@@ -190,7 +191,7 @@ def test_no_path_results():
     nbr, eid = S.adjacency(edges, num_nodes=3)
     # no goal anywhere
     gb = S.pack_bits_np(np.zeros((3, n), bool))
-    for res in (S.greedy_search(nbr, eid, eb, el, gb, init), S.greedy_search_host(nbr, eid, eb, el, gb, init),
+    for res in (S.greedy_search(nbr, eid, eb, el, gb, init), greedy_search_host(nbr, eid, eb, el, gb, init),
                 S.exact_search(edges, eb, el, gb, init)):
         assert not res.found and res.nodes.size == 0 and res.count == 0
     # goal only behind an edge that is blocked in every world
