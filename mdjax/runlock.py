@@ -26,6 +26,7 @@ import hashlib
 import inspect
 import json
 import os
+import weakref
 from pathlib import Path
 from typing import Iterable, Mapping
 
@@ -200,11 +201,16 @@ def check_fingerprint(directory, fp: Fingerprint, *, field: str = "checkpoint") 
 # -- the lock -----------------------------------------------------------------------
 
 
+_HELD: dict = {}
+
+
 class RunLock:
     """Exclusive, non-blocking ``flock`` on ``DIR/.lock``; the file records the holder's pid.
 
     Use as a context manager or call :meth:`release`. The lock is tied to the
     open file description, so it is released when the process exits or dies.
+    A lock this same process still holds from an earlier call that did not
+    finish (an exception left its object alive in a traceback) is taken over.
     """
 
     def __init__(self, directory, *, field: str = "run directory"):
@@ -215,6 +221,10 @@ class RunLock:
         self._fh = None
         check_run_dir(self.dir, field=field)
         self.dir.mkdir(parents=True, exist_ok=True)
+        key = str(self.path.resolve())
+        stale = _HELD.get(key)
+        if stale is not None and stale() is not None:
+            stale().release()  # ours, from an unfinished earlier call in this process
         fh = open(self.path, "a+")
         try:
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -231,6 +241,7 @@ class RunLock:
         fh.write(f"{os.getpid()}\n")
         fh.flush()
         self._fh = fh
+        _HELD[key] = weakref.ref(self)
 
     def release(self) -> None:
         if self._fh is not None:

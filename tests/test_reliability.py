@@ -502,3 +502,10 @@ def test_roadmap_size_and_k_are_checked_in_the_config():
     with pytest.raises(ValueError, match=r"k: expected integers in \[1, 99\], got 200"):
         P.PlanConfig(num_nodes=100, k=200)  # was silently clamped to 99 while the config said 200
     assert P.PlanConfig(num_nodes=100, k=99).k == 99
+
+
+def test_a_lock_left_by_an_unfinished_call_in_this_process_is_taken_over(tmp_path):
+    first = RunLock(tmp_path / "d")  # e.g. kept alive by a traceback
+    second = RunLock(tmp_path / "d")
+    assert first._fh is None and second._fh is not None
+    second.release()
