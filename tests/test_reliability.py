@@ -509,3 +509,32 @@ def test_a_lock_left_by_an_unfinished_call_in_this_process_is_taken_over(tmp_pat
     second = RunLock(tmp_path / "d")
     assert first._fh is None and second._fh is not None
     second.release()
+
+
+_CORRUPT = {
+    "nan": (lambda p: p.__setitem__((0, 0, 0, 1), np.nan), "worlds.points: expected finite"),
+    "far": (lambda p: p.__setitem__((0, 0, 0, 2), 2e4), "worlds.points: expected coordinates within"),
+    "label": (lambda p: p.__setitem__((0, 0, 0, 3), 99), "worlds.points[..., 3] (label)"),
+    "fraction": (lambda p: p.__setitem__((0, 0, 0, 3), 0.5), "worlds.points[..., 3] (label)"),
+}
+
+
+@given(st.integers(1, 3), st.integers(1, 3), st.integers(1, 40), st.sampled_from(sorted(_CORRUPT)),
+       st.integers(0, 2**31 - 1))
+def test_fuzzed_worlds_files_load_or_fail_naming_the_field(tmp_path_factory, t, n, m, how, seed):
+    d = tmp_path_factory.mktemp("wfuzz")
+    rng = np.random.default_rng(seed)
+    pts = np.c_[rng.uniform(-validate.COORD_LIMIT, validate.COORD_LIMIT, (t * n * m, 3)),
+                rng.integers(-1, DEFAULT_VOCAB.num_labels, t * n * m)].astype(np.float32).reshape(t, n, m, 4)
+    save_worlds(d / "ok.npz", pts, task_ids=[f"t{i}" for i in range(t)])
+    w, ids, _ = load_worlds(d / "ok.npz")
+    valid = pts[..., 3] >= 0
+    np.testing.assert_array_equal(np.asarray(w.points)[valid], pts[valid])
+    assert ids == [f"t{i}" for i in range(t)]
+    bad = pts.copy()
+    bad[0, 0, 0, 3] = max(bad[0, 0, 0, 3], 0)  # a real row, so its coordinates count
+    _CORRUPT[how][0](bad)
+    save_worlds(d / "bad.npz", bad, task_ids=[f"t{i}" for i in range(t)])
+    with pytest.raises(ValueError) as e:
+        load_worlds(d / "bad.npz")
+    assert str(e.value).startswith(_CORRUPT[how][1]), str(e.value)
