@@ -593,7 +593,11 @@ def chamfer_tasks(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact",
                   block=None, form="dot", rep="centroid", search="pruned"):
     """:func:`chamfer_task` over T tasks: ``points: f32[T N M 4]``, ``gt: f32[T P 4]``.
 
-    ``region`` is ``None``, f32[6] (shared) or f32[T 6] (per task). Returns
+    Args (beyond :func:`chamfer_task`'s options):
+      region: optional f32[6] (shared) or f32[T 6] (per task); ``None``: no region.
+      voxel: f32[] grid-mode voxel edge in metres (traced).
+
+    Returns
     ``(f32[T N], bool[])``. Tasks are visited with ``lax.map`` so memory stays
     that of one task.
     """

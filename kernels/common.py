@@ -63,7 +63,7 @@ def aabb_centre(box):
     return 0.5 * (box[..., :3] + box[..., 3:])
 
 
-def safe_norm(x, axis=-1):
+def safe_norm(x, *, axis=-1):
     """Euclidean norm with a finite gradient at 0 (the "double where")."""
     sq = jnp.sum(x * x, axis=axis)
     nz = sq > 0

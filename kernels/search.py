@@ -132,8 +132,13 @@ def adjacency(edges: np.ndarray, *, num_nodes: int) -> tuple[np.ndarray, np.ndar
     return nbr, eid
 
 
-def trace_path(parent: np.ndarray, parent_edge: np.ndarray, terminal: int) -> tuple[np.ndarray, np.ndarray]:
+def trace_path(parent: np.ndarray, parent_edge: np.ndarray, terminal) -> tuple[np.ndarray, np.ndarray]:
     """Follows parent pointers from ``terminal`` back to the root.
+
+    Args:
+      parent: i32[V] parent node per node (−1 at the root / unreached).
+      parent_edge: i32[V] edge to the parent.
+      terminal: i32[] the node to start from.
 
     Returns ``(nodes i32[K+1], edges i32[K])`` from the root to ``terminal``.
     """
@@ -149,12 +154,12 @@ def trace_path(parent: np.ndarray, parent_edge: np.ndarray, terminal: int) -> tu
     return np.asarray(nodes[::-1], np.int32), np.asarray(edges[::-1], np.int32)
 
 
-def path_bits(edge_ids: np.ndarray, terminal: int, edge_bits, goal_bits, init_bits) -> np.ndarray:
+def path_bits(edge_ids: np.ndarray, terminal, edge_bits, goal_bits, init_bits) -> np.ndarray:
     """Success set of a given path: ``init ∧ ⋀ edge_bits[edge_ids] ∧ goal[terminal]``.
 
     Args:
       edge_ids: i32[K] edges along the path (may be empty).
-      terminal: the terminal node id.
+      terminal: i32[] the terminal node id.
       edge_bits: u32[E W]; goal_bits: u32[V W]; init_bits: u32[W].
 
     Returns:
