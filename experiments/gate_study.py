@@ -1,4 +1,4 @@
-"""The gate study (issue 4 §3; paper appendix "VLM Gate and Threshold Selection").
+"""The gate study (paper appendix "VLM Gate and Threshold Selection").
 
   .venv/bin/python experiments/gate_study.py --bench OUT/bench --out OUT/results/gate
 

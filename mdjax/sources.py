@@ -247,44 +247,25 @@ def uniform(task, context, num_worlds, rng, **params):
     return _real_rows(B.uniform_random(task, num_samples=num_worlds, seed=int(rng.integers(2**31)), **params))
 
 
-@SOURCES.register("centroid", deterministic=True)
-def centroid(task, context, num_worlds, rng, **params):
-    """A target-sized box at the search polygon's centroid (:func:`mdjax.baselines.centroid_box`)."""
-    from mdjax import baselines as B
+def _one_hypothesis_baseline(name: str, function: str, doc: str, *, scene: bool = False) -> None:
+    """Registers :func:`mdjax.baselines.<function>` (one padded world) as the deterministic source ``name``."""
+    def source(task, context, num_worlds, rng, **params):
+        from mdjax import baselines as B
 
-    return _real_rows(B.centroid_box(task, **params))
+        return _real_rows(getattr(B, function)(task, **params))
 
-
-@SOURCES.register("frontier", deterministic=True)
-def frontier(task, context, num_worlds, rng, **params):
-    """A target-sized box at the doorway-side frontier (:func:`mdjax.baselines.frontier_box`)."""
-    from mdjax import baselines as B
-
-    return _real_rows(B.frontier_box(task, **params))
+    source.__name__ = source.__qualname__ = name
+    source.__doc__ = f"{doc} (:func:`mdjax.baselines.{function}`)."
+    SOURCES.register(name, deterministic=True, scene=scene)(source)
 
 
-@SOURCES.register("object_everywhere", deterministic=True)
-def object_everywhere(task, context, num_worlds, rng, **params):
-    """The queried label filling the search volume (:func:`mdjax.baselines.object_everywhere`)."""
-    from mdjax import baselines as B
-
-    return _real_rows(B.object_everywhere(task, **params))
-
-
-@SOURCES.register("everything_everywhere", deterministic=True)
-def everything_everywhere(task, context, num_worlds, rng, **params):
-    """Every object class filling the search volume (:func:`mdjax.baselines.everything_everywhere`)."""
-    from mdjax import baselines as B
-
-    return _real_rows(B.everything_everywhere(task, **params))
-
-
-@SOURCES.register("gt_oracle", deterministic=True, scene=True)
-def gt_oracle(task, context, num_worlds, rng, **params):
-    """The GT cloud (:func:`mdjax.baselines.gt_oracle`): the ceiling of every metric."""
-    from mdjax import baselines as B
-
-    return _real_rows(B.gt_oracle(task, **params))
+for _args, _scene in ((("centroid", "centroid_box", "A target-sized box at the search polygon's centroid"), False),
+                      (("frontier", "frontier_box", "A target-sized box at the doorway-side frontier"), False),
+                      (("object_everywhere", "object_everywhere", "The queried label filling the search volume"), False),
+                      (("everything_everywhere", "everything_everywhere",
+                        "Every object class filling the search volume"), False),
+                      (("gt_oracle", "gt_oracle", "The GT cloud, the ceiling of every metric"), True)):
+    _one_hypothesis_baseline(*_args, scene=_scene)
 
 
 __all__ = ["SOURCES", "Source", "SourceRegistry", "cap_world", "visible_rows", "ENTRY_POINT_GROUP"]

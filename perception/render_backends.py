@@ -1,4 +1,4 @@
-"""Render-backed perception backends for SynthDoor (issue 5 §3).
+"""Render-backed perception backends for SynthDoor.
 
 Stand-ins for the three model stages (outpaint, depth, segment) that are
 driven by rendering, so that the real geometry stages of

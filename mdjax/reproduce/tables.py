@@ -89,6 +89,21 @@ def table_gen_all_methods(results):
     return header, rows
 
 
+#: field -> (group order, printed name of a group)
+GROUPINGS = {"room": (C.ROOMS, C.room_name), "object": (C.OBJECTS, C.object_name), "split": (C.SPLITS, C.split_name)}
+
+
+def _grouped(fn, field: str, first: str, doc: str):
+    """The table ``fn(results, field, order, name, first)`` for one grouping (by room, object or split)."""
+    order, name = GROUPINGS[field]
+
+    def table(results):
+        return fn(results, field, order, name, first)
+
+    table.__doc__ = doc
+    return table
+
+
 def _tasks_by(rep: dict, field: str) -> dict:
     """{value: [task_id, ...]} of a gen report's tasks grouped by ``field`` (room, object or split)."""
     out: dict = {}
@@ -223,14 +238,10 @@ def _first_hit_by(results, field, order, name, first):
     return _coverage_header(first, ours["K"]), rows
 
 
-def table_first_hit_scene(results):
-    """tab:app_first_hit_scene_current — first-hit coverage by room (needs per-task ``joint_hit``)."""
-    return _first_hit_by(results, "room", C.ROOMS, C.room_name, "Room")
-
-
-def table_first_hit_object(results):
-    """tab:app_first_hit_object_current — first-hit coverage by object (needs per-task ``joint_hit``)."""
-    return _first_hit_by(results, "object", C.OBJECTS, C.object_name, "Object")
+table_first_hit_scene = _grouped(_first_hit_by, "room", "Room",
+                                 "tab:app_first_hit_scene_current — first-hit coverage by room (needs per-task ``joint_hit``).")
+table_first_hit_object = _grouped(_first_hit_by, "object", "Object",
+                                  "tab:app_first_hit_object_current — first-hit coverage by object (needs per-task ``joint_hit``).")
 
 
 def _gap(t: dict) -> float:
@@ -269,19 +280,12 @@ def _bbox_by(results, field, order, name, first):
     return header, rows
 
 
-def table_bbox_scene(results):
-    """tab:app_bbox_scene_current — best-sample gap and bOPR per τ by room."""
-    return _bbox_by(results, "room", C.ROOMS, C.room_name, "Room")
-
-
-def table_bbox_object(results):
-    """tab:app_bbox_object_current — best-sample gap and bOPR per τ by object."""
-    return _bbox_by(results, "object", C.OBJECTS, C.object_name, "Object")
-
-
-def table_bbox_task(results):
-    """tab:app_bbox_task_current — best-sample gap and bOPR per τ by visibility split."""
-    return _bbox_by(results, "split", C.SPLITS, C.split_name, "Task type")
+table_bbox_scene = _grouped(_bbox_by, "room", "Room",
+                            "tab:app_bbox_scene_current — best-sample gap and bOPR per τ by room.")
+table_bbox_object = _grouped(_bbox_by, "object", "Object",
+                             "tab:app_bbox_object_current — best-sample gap and bOPR per τ by object.")
+table_bbox_task = _grouped(_bbox_by, "split", "Task type",
+                           "tab:app_bbox_task_current — best-sample gap and bOPR per τ by visibility split.")
 
 
 def _gt_metrics_by(results, field, order, name, first):
@@ -300,14 +304,10 @@ def _gt_metrics_by(results, field, order, name, first):
     return header, rows
 
 
-def table_scene_gt_metrics(results):
-    """tab:app_scene_gt_metrics — by room: n, split counts, p_det, Chamfer, best-sample Chamfer; Total row."""
-    return _gt_metrics_by(results, "room", C.ROOMS, C.room_name, "Scene")
-
-
-def table_object_gt_metrics(results):
-    """tab:app_object_gt_metrics — by object: n, split counts, p_det, Chamfer, best-sample Chamfer; Total row."""
-    return _gt_metrics_by(results, "object", C.OBJECTS, C.object_name, "Object")
+table_scene_gt_metrics = _grouped(_gt_metrics_by, "room", "Scene",
+                                  "tab:app_scene_gt_metrics — by room: n, split counts, p_det, Chamfer, best-sample Chamfer; Total row.")
+table_object_gt_metrics = _grouped(_gt_metrics_by, "object", "Object",
+                                   "tab:app_object_gt_metrics — by object: n, split counts, p_det, Chamfer, best-sample Chamfer; Total row.")
 
 
 # ----------------------------------------------------------------------------- planning
@@ -460,14 +460,10 @@ def _delta_by(results, field, order, name, first):
     return header, rows
 
 
-def table_planning_room_delta(results):
-    """tab:planning_ablation_room_delta — Ours by room and its paired delta to Uniform."""
-    return _delta_by(results, "room", C.ROOMS, C.room_name, "Room")
-
-
-def table_planning_object_delta(results):
-    """tab:planning_ablation_object_delta — Ours by object and its paired delta to Uniform."""
-    return _delta_by(results, "object", C.OBJECTS, C.object_name, "Object")
+table_planning_room_delta = _grouped(_delta_by, "room", "Room",
+                                     "tab:planning_ablation_room_delta — Ours by room and its paired delta to Uniform.")
+table_planning_object_delta = _grouped(_delta_by, "object", "Object",
+                                       "tab:planning_ablation_object_delta — Ours by object and its paired delta to Uniform.")
 
 
 def table_planning_outcome_transitions(results):
