@@ -883,6 +883,8 @@ def evaluate_gen(tasks: Sequence[Task], worlds: Worlds, *, task_ids: Sequence[st
     for t in tasks:
         if not 0 <= t.label < worlds.vocab.num_labels:
             validate.fail(f"task {t.task_id!r}.object", "a label in the worlds' vocabulary", t.label)
+        if t.room not in ROOMS:  # D_sem would leave the task out silently
+            validate.fail(f"task {t.task_id!r}.room", f"one of {ROOMS}", repr(t.room))
     if cfg.metrics is None:
         metrics = tuple(registry)
     else:
