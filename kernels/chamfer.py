@@ -597,9 +597,9 @@ def chamfer_tasks(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact",
       region: optional f32[6] (shared) or f32[T 6] (per task); ``None``: no region.
       voxel: f32[] grid-mode voxel edge in metres (traced).
 
-    Returns
-    ``(f32[T N], bool[])``. Tasks are visited with ``lax.map`` so memory stays
-    that of one task.
+    Returns:
+      ``(f32[T N], bool[])``. Tasks are visited with ``lax.map`` so memory
+      stays that of one task.
     """
     _check_mode(mode, form, rep, search, block)
     kw = dict(mode=mode, capacity=capacity, block=block, form=form, rep=rep, search=search)
