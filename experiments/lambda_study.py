@@ -28,6 +28,8 @@ def main():
     ap.add_argument("--num-worlds", type=int, default=16)
     ap.add_argument("--tv-draws", type=int, default=32)
     ap.add_argument("--reference-draws", type=int, default=64)
+    ap.add_argument("--continuation", action="store_true", help="also score the continuation sampler")
+    ap.add_argument("--lambdas", default="0,0.25,0.5,0.75,1")
     ap.add_argument("--max-tasks", type=int, default=0, help="first tasks only (0: all)")
     a = ap.parse_args()
     bench = Path(a.bench)
@@ -36,7 +38,8 @@ def main():
     tasks, ctx = load_benchmark(bench)
     if a.max_tasks:
         tasks = tasks[: a.max_tasks]
-    cfg = VA.StudyConfig(num_worlds=a.num_worlds, tv_draws=a.tv_draws, reference_draws=a.reference_draws)
+    cfg = VA.StudyConfig(num_worlds=a.num_worlds, tv_draws=a.tv_draws, reference_draws=a.reference_draws,
+                         continuation=a.continuation, lambdas=tuple(float(x) for x in a.lambdas.split(",")))
     t0 = time.perf_counter()
     res = VA.lambda_study(tasks, ctx, cfg)
     res["seconds"] = round(time.perf_counter() - t0, 1)

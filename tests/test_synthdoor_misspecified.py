@@ -147,3 +147,15 @@ def test_composition_counts_match_the_files(bench, tmp_path):
         assert row["queries"] == 3 and row["instances"] == sum(t.object == obj for t in tasks)
     assert comp["matterdoor"]["kitchen"] == {"contexts": 18, "queries": 180, "gt_queries": 41, "instances": 56}
     assert "| kitchen |" in open(files["table"]).read()
+
+
+def test_continuation_draws_keep_the_observed_instances(bench):
+    tasks, ctx = bench
+    rec = ctx[tasks[0].context]
+    seen = C.visible_instances(rec["visible_points"])
+    draws = VA.continuation_draws(rec, tasks[0].object, 2, np.random.default_rng(0), conditioned=False)
+    assert len(draws) == 2
+    for draw in draws:  # every observed instance is continued: some box of its class contains it
+        for lab, b in seen:
+            assert any(lb == lab and (bb[:3] <= b[:3] + 1e-9).all() and (bb[3:] >= b[3:] - 1e-9).all()
+                       for lb, bb in draw)

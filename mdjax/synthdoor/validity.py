@@ -69,6 +69,7 @@ class StudyConfig:
       tau: the hit tolerance of the Lemma check (m).
       seed: study seed.
       bootstrap: bootstrap resamples over tasks for the metric intervals.
+      continuation: also score the ``continuation`` sampler (a row keyed ``continuation``).
     """
 
     num_worlds: int = 32
@@ -80,6 +81,7 @@ class StudyConfig:
     tau: float = 1.0
     seed: int = 0
     bootstrap: int = 1000
+    continuation: bool = False
 
     def __post_init__(self):
         for f in ("num_worlds", "tv_draws", "reference_draws", "max_attempts", "bootstrap"):
@@ -163,6 +165,24 @@ def sampler_draws(rec, target: str, num: int, rng: np.random.Generator, *, lam: 
     for _ in range(num):
         _, inst, shift, _ = misspecified_sample(rec, target, rng, lam=lam, conditioned=conditioned, posterior=post)
         out.append([(int(i.label), i.box + np.array([shift, 0, 0, shift, 0, 0])) for i in inst])
+    return out
+
+
+def continuation_draws(rec, target: str, num: int, rng: np.random.Generator, *,
+                       conditioned: bool) -> list[list[tuple[int, np.ndarray]]]:
+    """``num`` layouts of the ``continuation`` sampler as ``[(label, AABB)]`` (continued + prior instances).
+
+    ``conditioned=False`` runs it with no target (nothing forced into the hidden part)."""
+    from mdjax.synthdoor.continuation import continuation_sample, visible_instances
+    from mdjax.synthdoor.prior import room_posterior
+    from mdjax.synthdoor.sampler import seen_classes
+
+    post = room_posterior(seen_classes(rec["visible_points"]))
+    seen = visible_instances(rec["visible_points"])
+    out = []
+    for _ in range(num):
+        _, inst = continuation_sample(rec, target if conditioned else None, rng, posterior=post, seen=seen)
+        out.append([(int(i.label), i.box) for i in inst])
     return out
 
 
@@ -250,12 +270,17 @@ def lambda_study(tasks, contexts, config: StudyConfig = StudyConfig(), *, progre
         it = tqdm(it, desc="reference draws", unit="ctx")
     for c in it:
         ref[c] = reference_draws(contexts[c], cfg.reference_draws, rng, max_attempts=cfg.max_attempts)
+    def draws(rec, t, n, lam, conditioned):
+        if lam == "continuation":
+            return continuation_draws(rec, t.object, n, rng, conditioned=conditioned)
+        return sampler_draws(rec, t.object, n, rng, lam=lam, conditioned=conditioned)
+
     eps_n = hoeffding_eps(cfg.num_worlds, cfg.delta)
     eps_b = hoeffding_eps(cfg.tv_draws, cfg.delta)
     hit = f"hit@{cfg.tau:g}"
     rows = []
-    for lam in cfg.lambdas:
-        lam = check_lambda(lam)
+    for lam in tuple(cfg.lambdas) + (("continuation",) if cfg.continuation else ()):
+        lam = lam if lam == "continuation" else check_lambda(lam)
         for c, ts in by_ctx.items():
             rec, r = contexts[c], ref[c]
             if r["accepted"] == 0:
@@ -266,8 +291,8 @@ def lambda_study(tasks, contexts, config: StudyConfig = StudyConfig(), *, progre
                 gt = np.asarray(t.gt_boxes[0], np.float64)
                 ev_ref = task_events(obs, r["hidden"], t.label, gt)
                 # unconditioned draws for det (a target-conditioned sampler always detects)
-                unc = sampler_draws(rec, t.object, cfg.num_worlds + cfg.tv_draws, rng, lam=lam, conditioned=False)
-                con = sampler_draws(rec, t.object, cfg.num_worlds + cfg.tv_draws, rng, lam=lam, conditioned=True)
+                unc = draws(rec, t, cfg.num_worlds + cfg.tv_draws, lam, False)
+                con = draws(rec, t, cfg.num_worlds + cfg.tv_draws, lam, True)
                 ev_u, ev_c = task_events(obs, unc, t.label, gt), task_events(obs, con, t.label, gt)
                 n = cfg.num_worlds
                 row = {"lam": lam, "task_id": t.task_id, "context": c, "room": t.room, "object": t.object,
@@ -289,8 +314,8 @@ def lambda_study(tasks, contexts, config: StudyConfig = StudyConfig(), *, progre
                 rows.append(row)
     brng = np.random.default_rng(cfg.seed + 1)
     per_lambda = {}
-    for lam in cfg.lambdas:
-        rs = [r for r in rows if r["lam"] == float(lam)]
+    for lam in tuple(cfg.lambdas) + (("continuation",) if cfg.continuation else ()):
+        rs = [r for r in rows if r["lam"] == (lam if lam == "continuation" else float(lam))]
         if not rs:
             continue
         m = {}
@@ -304,11 +329,11 @@ def lambda_study(tasks, contexts, config: StudyConfig = StudyConfig(), *, progre
             m[f"gap_{ev}"] = {"mean": float(np.mean([r[ev]["gap"] for r in rs])),
                               "ci95": _boot([r[ev]["gap"] for r in rs], cfg.bootstrap, brng)}
             m[f"lemma_{ev}"] = {"within": int(sum(r[ev]["within"] for r in rs)), "tasks": len(rs)}
-        per_lambda[f"{float(lam):g}"] = m
+        per_lambda[lam if lam == "continuation" else f"{float(lam):g}"] = m
     # a metric is valid when it gets worse from λ = 0 to λ = 1 beyond the intervals (worse: p_det, OPR
     # down; energy up), and is monotone in the means over the grid
     better_high = {"mOPR": True, "bOPR": True, "energy": False, "p_det_error": False}
-    for x in keys_all(per_lambda):
+    for x in per_lambda:
         per_lambda[x]["p_det_error"] = per_lambda[x]["gap_det"]
     valid = {}
     keys = [f"{float(x):g}" for x in cfg.lambdas if f"{float(x):g}" in per_lambda]
@@ -330,10 +355,6 @@ def lambda_study(tasks, contexts, config: StudyConfig = StudyConfig(), *, progre
     return {"config": dataclasses.asdict(cfg), "eps": {"N": eps_n, "B": eps_b},
             "reference": {c: {k: v for k, v in r.items() if k != "hidden"} for c, r in ref.items()},
             "per_lambda": per_lambda, "valid": valid, "per_task": rows}
-
-
-def keys_all(per_lambda: dict) -> list:
-    return list(per_lambda)
 
 
 def write_study(result: dict, out_dir) -> dict:
@@ -369,12 +390,13 @@ def write_study(result: dict, out_dir) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    lams = [float(x) for x in pl]
+    num = [x for x in pl if x != "continuation"]
+    lams = [float(x) for x in num]
     eps = result["eps"]["N"]
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     for ax, ev, title in ((axes[0], "det", "p_det (unconditioned)"), (axes[1], "hit", "hit@τ (unconditioned)")):
-        gap = [pl[x][f"gap_{ev}"]["mean"] for x in pl]
-        tv = [pl[x][f"tv_{ev}"]["mean"] for x in pl]
+        gap = [pl[x][f"gap_{ev}"]["mean"] for x in num]
+        tv = [pl[x][f"tv_{ev}"]["mean"] for x in num]
         ax.plot(lams, gap, "o-", label="|p̂ − p| (mean over tasks)")
         ax.plot(lams, tv, "s--", label="TV (event)")
         ax.plot(lams, [eps + v for v in tv], "k:", label="ε_N + TV")
