@@ -7,7 +7,9 @@ per task, then per sample: build the sample's tree and query both
 directions). Our figures are the host entry point ``chamfer_batch`` end to
 end, so grid mode includes its voxel-count pass that sizes the capacity.
 Compile time is measured separately from run time (first call minus the best
-of ``repeats`` later calls). The CPU is shared: compare figures from one run.
+later call). The timed rounds interleave cKDTree and each of our modes, and
+each figure is its best over ``repeats`` rounds, so all figures see the same
+load. The CPU is shared: compare figures from one run.
 
     python experiments/chamfer_timing.py --samples 4 --m 20000 --p 20000 [--dense] [--json out.json]
 
@@ -82,9 +84,12 @@ def _ckdtree_ms(samples, gt, workers, repeats):
 
 
 def _ours_ms(points, gt, repeats, **kw):
+    """``(best ms/sample, first-call ms, cd)``: the first call includes the compile."""
     t0 = time.perf_counter()
     cd = jax.block_until_ready(C.chamfer_batch(points, gt, **kw))
     first = time.perf_counter() - t0
+    if repeats == 0:
+        return np.nan, 1e3 * first, np.asarray(cd)
     best = np.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -122,24 +127,36 @@ def measure(num_samples=4, m=20000, p=20000, seed=0, *, voxel=C.DEFAULT_VOXEL, r
     rng = np.random.default_rng(seed)
     gt = room_cloud(rng, p)
     samples = np.stack([room_cloud(rng, m, jitter=0.03) for _ in range(num_samples)])
-    ck_ms, ref = _ckdtree_ms(samples, gt, -1, repeats)
-    ck1_ms, _ = _ckdtree_ms(samples, gt, 1, 1)
     res = dict(num_samples=num_samples, m=m, p=p, seed=seed, voxel=voxel, form=form,
-               search="pruned",
-               device=str(jax.devices()[0]), ckdtree_ms=ck_ms, ckdtree_1thread_ms=ck1_ms,
-               grid_bound_m=C.grid_bound(voxel),
+               search="pruned", device=str(jax.devices()[0]), grid_bound_m=C.grid_bound(voxel),
                grid_capacity=C.grid_capacity(jnp.asarray(samples), jnp.asarray(gt), voxel=voxel),
+               timing="best of `repeats` rounds; each round times cKDTree and every mode back to back",
                chamfer_ratio_vs_ckdtree={},
                chamfer_ratio_vs_ckdtree_1thread={})
     pts, g = jnp.asarray(samples), jnp.asarray(gt)
     runs = [(mode, dict(mode=mode)) for mode in modes]
     if dense:
         runs.append(("exact_dense", dict(mode="exact", search="dense")))
-    for mode, kw in runs:
-        ms, compile_ms, cd = _ours_ms(pts, g, repeats, voxel=voxel, form=form, **kw)
+    first = {}
+    for mode, kw in runs:  # compile (and the first run)
+        first[mode] = _ours_ms(pts, g, 0, voxel=voxel, form=form, **kw)[1]
+    ck_ms = ck1_ms = np.inf
+    best = {mode: np.inf for mode, _ in runs}
+    out = {}
+    for _ in range(repeats):  # interleaved, so that every figure sees the same load
+        t, ref = _ckdtree_ms(samples, gt, -1, 1)
+        ck_ms = min(ck_ms, t)
+        ck1_ms = min(ck1_ms, _ckdtree_ms(samples, gt, 1, 1)[0])
+        for mode, kw in runs:
+            t0 = time.perf_counter()
+            out[mode] = np.asarray(jax.block_until_ready(C.chamfer_batch(pts, g, voxel=voxel, form=form, **kw)))
+            best[mode] = min(best[mode], 1e3 * (time.perf_counter() - t0) / num_samples)
+    res.update(ckdtree_ms=ck_ms, ckdtree_1thread_ms=ck1_ms)
+    for mode, _ in runs:
+        ms = best[mode]
         res[f"{mode}_ms"] = ms
-        res[f"{mode}_compile_ms"] = compile_ms
-        res[f"{mode}_max_abs_err_m"] = float(np.max(np.abs(cd - ref)))
+        res[f"{mode}_compile_ms"] = max(first[mode] - ms * num_samples, 0.0)
+        res[f"{mode}_max_abs_err_m"] = float(np.max(np.abs(out[mode] - ref)))
         res["chamfer_ratio_vs_ckdtree"][mode] = ck_ms / ms
         res["chamfer_ratio_vs_ckdtree_1thread"][mode] = ck1_ms / ms
     return res
