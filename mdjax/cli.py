@@ -20,7 +20,7 @@ def _register_all() -> None:
     from importlib.metadata import entry_points
 
     for name in ("mdjax.cli_gen", "mdjax.cli_collide", "mdjax.cli_plan", "mdjax.cli_synthdoor", "mdjax.cli_reproduce",
-                 "mdjax.cli_matterport", "mdjax.cli_results"):
+                 "mdjax.cli_matterport", "mdjax.cli_results", "mdjax.cli_view"):
         importlib.import_module(name).register(app, eval_app)
     # command groups of packages above mdjax (perception), announced in pyproject.toml; never imported by name
     for ep in entry_points(group="mdjax.cli"):
