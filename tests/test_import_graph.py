@@ -106,9 +106,15 @@ def test_no_module_of_a_higher_layer_named_in_a_string(graph):
     assert not bad, "\n".join(bad)
 
 
+#: Files allowed to load code by path, and why: only a user's own file named on the command line,
+#: never a module of this repository.
+BY_PATH_ALLOWED = {"mdjax/plugins.py": "eval gen --plugin FILE.py executes the user's metric file"}
+
+
 def test_no_loading_by_path(graph):
     _, _, by_path = graph
-    assert not by_path, "code loaded by file path:\n" + "\n".join(by_path)
+    bad = [b for b in by_path if b.split(":")[0] not in BY_PATH_ALLOWED]
+    assert not bad, "code loaded by file path:\n" + "\n".join(bad)
 
 
 def test_no_import_circle(graph):
