@@ -53,7 +53,7 @@ def gen_table(result: dict, *, style: str = "text") -> str:
     head = table(header, rows, style=style)
     scal = [["tasks", agg["num_tasks"]], ["samples per task", agg["num_samples"]],
             ["p_det", agg["p_det"]],
-            ["p_det interval", f"[{fmt(agg['p_det_interval']['lo'])}, {fmt(agg['p_det_interval']['hi'])}]"],
+            ["p_det interval (mc_worlds)", f"[{fmt(agg['p_det_interval']['lo'])}, {fmt(agg['p_det_interval']['hi'])}]"],
             ["energy (m)", agg["energy"]], [f"chamfer (m, {agg['chamfer_mode']})", agg["chamfer"]],
             ["chamfer_min (m)", agg["chamfer_min"]], ["D_sem", agg["D_sem"]], ["D_sem uniform", agg["D_sem_uniform"]]]
     cov = agg.get("coverage")
