@@ -24,7 +24,8 @@ def view_cmd(
     from mdjax import viewer
 
     try:
-        counts = viewer.record(tasks, worlds, task_id=task, plan_path=plan, gt_path=gt, samples=samples, roadmap=roadmap,
+        counts = viewer.record(tasks, worlds, task_id=task, plan_path=plan, gt_path=gt, samples=samples,
+                               roadmap=roadmap,
                                save=save, spawn=save is None)
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)

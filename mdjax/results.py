@@ -189,7 +189,8 @@ def kind_of(rep) -> str | None:
         return None
     if isinstance(rep.get("K"), list) and isinstance(rep.get("tau"), list) and isinstance(rep.get("aggregate"), dict):
         return "gen"
-    if isinstance(rep.get("tasks"), list) and isinstance(rep.get("summary"), dict) and "task_intervals" in rep["summary"]:
+    summary = rep.get("summary")
+    if isinstance(rep.get("tasks"), list) and isinstance(summary, dict) and "task_intervals" in summary:
         return "plan"
     return None
 

@@ -73,7 +73,8 @@ def inputs(tmp_path_factory):
         ["eval", "gen", "--tasks", str(ex / "tasks.jsonl"), "--worlds", str(ex / "worlds.npz"), "--K", "1,2",
          "--out", str(d / "gen.json"), "--no-progress", "--chamfer", "grid"],
         ["eval", "plan", "--tasks", str(d / "tasks.jsonl"), "--worlds", str(d / "worlds.npz"), "--gt",
-         str(d / "gt.npz"), "--out", str(d / "plan.json"), "--num-nodes", "60", "--neighbours", "6", "--resamples", "50",
+         str(d / "gt.npz"), "--out", str(d / "plan.json"), "--num-nodes", "60", "--neighbours", "6",
+         "--resamples", "50",
          "--no-progress"],
         ["collide", "--worlds", str(d / "worlds.npz"), "--configs", str(d / "c.npy"), "--out", str(d / "o.npy")],
     ], d

@@ -84,7 +84,8 @@ def test_instance_boxes_two_blobs():
     other = np.c_[rng.uniform(0, 3, (20, 3)), np.zeros(20)]
     boxes = viewer.instance_boxes(np.r_[a, b, other], TARGET)
     boxes = boxes[np.argsort(boxes[:, 0])]
-    np.testing.assert_allclose(boxes, [np.r_[a[:, :3].min(0), a[:, :3].max(0)], np.r_[b[:, :3].min(0), b[:, :3].max(0)]])
+    expect = [np.r_[c[:, :3].min(0), c[:, :3].max(0)] for c in (a, b)]
+    np.testing.assert_allclose(boxes, expect)
 
 
 def test_export_ply_reads_back(run, tmp_path):
