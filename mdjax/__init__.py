@@ -12,6 +12,7 @@ The public facade; modules hold the implementations:
 """
 
 from mdjax import baselines
+from mdjax.provenance import mdjax_version as _mdjax_version
 from mdjax.bounds import Estimate, hoeffding_eps, hoeffding_n, interval
 from mdjax.estimators import empirical_prior, p_det, p_det_reg
 from mdjax.generative import GenConfig, evaluate_gen
@@ -20,6 +21,8 @@ from mdjax.registry import METRICS, Metric, MetricRegistry, TaskContext
 from mdjax.tasks import SearchVolume, Task, read_tasks, write_tasks
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 from mdjax.worlds import Worlds, bucket_size, pad_clouds
+
+__version__ = _mdjax_version()
 
 __all__ = [
     "DEFAULT_VOCAB", "Estimate", "GenConfig", "METRICS", "Metric", "MetricRegistry", "SearchVolume", "Task",
