@@ -327,22 +327,21 @@ ABLATION_FIELDS = (("p_tgt", "Final tgt."), ("p_coll", "Coll."), ("d_tgt", "d_tg
                    ("c_f", "C_f"), ("safe_reach", "Safe reach"))
 
 
+def _plan_means(results, fields):
+    plan = C.need_plan(results)
+    header = ["Method", *(h for _, h in fields)]
+    rows = [[C.PLAN_NAMES[m], *(_plan_mean(plan["tasks"], m, f) for f, _ in fields)] for m in _plan_methods(plan)]
+    return header, rows
+
+
 def table_planning_main(results):
     """tab:planning_main — per method: p_tgt, p_coll, d_tgt, d_traj, chi_GT, C_f (means over tasks)."""
-    plan = C.need_plan(results)
-    header = ["Method", *(h for _, h in MAIN_FIELDS)]
-    rows = [[C.PLAN_NAMES[m], *(_plan_mean(plan["tasks"], m, f) for f, _ in MAIN_FIELDS)]
-            for m in _plan_methods(plan)]
-    return header, rows
+    return _plan_means(results, MAIN_FIELDS)
 
 
 def table_planning_ablation_overall(results):
     """tab:planning_ablation_overall — per method: reach, collision, d_tgt, chi_GT, C_f, safe reach."""
-    plan = C.need_plan(results)
-    header = ["Method", *(h for _, h in ABLATION_FIELDS)]
-    rows = [[C.PLAN_NAMES[m], *(_plan_mean(plan["tasks"], m, f) for f, _ in ABLATION_FIELDS)]
-            for m in _plan_methods(plan)]
-    return header, rows
+    return _plan_means(results, ABLATION_FIELDS)
 
 
 def _paired(results) -> dict:

@@ -72,59 +72,9 @@ Modules: :mod:`.scoring` (score, policy, groups, sweep, accounting), :mod:`.cali
 (the calibrated model, reliability, ECE, log-loss), :mod:`.study` (:func:`gate_study`: files, tables, plots).
 """
 
-from mdjax.synthdoor.gate.scoring import (  # noqa: F401
-    GAMMA,
-    GAMMAS,
-    GROUPS,
-    POSTERIOR_FLOOR,
-    RoomPosteriorFn,
-    _check_gamma,
-    _read_jsonl,
-    breakpoint_row,
-    context_posteriors,
-    gamma_sweep,
-    gate_accounting,
-    gate_groups,
-    gate_scores,
-    load_gate_inputs,
-    visible_posterior,
-)
-from mdjax.synthdoor.gate.calibration import (  # noqa: F401
-    CV_FOLDS,
-    Calibration,
-    ECE_BINS,
-    L2_GRID,
-    LOGLOSS_EPS,
-    SPLIT_NAMES,
-    TABLE_EPS,
-    _bce,
-    _fitter,
-    _fold_ids,
-    _log_posterior,
-    _model_prob,
-    calibrate,
-    calibrated_scores,
-    expected_calibration_error,
-    log_loss,
-    reliability_bins,
-    split_contexts,
-)
-from mdjax.synthdoor.gate.study import (  # noqa: F401
-    ACCOUNT_HEADER,
-    ROOM_NAMES,
-    ROOM_SHORT,
-    SWEEP_HEADER,
-    _account_rows,
-    _json_float,
-    _new_fig,
-    _save_fig,
-    _write_tables,
-    gate_study,
-    heatmap_panels,
-    plot_heatmaps,
-    plot_reliability,
-    plot_sweep,
-    sweep_rows,
-)
+from mdjax.synthdoor.gate import calibration, scoring, study
+from mdjax.synthdoor.gate.calibration import *  # noqa: F401,F403
+from mdjax.synthdoor.gate.scoring import *  # noqa: F401,F403
+from mdjax.synthdoor.gate.study import *  # noqa: F401,F403
 
-__all__ = ['ACCOUNT_HEADER', 'CV_FOLDS', 'Calibration', 'ECE_BINS', 'GAMMA', 'GAMMAS', 'GROUPS', 'L2_GRID', 'LOGLOSS_EPS', 'POSTERIOR_FLOOR', 'ROOM_NAMES', 'ROOM_SHORT', 'RoomPosteriorFn', 'SPLIT_NAMES', 'SWEEP_HEADER', 'TABLE_EPS', 'breakpoint_row', 'calibrate', 'calibrated_scores', 'context_posteriors', 'expected_calibration_error', 'gamma_sweep', 'gate_accounting', 'gate_groups', 'gate_scores', 'gate_study', 'heatmap_panels', 'load_gate_inputs', 'log_loss', 'plot_heatmaps', 'plot_reliability', 'plot_sweep', 'reliability_bins', 'split_contexts', 'sweep_rows', 'visible_posterior']
+__all__ = scoring.__all__ + calibration.__all__ + study.__all__

@@ -263,3 +263,8 @@ def split_contexts(context_ids: Sequence[str], fraction: float, seed: int) -> di
     perm = np.random.default_rng(int(seed)).permutation(len(ids))
     cal = {ids[i] for i in perm[:n_cal]}
     return {c: SPLIT_NAMES[0] if c in cal else SPLIT_NAMES[1] for c in ids}
+
+
+__all__ = ["CV_FOLDS", "Calibration", "ECE_BINS", "L2_GRID", "LOGLOSS_EPS", "SPLIT_NAMES", "TABLE_EPS",
+           "calibrate", "calibrated_scores", "expected_calibration_error", "log_loss", "reliability_bins",
+           "split_contexts"]

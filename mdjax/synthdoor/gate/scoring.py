@@ -214,3 +214,8 @@ def gate_accounting(scores, groups, keys, names: Sequence[str]) -> list[dict]:
                      "gt_recall": tp / (tp + fn) if tp + fn else None,
                      "plausibility_precision": (npass - unl) / npass if npass else None})
     return rows
+
+
+__all__ = ["GAMMA", "GAMMAS", "GROUPS", "POSTERIOR_FLOOR", "RoomPosteriorFn", "breakpoint_row",
+           "context_posteriors", "gamma_sweep", "gate_accounting", "gate_groups", "gate_scores",
+           "load_gate_inputs", "visible_posterior"]

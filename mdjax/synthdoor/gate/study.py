@@ -314,3 +314,7 @@ def gate_study(bench_dir, out_dir, *, gamma: float = GAMMA, gammas: Sequence[flo
                                                                                         "contexts.jsonl")})
     write_json(out / "summary.json", summary)
     return summary
+
+
+__all__ = ["ACCOUNT_HEADER", "ROOM_NAMES", "ROOM_SHORT", "SWEEP_HEADER", "gate_study", "heatmap_panels",
+           "plot_heatmaps", "plot_reliability", "plot_sweep", "sweep_rows"]
