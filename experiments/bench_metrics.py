@@ -210,7 +210,8 @@ def main(argv=None):
                         raise SystemExit(f"mismatch task {lo + i} sample {s}: ours {ours} ref {d_ref}")
             t_ref_place += time.perf_counter() - t0
             ref_done += n_ref
-        print(f"  chunk {lo // args.chunk + 1}/{math.ceil(args.tasks / args.chunk)}", file=sys.stderr, end="\r")
+        print(f"  chunk {lo // args.chunk + 1}/{math.ceil(args.tasks / args.chunk)}: placement {dt:.2f} s "
+              f"(capacity {buffers.capacity}, grid {buffers.grid})", file=sys.stderr)
     t_ref_place *= args.tasks / ref_done
     d, c, det, tgt = (np.concatenate(a) for a in (d_all, c_all, det_all, tgt_all))
     ks, taus = jnp.asarray(KS, jnp.int32), jnp.asarray(TAUS, jnp.float32)

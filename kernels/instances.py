@@ -15,6 +15,10 @@ For one world and a queried label:
    voxel, modulo the grid shape; every point checks that its cell holds its
    own voxel, so any aliasing (target points spanning more voxels than the
    grid along an axis) is detected and reported, never silently merged.
+   Voxels that lose their cell (far-apart instances wrapping onto the same
+   cells) try three multiplicative-hash tables of the same size in turn, so
+   the host's grid growth (a recompile) is needed only when a voxel loses
+   all four probes.
    Components come from min-label propagation over the 26 neighbour cells
    with hooking (each node also pushes the smallest label it sees to its
    current root, as in Shiloach–Vishkin) and pointer jumping, until a fixed
@@ -33,6 +37,7 @@ results never depend on the buffer sizes.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -44,7 +49,9 @@ from mdjax_kernels.common import aabb_centre, aabb_gap, labels
 _OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
                      if (dx, dy, dz) != (0, 0, 0)], np.int32)
 _OFFSET_KEYS = (_OFFSETS[:, 0] << 20) + (_OFFSETS[:, 1] << 10) + _OFFSETS[:, 2]
-_MAX_EXTENT = 1021  # rel + 1 ± 1 must stay inside 10 bits
+_MAX_EXTENT = 1021
+#: Odd multipliers of the hash tables after the local grid (Fibonacci, then two other odd constants).
+_PROBE_MULTIPLIERS = (0x9E3779B1, 0x85EBCA77, 0xC2B2AE3D)  # rel + 1 ± 1 must stay inside 10 bits
 DEFAULT_GRID = (32, 32, 16)
 
 
@@ -111,10 +118,10 @@ def target_slots(points, label, *, capacity: int, presorted: bool):
     return jnp.where(live, jnp.minimum(idx, m - 1), 0), live, count
 
 
-def _hash2(key, size: int):
-    """Multiplicative (Fibonacci) hash of packed keys into ``[0, size)`` (size a power of two)."""
+def _hash2(key, size: int, mult: int = 0x9E3779B1):
+    """Multiplicative hash of packed keys into ``[0, size)`` (size a power of two, ``mult`` odd)."""
     bits = int(size).bit_length() - 1
-    h = key.astype(jnp.uint32) * jnp.uint32(0x9E3779B1)
+    h = key.astype(jnp.uint32) * jnp.uint32(mult)
     return (h >> jnp.uint32(32 - bits)).astype(jnp.int32)
 
 
@@ -154,22 +161,32 @@ def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAU
     t1 = jnp.full((ncell,), -1, jnp.int32).at[jnp.where(live, h1, ncell)].max(ar, mode="drop")
     r1 = t1[h1]
     win1 = live & (key[r1] == key)
-    # probe 2: voxels that lost a cell of probe 1 (e.g. far-apart instances) go to a
-    # multiplicative-hash table of the same size; only a voxel that loses both is "aliased"
-    lose = live & ~win1
-    h2 = _hash2(key, ncell)
-    t2 = jnp.full((ncell,), -1, jnp.int32).at[jnp.where(lose, h2, ncell)].max(ar, mode="drop")
-    r2 = t2[h2]
-    win2 = lose & (key[r2] == key)
-    rep = jnp.where(win1, r1, jnp.where(win2, r2, ar))
-    aliased = jnp.any(lose & ~win2) | jnp.any(extent > _MAX_EXTENT)
+    # probes 2..: voxels that lost every earlier probe (e.g. far-apart instances that wrap onto the
+    # same cells of the local grid) go to multiplicative-hash tables of the same size, one per probe,
+    # with different multipliers; only a voxel that loses all of them is "aliased"
+    tables = [t1]
+    hashes = [cell]
+    win = win1
+    rep = jnp.where(win1, r1, ar)
+    for mult in _PROBE_MULTIPLIERS:
+        h = functools.partial(_hash2, size=ncell, mult=mult)
+        lose = live & ~win
+        hk = h(key)
+        t = jnp.full((ncell,), -1, jnp.int32).at[jnp.where(lose, hk, ncell)].max(ar, mode="drop")
+        r = t[hk]
+        won = lose & (key[r] == key)
+        rep = jnp.where(won, r, rep)
+        win = win | won
+        tables.append(t)
+        hashes.append(h)
+    aliased = jnp.any(live & ~win) | jnp.any(extent > _MAX_EXTENT)
     nkey = key[:, None] + jnp.asarray(_OFFSET_KEYS)[None, :]  # [P 26]
-    n1 = t1[cell(nkey)]
-    n2 = t2[_hash2(nkey, ncell)]
-    ok1 = (n1 >= 0) & (key[jnp.maximum(n1, 0)] == nkey)
-    ok2 = (n2 >= 0) & (key[jnp.maximum(n2, 0)] == nkey)
-    # the neighbour voxel's canonical representative: its probe-1 winner, else its probe-2 one
-    nrep = jnp.where(ok1, n1, jnp.where(ok2, n2, -1))
+    # the neighbour voxel's canonical representative: the winner of the first probe that holds it
+    nrep = jnp.full(nkey.shape, -1, jnp.int32)
+    for t, h in zip(tables[::-1], hashes[::-1]):
+        n = t[h(nkey)]
+        ok = (n >= 0) & (key[jnp.maximum(n, 0)] == nkey)
+        nrep = jnp.where(ok, n, nrep)
     nbr = jnp.where((nrep >= 0) & live[:, None], rep[jnp.maximum(nrep, 0)], rep[:, None])
 
     def step(state):
