@@ -96,6 +96,9 @@ def eval_plan(
     fuse_visible: bool = typer.Option(O.FUSE_VISIBLE, help=O.FUSE_VISIBLE_HELP),
     resamples: int = typer.Option(10_000, help="Bootstrap resamples."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
+    ompl_log: Optional[Path] = typer.Option(None, "--ompl-log", help="Also write an OMPL benchmark log (priors = "
+                                                                    "planners, tasks = runs) for "
+                                                                    "ompl_benchmark_statistics.py / Planner Arena."),
     allow_path_outside: bool = typer.Option(False, help="Allow gt_points paths outside the tasks file's folder."),
 ):
     """Plans every task with Uniform, 1-sample, Ours and GT oracle; replays against GT."""
@@ -151,8 +154,14 @@ def eval_plan(
 
     gt_files = {f"gt_points[{t.task_id}]": tasks.parent / t.gt_points_path for t in task_list
                 if gt is None and t.gt_points_path is not None}
-    write_json(out, stamp({"config": _config_json(cfg), "gt_format": GT_FORMAT, "tasks": results, "summary": summary},
-                          inputs={"tasks": tasks, "worlds": worlds, "gt": gt, **gt_files}))
+    report = stamp({"config": _config_json(cfg), "gt_format": GT_FORMAT, "tasks": results, "summary": summary},
+                   inputs={"tasks": tasks, "worlds": worlds, "gt": gt, **gt_files})
+    write_json(out, report)
+    if ompl_log is not None:
+        from mdjax.ompl_log import write_benchmark_log
+
+        write_benchmark_log(report, ompl_log, name=out.stem)
+        typer.echo(f"wrote {ompl_log} (OMPL benchmark log)")
     for line in format_table(summary):
         typer.echo(line)
     typer.echo(f"wrote {out}")

@@ -36,7 +36,8 @@ def run_dir(tmp_path_factory):
     save_worlds(d / "gt.npz", gt[None, None], task_ids=["t0"])
     res = runner.invoke(app, ["eval", "plan", "--tasks", str(d / "tasks.jsonl"), "--worlds", str(d / "worlds.npz"),
                               "--gt", str(d / "gt.npz"), "--out", str(d / "results" / "plan.json"), "--num-nodes",
-                              "40", "--neighbours", "6", "--resamples", "30", "--no-progress"])
+                              "40", "--neighbours", "6", "--resamples", "30", "--no-progress",
+                              "--ompl-log", str(d / "plan.log")])
     assert res.exit_code == 0, res.output
     (d / "results" / "summary.json").write_text(json.dumps({"not": "a report"}))  # ignored
     return d
@@ -133,3 +134,26 @@ def test_parquet_equals_csv_and_bad_outputs(run_dir, tmp_path):
     (tmp_path / "empty").mkdir()
     res = runner.invoke(app, ["results", "collect", str(tmp_path / "empty"), "--out", str(tmp_path / "e.csv")])
     assert res.exit_code == 2 and "no eval gen" in res.output
+
+
+@pytest.mark.slow
+def test_ompl_benchmark_log_round_trip(run_dir, tmp_path):
+    """eval plan --ompl-log through ompl's own benchmark statistics script into its SQLite database."""
+    stats = pytest.importorskip("ompl._benchmark_statistics", reason="the ompl package ships the statistics script")
+    import sqlite3
+
+    plan = json.loads((run_dir / "results" / "plan.json").read_text())
+    db = tmp_path / "plan.db"
+    stats.readBenchmarkLog(str(db), [str(run_dir / "plan.log")], False)
+    con = sqlite3.connect(db)
+    planners = dict(con.execute("SELECT id, name FROM plannerConfigs").fetchall())
+    assert sorted(planners.values()) == sorted(plan["tasks"][0]["methods"])
+    assert con.execute("SELECT runcount FROM experiments").fetchone()[0] == len(plan["tasks"])
+    rows = con.execute("SELECT plannerid, solved, solution_length, p_tgt, p_coll, chi_gt FROM runs ORDER BY id")
+    rows = rows.fetchall()
+    assert len(rows) == len(planners) * len(plan["tasks"])
+    for pid, solved, length, p_tgt, p_coll, chi in rows:
+        m = plan["tasks"][0]["methods"][planners[pid]]
+        assert bool(solved) == m["path_found"]
+        assert (length, p_tgt, p_coll, chi) == pytest.approx(
+            (m["planned_length"], m["metrics"]["p_tgt"], m["metrics"]["p_coll"], m["metrics"]["chi_gt"]))
