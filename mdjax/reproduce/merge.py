@@ -12,6 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from mdjax.io import write_json
+from mdjax.provenance import stamp
 from mdjax.reproduce.config import PLAN_SOURCE, ReproduceConfig, gen_shard_path, load_npz, plan_shard_path, shards
 from mdjax.reproduce.generation import gen_config, plan_config, registered_metrics
 from mdjax.tasks import Task
@@ -44,9 +45,10 @@ def stage_merge(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task]) -> dict:
         if SOURCES.get(method).deterministic:     # one hypothesis tiled to N: no Monte-Carlo interval
             gcfg = dataclasses.replace(gcfg, deterministic=True)
         replicated = SOURCES.get(method).replicated
-        stats_list, sec = [], np.zeros(2)
+        stats_list, sec, inputs = [], np.zeros(2), {}
         for u in cfg.replicates_of(method):
             files = [gen_shard_path(state, method, s, u, replicated=replicated) for s in range(len(ranges))]
+            inputs.update({f.relative_to(out).as_posix(): f for f in files})
             st = _concat(files)
             sec += st.pop("seconds")
             stats_list.append(st)
@@ -55,6 +57,8 @@ def stage_merge(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task]) -> dict:
         rep["num_samples"] = cfg.samples_of(method)
         seconds[method] = {"worlds": float(sec[0]), "metrics": float(sec[1])}
         rep["seconds"] = seconds[method]
+        rep = stamp(rep, command="mdjax reproduce", inputs=inputs,
+                    settings={"method": method, "gen_config": gcfg, "reproduce": cfg.to_json()})
         write_json(res / "gen" / f"{method}.json", rep)
     return seconds
 
@@ -83,9 +87,11 @@ def merge_plans(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], *, gate_
     writes ``results/plan.json``; returns it and the planning compute seconds."""
     from mdjax import planning as P
 
-    results, secs = [], 0.0
+    results, secs, inputs = [], 0.0, {}
     for s in range(len(shards(len(tasks), cfg.shard_tasks))):
-        d = json.loads(plan_shard_path(out / "state", s).read_text())
+        f = plan_shard_path(out / "state", s)
+        inputs[f.relative_to(out).as_posix()] = f
+        d = json.loads(f.read_text())
         results += d["tasks"]
         secs += d["seconds"]
     summary = rename_plan_methods(P.summarize(results))
@@ -96,5 +102,7 @@ def merge_plans(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], *, gate_
     for r in results:
         r["gate_group"] = (gate_groups or {}).get(r["task_id"])
     plan = {"config": plan_config(cfg).to_json(), "tasks": results, "summary": summary}
+    plan = stamp(plan, command="mdjax reproduce", inputs=inputs,
+                 settings={"plan_config": plan["config"], "reproduce": cfg.to_json()})
     write_json(out / "results" / "plan.json", plan)
     return plan, secs

@@ -89,6 +89,12 @@ def summary_json(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
     summary = {"config": cfg.to_json(), "gen": gen, "plan": plan, "plan_paired_bootstrap": paired,
                "plan_calibration": plan_calibration, "plan_roadmap_sensitivity": plan_sensitivity,
                "runtime": runtime, "checks": checks(gen, plan, paired)}
+    from mdjax.provenance import stamp
+
+    inputs = {f.relative_to(out).as_posix(): f for f in sorted((res / "gen").glob("*.json"))}
+    if pf.is_file():
+        inputs[pf.relative_to(out).as_posix()] = pf
+    summary = stamp(summary, command="mdjax reproduce", settings=cfg.to_json(), inputs=inputs)
     write_json(out / "summary.json", summary)
     return summary
 
