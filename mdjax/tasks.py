@@ -195,7 +195,10 @@ def parse_task(obj: dict, *, base_dir: str | os.PathLike = ".", vocab: Vocabular
         volume = SearchVolume.parse(obj["search_volume"], field=f"{where}.search_volume")
     start = None
     if obj.get("start") is not None:
-        start = np.asarray(obj["start"], dtype=np.float64)
+        try:
+            start = np.asarray(obj["start"], dtype=np.float64)
+        except (TypeError, ValueError):
+            validate.fail(f"{where}.start", "[x, y, theta] numbers", obj["start"])
         if start.shape != (3,) or not np.isfinite(start).all():
             validate.fail(f"{where}.start", "[x, y, theta] finite", obj["start"])
         if np.abs(start[:2]).max() > validate.COORD_LIMIT:
