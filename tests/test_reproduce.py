@@ -32,7 +32,7 @@ def _register_toy():
 
 
 def _tiny(**kw):
-    base = dict(contexts=2, samples=4, uniform_seeds=2, plan_nodes=150, plan_k=10, shard_tasks=4,
+    base = dict(contexts=2, samples=4, uniform_seeds=2, plan_nodes=150, plan_k=10, shard_tasks=1,
                 methods=("room_prior", "no_generation", "uniform", "centroid", "gt_oracle", TOY), qualitative=2,
                 gate=False)
     base.update(kw)
