@@ -195,7 +195,7 @@ def frechet(p, n_p, q, n_q):
     return at_last_row[n_p + n_q - 2]
 
 
-def bootstrap_indices(key, num_tasks: int, num_resamples: int):
+def bootstrap_indices(key, *, num_tasks: int, num_resamples: int):
     """i32[B T] task indices resampled with replacement (one row per resample)."""
     keys = jax.random.split(key, num_resamples)
     return jax.vmap(lambda k: jax.random.randint(k, (num_tasks,), 0, num_tasks))(keys)
@@ -221,7 +221,7 @@ def paired_bootstrap(key, a, b, mask, *, num_resamples=10_000, level=0.95):
     t = a.shape[0]
     delta = jnp.where(mask, a - b, 0.0)
     w = mask.astype(jnp.float32)
-    idx = bootstrap_indices(key, t, num_resamples)
+    idx = bootstrap_indices(key, num_tasks=t, num_resamples=num_resamples)
 
     def one(ix):
         s = jnp.sum(w[ix])
@@ -284,13 +284,13 @@ def paired_counts(ours: ReplayMetrics, base: ReplayMetrics) -> PairedCounts:
         num_tasks=jnp.int32(ours.p_tgt.shape[0]))
 
 
-def cluster_resample_counts(key, num_clusters: int, num_resamples: int):
+def cluster_resample_counts(key, *, num_clusters: int, num_resamples: int):
     """i32[B C] how often each cluster is drawn in each of ``B`` resamples of ``C`` clusters.
 
     Resample ``b`` draws ``C`` cluster indices uniformly with replacement
     (:func:`bootstrap_indices`); row ``b`` counts them.
     """
-    idx = bootstrap_indices(key, num_clusters, num_resamples)
+    idx = bootstrap_indices(key, num_tasks=num_clusters, num_resamples=num_resamples)
     return jax.vmap(lambda ix: jnp.bincount(ix, length=num_clusters))(idx).astype(jnp.int32)
 
 
@@ -322,7 +322,8 @@ def cluster_bootstrap_means(key, values, mask, cluster, *, num_clusters, num_res
     v = jnp.where(mask, values, 0.0)
     s_c = jax.ops.segment_sum(v, cluster, num_segments=num_clusters)   # [C M]
     w_c = jax.ops.segment_sum(w, cluster, num_segments=num_clusters)   # [C M]
-    counts = cluster_resample_counts(key, num_clusters, num_resamples).astype(jnp.float32)  # [B C]
+    counts = cluster_resample_counts(key, num_clusters=num_clusters,
+                                     num_resamples=num_resamples).astype(jnp.float32)  # [B C]
     num = counts @ s_c
     den = counts @ w_c
     means = jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), jnp.nan)

@@ -30,10 +30,7 @@ ARRAY_DOC = r"(f32|f64|i32|i64|u32|bool|int32|float32)\["
 
 # Known violations in modules other than this suite's owner's; each must be
 # fixed at its source, after which the strict xfail fails and the entry goes.
-KNOWN = {
-    ("replay", "bootstrap_indices"): "num_tasks/num_resamples are static shape options passed positionally",
-    ("replay", "cluster_resample_counts"): "num_clusters/num_resamples are static shape options passed positionally",
-}
+KNOWN: dict = {}
 
 
 def _public_functions():

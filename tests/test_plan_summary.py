@@ -48,7 +48,7 @@ def test_clustered_bootstrap_equals_brute_force_loop():
     key = jax.random.key(5)
     point, means = R.cluster_bootstrap_means(key, vals, mask, cl, num_clusters=c, num_resamples=300)
     means = np.asarray(means)
-    idx = np.asarray(R.bootstrap_indices(key, c, 300))  # the clusters drawn in each resample
+    idx = np.asarray(R.bootstrap_indices(key, num_tasks=c, num_resamples=300))  # the clusters drawn in each resample
     for b in range(300):
         keep = np.concatenate([np.flatnonzero(cl == k) for k in idx[b]])  # every task of every drawn cluster
         for m in range(2):

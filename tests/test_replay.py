@@ -139,7 +139,7 @@ def test_paired_bootstrap_matches_numpy():
     d = (a - b)[mask]
     assert point == pytest.approx(d.mean(), rel=1e-5)
     # the same resamples in numpy give the same interval
-    idx = np.asarray(R.bootstrap_indices(key, t, 4000))
+    idx = np.asarray(R.bootstrap_indices(key, num_tasks=t, num_resamples=4000))
     dm = np.where(mask, a - b, 0.0)
     means = dm[idx].sum(1) / mask[idx].sum(1)
     assert lo == pytest.approx(np.quantile(means, 0.025), rel=1e-4)
