@@ -189,6 +189,17 @@ def as_delta(delta, *, field: str = "delta") -> float:
     return d
 
 
+def as_unit(value, *, field: str) -> float:
+    """A number in the closed unit interval [0, 1] (a gate threshold, a mixture weight)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        fail(field, "a number in [0, 1]", repr(value))
+    if not 0.0 <= v <= 1.0:
+        fail(field, "a number in [0, 1]", repr(value))
+    return v
+
+
 def as_positive(value, *, field: str) -> float:
     try:
         v = float(value)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mdjax import validate
 from mdjax.sources import SOURCES
 from mdjax.synthdoor.prior import prior_matrix
 
@@ -59,13 +60,7 @@ def shuffled_table(prior=None, *, seed: int = SHUFFLE_SEED) -> np.ndarray:
 
 def check_lambda(lam) -> float:
     """λ as a float in [0, 1]; ValueError naming ``lam`` otherwise."""
-    try:
-        v = float(lam)
-    except (TypeError, ValueError):
-        raise ValueError(f"lam: expected a number in [0, 1], got {lam!r}") from None
-    if not 0.0 <= v <= 1.0:
-        raise ValueError(f"lam: expected a number in [0, 1], got {lam!r}")
-    return v
+    return validate.as_unit(lam, field="lam")
 
 
 def mixture_table(lam, *, alt=None) -> np.ndarray:

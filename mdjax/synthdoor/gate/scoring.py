@@ -11,6 +11,8 @@ from typing import Protocol
 
 import numpy as np
 
+from mdjax import validate
+
 from mdjax.synthdoor.prior import prior_matrix, room_posterior
 from mdjax.tasks import ROOMS
 from mdjax.vocab import DEFAULT_CLASSES
@@ -141,13 +143,7 @@ def gate_scores(posterior, objects, *, prior=None) -> np.ndarray:
 
 
 def _check_gamma(gamma, field: str = "gamma") -> float:
-    try:
-        g = float(gamma)
-    except (TypeError, ValueError):
-        raise ValueError(f"{field}: expected a number in [0, 1], got {gamma!r}") from None
-    if not 0.0 <= g <= 1.0:
-        raise ValueError(f"{field}: expected a number in [0, 1], got {gamma!r}")
-    return g
+    return validate.as_unit(gamma, field=field)
 
 
 def gate_groups(scores, gt_present, plausible, gamma: float = GAMMA) -> np.ndarray:
