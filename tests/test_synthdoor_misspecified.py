@@ -159,3 +159,16 @@ def test_continuation_draws_keep_the_observed_instances(bench):
         for lab, b in seen:
             assert any(lb == lab and (bb[:3] <= b[:3] + 1e-9).all() and (bb[3:] >= b[3:] - 1e-9).all()
                        for lb, bb in draw)
+
+
+def test_sweep_sources_equal_the_parametrised_source(bench):
+    """misspecified_025 … misspecified_100 are the parametrised source at that λ, bit for bit."""
+    tasks, ctx = bench
+    t = tasks[0]
+    for lam in M.LAMBDAS[1:]:
+        name = M.sweep_name(lam)
+        assert name in SOURCES.names()
+        a = SOURCES.worlds(name, t, ctx[t.context], 2, np.random.default_rng(7))
+        b = SOURCES.worlds("misspecified", t, ctx[t.context], 2, np.random.default_rng(7), lam=lam)
+        assert len(a) == len(b) == 2 and all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert M.sweep_name(0.25) == "misspecified_025" and M.sweep_name(1) == "misspecified_100"

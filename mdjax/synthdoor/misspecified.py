@@ -106,3 +106,22 @@ def misspecified(task, context, num_worlds, rng, *, lam: float = 0.5, conditione
     """The room prior with its table mixed towards a shuffled one and walls ignored, by λ
     (:mod:`mdjax.synthdoor.misspecified`)."""
     return misspecified_hypotheses(context, task.object, num_worlds, rng, lam=lam, conditioned=conditioned)
+
+
+def sweep_name(lam) -> str:
+    """The registered source name of one λ of the sweep: ``misspecified_025`` for λ = 0.25."""
+    return f"misspecified_{round(100 * check_lambda(lam)):03d}"
+
+
+def _register_sweep() -> None:
+    """One source per λ of :data:`LAMBDAS` above 0 (λ = 0 is ``room_prior`` itself, bit for bit), so a
+    pipeline that takes source names (``mdjax reproduce``'s ``methods``) runs the sweep by name."""
+    for lam in LAMBDAS[1:]:
+        def source(task, context, num_worlds, rng, *, conditioned: bool = True, _lam=lam):
+            return misspecified_hypotheses(context, task.object, num_worlds, rng, lam=_lam, conditioned=conditioned)
+
+        source.__doc__ = f"The room prior misspecified at λ = {lam:g} ({source_label(lam)})."
+        SOURCES.register(sweep_name(lam), scene=True, fuse_visible=True)(source)
+
+
+_register_sweep()
