@@ -187,3 +187,27 @@ def test_toy_source_runs_through_every_stage(tiny_run):
         np.testing.assert_array_equal(hit[t], shift == 0, err_msg=tid)
     rows = (out / "tables" / "gen_all_methods.csv").read_text().splitlines()
     assert any(r.startswith(TOY) for r in rows)
+
+
+def test_composition_table_counts_the_benchmark(tiny_run):
+    """tables/composition.csv: per target room, queries / GT-present queries / tasks counted by a loop over
+    the benchmark's own files (queries.jsonl, tasks.jsonl)."""
+    import csv
+
+    out, _, _ = tiny_run
+    rows = {r["room"]: r for r in csv.DictReader(open(out / "tables" / "composition.csv"))}
+    queries = [json.loads(line) for line in open(out / "bench" / "queries.jsonl") if line.strip()]
+    tasks = [json.loads(line) for line in open(out / "bench" / "tasks.jsonl") if line.strip()]
+    for room, row in rows.items():
+        qs = [q for q in queries if q["room"] == room]
+        assert int(row["queries"]) == len(qs)
+        assert int(row["gt_queries"]) == sum(q["gt_present"] for q in qs)
+        assert int(row["partially_in_crop"]) + int(row["not_in_crop"]) == sum(t["room"] == room for t in tasks)
+    assert sum(int(r["queries"]) for r in rows.values()) == len(queries)
+    assert "composition.csv" in (out / "index.html").read_text()
+
+
+def test_plan_k_above_the_node_count_is_refused_not_clamped():
+    with pytest.raises(ValueError, match="plan_k"):
+        RP.ReproduceConfig(plan_nodes=10, plan_k=30)
+    assert RP.ReproduceConfig(plan_nodes=31, plan_k=30).plan_k == 30

@@ -67,6 +67,8 @@ class ReproduceConfig:
 
         for f in ("contexts", "samples", "shard_tasks", "uniform_seeds", "plan_nodes", "plan_k", "width", "height"):
             validate.as_ints([getattr(self, f)], field=f, minimum=1)
+        if self.plan_k > self.plan_nodes - 1:
+            validate.fail("plan_k", f"at most plan_nodes - 1 = {self.plan_nodes - 1} roadmap neighbours", self.plan_k)
         validate.as_ints([self.seed], field="seed", minimum=0)
         validate.as_ints([self.qualitative], field="qualitative", minimum=0)
         validate.as_positive(self.chamfer_voxel, field="chamfer_voxel")

@@ -130,7 +130,7 @@ def _qualitative(task: Task, rec: dict, worlds: Sequence[np.ndarray], rng: np.ra
 def plan_config(cfg: ReproduceConfig):
     from mdjax.planning import PlanConfig
 
-    return PlanConfig(num_nodes=cfg.plan_nodes, k=min(cfg.plan_k, cfg.plan_nodes - 1), seed=cfg.seed)
+    return PlanConfig(num_nodes=cfg.plan_nodes, k=cfg.plan_k, seed=cfg.seed)
 
 
 def _plan_shard(tasks, recs, worlds_per_task, offsets, pcfg, minimum: int = 0) -> list[dict]:

@@ -46,6 +46,30 @@ def _figures(out: Path) -> list:
     return list(write_figures(out / "results", out / "bench", out / "figures"))
 
 
+@register_output("composition")
+def _composition(out: Path) -> list:
+    """The benchmark's task composition by target room, with MatterDoor's counts beside it
+    (:mod:`mdjax.synthdoor.composition`): ``tables/composition.{md,json,csv}``."""
+    import csv
+    import io
+
+    from mdjax.io import atomic_write_text
+    from mdjax.synthdoor.composition import composition, read_queries, write_composition
+
+    tables = out / "tables"
+    write_composition(out / "bench", tables)
+    comp = composition(read_queries(out / "bench"))
+    cols = ("queries", "gt_queries", "instances", "visible_dropped", "partially_in_crop", "not_in_crop")
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(("room",) + cols + ("matterdoor_queries", "matterdoor_gt_queries", "matterdoor_instances"))
+    for r, row in comp["by_room"].items():
+        m = comp["matterdoor"][r]
+        w.writerow((r,) + tuple(row[c] for c in cols) + (m["queries"], m["gt_queries"], m["instances"]))
+    atomic_write_text(tables / "composition.csv", buf.getvalue())
+    return [tables / "composition.csv", tables / "composition.md", tables / "composition.json"]
+
+
 @register_output("gate")
 def _gate_files(out: Path) -> list:
     gate = out / "results" / "gate"
