@@ -54,11 +54,10 @@ def _composition(out: Path) -> list:
     import io
 
     from mdjax.io import atomic_write_text
-    from mdjax.synthdoor.composition import composition, read_queries, write_composition
+    from mdjax.synthdoor.composition import write_composition
 
     tables = out / "tables"
-    write_composition(out / "bench", tables)
-    comp = composition(read_queries(out / "bench"))
+    comp = json.loads(Path(write_composition(out / "bench", tables)["json"]).read_text())
     cols = ("queries", "gt_queries", "instances", "visible_dropped", "partially_in_crop", "not_in_crop")
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")

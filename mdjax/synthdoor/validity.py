@@ -48,6 +48,7 @@ import dataclasses
 
 import numpy as np
 
+from mdjax import bounds, validate
 from mdjax.synthdoor import layout as L
 from mdjax.synthdoor.misspecified import LAMBDAS, check_lambda, misspecified_sample
 from mdjax.vocab import DEFAULT_CLASSES, DEFAULT_VOCAB
@@ -85,20 +86,16 @@ class StudyConfig:
 
     def __post_init__(self):
         for f in ("num_worlds", "tv_draws", "reference_draws", "max_attempts", "bootstrap"):
-            v = getattr(self, f)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{f}: expected an int >= 1, got {v!r}")
+            validate.as_ints([getattr(self, f)], field=f, minimum=1)
         for lam in self.lambdas:
             check_lambda(lam)
-        if not 0 < self.delta < 1:
-            raise ValueError(f"delta: expected in (0, 1), got {self.delta!r}")
-        if not self.tau > 0:
-            raise ValueError(f"tau: expected > 0, got {self.tau!r}")
+        validate.as_delta(self.delta)
+        validate.as_positive(self.tau, field="tau")
 
 
 def hoeffding_eps(n: int, delta: float) -> float:
-    """ε with ``P(|p̂ − p| ≥ ε) ≤ δ`` for n i.i.d. Bernoulli draws (two-sided Hoeffding)."""
-    return float(np.sqrt(np.log(2.0 / delta) / (2.0 * n)))
+    """ε with ``P(|p̂ − p| ≥ ε) ≤ δ`` for n i.i.d. Bernoulli draws (:func:`mdjax.bounds.hoeffding_eps`)."""
+    return float(bounds.hoeffding_eps(n, delta))
 
 
 def box_gap(a, b) -> np.ndarray:
