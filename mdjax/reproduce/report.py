@@ -128,3 +128,5 @@ def stage_report(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
     summary = summary_json(out, cfg, runtime)
     write_index(out, summary, [p for p in files if p.suffix == ".csv"], [p for p in files if p.suffix == ".png"])
     return summary
+
+from mdjax.reproduce import anytime, recordings  # noqa: E402,F401  (register their outputs)
