@@ -81,6 +81,7 @@ class ProvidedImages:
     """Runner backend ``outpaint`` that reads pre-generated images from disk."""
 
     name = "outpaint"
+    shared_outputs = ("reference",)  # per query, not per sample (runner batches: --stop-width)
 
     def __init__(self, root: Path):
         self.root = Path(root)
@@ -111,9 +112,9 @@ class ProvidedImages:
         images = self._read(q, "images")
         if images is None:
             fail(f"query[{q.id}].extra.images", "a path to u8[N H W 3] images", None)
-        if images.ndim != 4 or images.shape[0] != q.num_samples:
-            fail(f"query[{q.id}].extra.images", f"u8[{q.num_samples} H W 3] (num_samples images)", f"shape {images.shape}")
-        out = {"images": images}
+        if images.ndim != 4 or images.shape[0] != q.whole:
+            fail(f"query[{q.id}].extra.images", f"u8[{q.whole} H W 3] (num_samples images)", f"shape {images.shape}")
+        out = {"images": images[q.first_sample: q.first_sample + q.num_samples]}
         ref = self._read(q, "reference_depth")
         if ref is not None:
             out["reference"] = ref.astype(np.float32)
@@ -178,6 +179,8 @@ def _flux_outpainter(model_dir, *, prompt_embeds: Path | None, **kw):
     from perception.outpaint import FluxOutpainter
 
     class CliOutpainter(FluxOutpainter):
+        shared_outputs = ("keep", "offset", "reference")  # per query (runner batches: --stop-width)
+
         def config(self) -> dict:
             return dict(super().config(), text_encoders=self.text_encoders,
                         prompt_embeds=None if prompt_embeds is None else _sha256(prompt_embeds))
@@ -265,10 +268,13 @@ def settings_diff(manifest: dict, stages, settings: dict) -> list[str]:
     return diffs
 
 
-def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: float = 0.05, progress: bool = True, *,
-             gamma: float = DEFAULTS["gamma"], steps: int = DEFAULTS["steps"],
+def perceive(queries: Path, models: Path, out: Path, stride: int = 4, cloud_voxel: float = 0.05,
+             progress: bool = True, *, gamma: float = DEFAULTS["gamma"], steps: int = DEFAULTS["steps"],
              working_size: int = DEFAULTS["working_size"], expand: int = DEFAULTS["expand"],
-             prompt_embeds: Path | None = None):
+             prompt_embeds: Path | None = None, stop_width: float | None = None, stop_delta: float | None = None,
+             stop_batch: int | None = None, ray: str | None = None, shard_size: int | None = None,
+             ray_workers: int | None = None, ray_cpus: float | None = None, ray_gpus: float | None = None,
+             ray_retries: int | None = None):
     """Runs [gate] -> outpaint (FLUX or provided) -> segment -> depth -> lift over a shard of queries.
 
     Args:
@@ -276,13 +282,22 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: flo
       models: folder with ``segment/`` and ``depth/``; optional ``gate/`` (Qwen2.5-VL) and
         ``outpaint/`` (FLUX.1-Fill pipeline).
       out: shard directory (created; resumed when it holds a shard with the same settings).
-      stride, voxel: lifting pixel stride and voxel size (m).
+      stride: lifting pixel stride.
+      cloud_voxel: edge (m) of the per-label voxel downsampling of the lifted cloud (0: none); not the
+        occupancy voxel of the collision model (``--voxel`` of ``eval plan`` / ``collide``).
       progress: tqdm bars.
       gamma: gate threshold; steps, working_size, expand: FLUX settings.
       prompt_embeds: ``.npz`` of precomputed FLUX embeddings for queries without ``extra.prompt_embeds``.
+      stop_width, stop_delta, stop_batch: :class:`perception.runner.StopRule` (None: every query gets its
+        ``num_samples``).
+      ray: None (this process), ``"auto"`` or a Ray cluster address: the queries are split into shards of
+        ``shard_size`` (``out/shard-00000``, …, listed in ``out/shards.json``), one Ray actor call per
+        shard (:mod:`perception.distributed`); ``ray_workers``, ``ray_cpus``, ``ray_gpus``, ``ray_retries``
+        go to :func:`perception.distributed.run_shards`.
 
     Returns:
-      The manifest dict (also ``out/manifest.json``).
+      The manifest dict (also ``out/manifest.json``); with ``ray``, the index ``out/shards.json`` (its
+      ``queries`` hold every shard's entries, each with its ``shard``).
 
     Raises:
       ValueError: a bad option, query field or model folder (named), or a shard with other settings.
@@ -310,9 +325,29 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: flo
     qs = [Query.from_dict(d) for d in items]
     if not 0.0 <= float(gamma) <= 1.0:
         fail("--gamma", "a threshold in [0, 1]", gamma)
-    for name, v in (("--steps", steps), ("--working-size", working_size), ("--expand", expand)):
+    for flag, v in (("--stop-delta", stop_delta), ("--stop-batch", stop_batch)):
+        if v is not None and stop_width is None:
+            fail(flag, "--stop-width with it (it sets the stop rule)", f"{flag} {v} alone")
+    for flag, v in (("--shard-size", shard_size), ("--ray-workers", ray_workers), ("--ray-cpus", ray_cpus),
+                    ("--ray-gpus", ray_gpus), ("--ray-retries", ray_retries)):
+        if v is not None and ray is None:
+            fail(flag, "--ray with it (it sets the Ray run)", f"{flag} {v} alone")
+    shard_size = 1 if shard_size is None else shard_size
+    for name, v in (("--steps", steps), ("--working-size", working_size), ("--expand", expand),
+                    ("--shard-size", shard_size)):
         if int(v) != v or v < 1:
             fail(name, "an integer >= 1", v)
+    if not (isinstance(cloud_voxel, (int, float)) and math.isfinite(cloud_voxel) and cloud_voxel >= 0):
+        fail("--cloud-voxel", "a voxel edge in metres >= 0 (0: no downsampling)", cloud_voxel)
+    from perception.runner import StopRule
+
+    stop = None if stop_width is None else StopRule(float(stop_width), 0.05 if stop_delta is None else float(stop_delta),
+                                                    1 if stop_batch is None else int(stop_batch))
+    index = out / SHARDS
+    if ray is None and index.is_file():
+        fail("--ray", f"the --ray option: {out} holds Ray shards ({index})", "no --ray")
+    if ray is not None and (out / MANIFEST).is_file():
+        fail("--ray", f"no --ray: {out} holds a shard made without Ray ({out / MANIFEST})", f"--ray {ray}")
     if not models.is_dir():
         fail("--models", "an existing folder with segment/ and depth/ (optional gate/, outpaint/)", str(models))
     for stage in ("segment", "depth"):
@@ -345,7 +380,7 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: flo
         qs = _canvas_queries(qs, int(expand))
     else:
         stages.append(ProvidedImages(root))
-    settings = LiftSettings(pixel_stride=stride, voxel_size=voxel)
+    settings = LiftSettings(pixel_stride=stride, voxel_size=float(cloud_voxel))
     stages += [SegFormerSegmenter(models / "segment"), DepthProEstimator(models / "depth"), LiftStage(settings)]
     from mdjax.runlock import hash_file, hash_tree
 
@@ -353,6 +388,24 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: flo
     # every byte of each query's input files: a changed crop under the same id is refused, never reused
     digests = {q.id: {k: hash_file(_resolve(root, q.extra[k])) for k in INPUT_FILES
                       if isinstance(q.extra.get(k), str) and _resolve(root, q.extra[k]).is_file()} for q in qs}
+    if stop is not None:
+        shard["stop"] = stop.config()
+    if ray is None:
+        _check_settings(out, stages, shard)
+        return run_shard(qs, out, stages, settings=shard, progress=progress, input_digests=digests, stop=stop)
+    return _perceive_ray(qs, out, stages, shard, digests, stop, progress=progress, address=ray,
+                         shard_size=int(shard_size), workers=ray_workers,
+                         num_cpus=1.0 if ray_cpus is None else ray_cpus, num_gpus=0.0 if ray_gpus is None else ray_gpus,
+                         max_retries=3 if ray_retries is None else ray_retries)
+
+
+#: The index of a ``--ray`` run's shards (``OUT/shards.json``).
+SHARDS = "shards.json"
+
+
+def _check_settings(out: Path, stages, shard: dict) -> None:
+    from perception.runner import MANIFEST
+
     if (out / MANIFEST).is_file():
         try:
             old = json.loads((out / MANIFEST).read_text())
@@ -362,7 +415,41 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, voxel: flo
         if diffs:
             fail("--out", f"a new directory or one made with these settings (shard {out})",
                  f"a shard made with other settings: {'; '.join(diffs)}")
-    return run_shard(qs, out, stages, settings=shard, progress=progress, input_digests=digests)
+
+
+def _perceive_ray(qs, out: Path, stages, shard: dict, digests, stop, *, progress, address, shard_size, workers,
+                  num_cpus, num_gpus, max_retries) -> dict:
+    """``perceive --ray``: shards of ``shard_size`` queries in ``out/shard-NNNNN``, run by
+    :func:`perception.distributed.run_shards`; ``out/shards.json`` indexes them."""
+    from mdjax.io import write_json
+    from mdjax.runlock import RunLock
+    from perception.distributed import Shard, run_shards
+
+    groups = [qs[i:i + shard_size] for i in range(0, len(qs), shard_size)]
+    layout = {f"shard-{k:05d}": [q.id for q in g] for k, g in enumerate(groups)}
+    index = out / SHARDS
+    with RunLock(out, field="--out"):
+        if index.is_file():
+            try:
+                old = json.loads(index.read_text())
+            except json.JSONDecodeError as e:
+                raise ValueError(f"--out: {index} is not valid JSON ({e}); use a new --out directory") from None
+            if old.get("shards") != layout:
+                fail("--shard-size", f"the shards {out} was made with (shard size {old.get('shard_size')}, "
+                     f"the same queries in the same order)", f"shard size {shard_size} giving other shards")
+        for name in layout:
+            _check_settings(out / name, stages, shard)  # every shard's settings, before any work
+        base = {"format": 1, "shard_size": shard_size, "shards": layout, "settings": shard}
+        write_json(index, base)
+        jobs = [Shard(name, out / name, g, {q.id: digests.get(q.id, {}) for q in g})
+                for name, g in zip(layout, groups)]
+        manifests = run_shards(jobs, stages, address=address, workers=workers, num_cpus=num_cpus,
+                               num_gpus=num_gpus, max_retries=max_retries, settings=shard, stop=stop,
+                               progress=progress)
+        merged = dict(base, queries={qid: dict(m["queries"][qid], shard=name)
+                                     for name, m in manifests.items() for qid in layout[name]})
+        write_json(index, merged)
+        return merged
 
 
 def register(app, eval_app) -> None:
@@ -381,16 +468,50 @@ def register(app, eval_app) -> None:
                   prompt_embeds: Annotated[Path | None, typer.Option(
                       "--prompt-embeds", help=".npz of precomputed FLUX prompt embeddings")] = None,
                   stride: int = typer.Option(4, help="pixel stride of the lifting"),
-                  voxel: float = typer.Option(0.05, help="voxel size in metres"),
+                  cloud_voxel: float = typer.Option(0.05, "--cloud-voxel", help=(
+                      "edge (m) of the per-label voxel downsampling of each lifted cloud (0: none); not the "
+                      "occupancy voxel of eval plan / collide")),
+                  voxel: Annotated[str | None, typer.Option("--voxel", hidden=True, help="removed: --cloud-voxel")] = None,
+                  stop_width: Annotated[float | None, typer.Option("--stop-width", help=(
+                      "stop a query's samples once the anytime-valid betting CS of its detection indicator "
+                      "has width <= EPS"))] = None,
+                  stop_delta: Annotated[float | None, typer.Option("--stop-delta", help=(
+                      "miss probability of that CS (default 0.05)"))] = None,
+                  stop_batch: Annotated[int | None, typer.Option("--stop-batch", help=(
+                      "samples generated between two checks of the stop rule (default 1)"))] = None,
+                  ray: Annotated[str | None, typer.Option("--ray", help=(
+                      "run the shards on Ray: 'auto' (attach to or start a local instance) or a cluster "
+                      "address"))] = None,
+                  shard_size: Annotated[int | None, typer.Option("--shard-size", help=(
+                      "queries per Ray shard (default 1)"))] = None,
+                  ray_workers: Annotated[int | None, typer.Option("--ray-workers", help=(
+                      "Ray actors (default: as many as the CPUs allow)"))] = None,
+                  ray_cpus: Annotated[float | None, typer.Option("--ray-cpus", help="CPUs per Ray actor (1)")] = None,
+                  ray_gpus: Annotated[float | None, typer.Option("--ray-gpus", help="GPUs per Ray actor (0)")] = None,
+                  ray_retries: Annotated[int | None, typer.Option("--ray-retries", help=(
+                      "restarts of a dead Ray worker, its shard retried and resumed (3)"))] = None,
                   progress: bool = typer.Option(True, help="show progress bars")):
         """Doorway crops -> sampled worlds: gate (if MODELS/gate), outpaint (FLUX if MODELS/outpaint, else
         extra.images), segment, depth, lift; resumable shards, manifest in OUT/manifest.json."""
         try:
-            m = perceive(queries, models, out, stride=stride, voxel=voxel, progress=progress, gamma=gamma,
-                         steps=steps, working_size=working_size, expand=expand, prompt_embeds=prompt_embeds)
+            if voxel is not None:
+                fail("--voxel", "--cloud-voxel (perceive's voxel is the downsampling edge of the lifted cloud; "
+                     "--voxel is the occupancy voxel of eval plan / collide, which perceive does not build)",
+                     f"--voxel {voxel}")
+            m = perceive(queries, models, out, stride=stride, cloud_voxel=cloud_voxel, progress=progress,
+                         gamma=gamma, steps=steps, working_size=working_size, expand=expand,
+                         prompt_embeds=prompt_embeds, stop_width=stop_width, stop_delta=stop_delta,
+                         stop_batch=stop_batch, ray=ray, shard_size=shard_size, ray_workers=ray_workers,
+                         ray_cpus=ray_cpus, ray_gpus=ray_gpus, ray_retries=ray_retries)
         except (ValueError, ImportError) as e:
             typer.echo(f"error: {e}", err=True)
             raise typer.Exit(2)
         status = [q["status"] for q in m["queries"].values()]
+        where = f"{len(m['shards'])} Ray shards in {out}" if ray is not None else str(out)
         typer.echo(f"{status.count('complete')}/{len(status)} queries complete, {status.count('rejected')} rejected "
-                   f"by the gate, in {out}")
+                   f"by the gate, in {where}")
+        stops = [q["stop"] for q in m["queries"].values() if "stop" in q]
+        if stops:
+            typer.echo(f"--stop-width {stop_width}: {sum(r['reached'] for r in stops)}/{len(stops)} queries "
+                       f"stopped early, {sum(r['n'] for r in stops)} samples kept, "
+                       f"{sum(r['generated'] for r in stops)} generated")

@@ -102,7 +102,7 @@ def test_gate_flux_chain_manifest_resume_and_refusal(tmp_path, models, planted, 
 
     def cli_args(g=gamma, steps=2):
         return ["--queries", qf, "--models", models, "--out", out, "--gamma", repr(g), "--expand", E,
-                "--steps", steps, "--working-size", 48, "--stride", 2, "--voxel", 0]
+                "--steps", steps, "--working-size", 48, "--stride", 2, "--cloud-voxel", 0]
 
     args = cli_args()
 
