@@ -33,9 +33,11 @@ def write_index(out: Path, summary: dict, tables: Sequence[Path], figures: Seque
              "<h1>mdjax reproduce — SynthDoor</h1>",
              f"<p>Configuration: <code>{html.escape(json.dumps(summary['config']))}</code></p>", "<h2>Checks</h2><ul>"]
     for c in summary["checks"]:
-        cls = "ok" if c["holds"] else "bad"
-        parts.append(f"<li class='{cls}'><b>{'holds' if c['holds'] else 'DOES NOT HOLD'}</b>: "
-                     f"{html.escape(c['check'])} <code>{html.escape(json.dumps(c['detail']))}</code></li>")
+        holds = c.get("holds")
+        cls, word = ("ok", "holds") if holds else ("bad", "DOES NOT HOLD") if holds is False else ("", "not run")
+        detail = c["detail"] if "detail" in c else {k: v for k, v in c.items() if k not in ("check", "holds")}
+        parts.append(f"<li class='{cls}'><b>{word}</b>: "
+                     f"{html.escape(str(c['check']))} <code>{html.escape(json.dumps(detail))}</code></li>")
     parts.append("</ul><h2>Tables</h2>")
     for t in sorted(p for p in tables if p.suffix == ".csv"):
         stem = t.with_suffix("")
