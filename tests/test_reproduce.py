@@ -34,7 +34,7 @@ def _register_toy():
 def _tiny(**kw):
     base = dict(contexts=2, samples=4, uniform_seeds=2, plan_nodes=150, plan_k=10, shard_tasks=1,
                 methods=("room_prior", "no_generation", "uniform", "centroid", "gt_oracle", TOY), qualitative=2,
-                gate=False)
+                gate=False, plan_sources=("room_prior", "centroid"))
     base.update(kw)
     return RP.ReproduceConfig(**base)
 
@@ -211,3 +211,60 @@ def test_plan_k_above_the_node_count_is_refused_not_clamped():
     with pytest.raises(ValueError, match="plan_k"):
         RP.ReproduceConfig(plan_nodes=10, plan_k=30)
     assert RP.ReproduceConfig(plan_nodes=31, plan_k=30).plan_k == 30
+
+
+def test_plan_by_sampler_room_prior_row_is_the_main_row(tiny_run):
+    """results/plan_by_sampler.json: room_prior's own-worlds planning is the main table's room_prior
+    (same per-task values, same cluster bootstrap), and recomputing it through plan_by_sampler_shard
+    (plan_task(..., methods=("ours",)) on the same seeded worlds) gives the same per-task results."""
+    from mdjax.synthdoor.sampler import load_benchmark
+
+    out, cfg, summary = tiny_run
+    pbs = json.loads((out / "results" / "plan_by_sampler.json").read_text())["sources"]
+    plan = json.loads((out / "results" / "plan.json").read_text())
+    assert set(pbs) == {"room_prior", "centroid"}
+    main, own = plan["summary"], pbs["room_prior"]["summary"]
+    for f in ("p_tgt", "p_coll", "path_found", "p_plan_in_sample"):
+        assert own["task_intervals"]["ours"][f] == main["task_intervals"]["room_prior"][f], f
+    assert own["p_plan_heldout"]["ours"]["mean"] == main["p_plan_heldout"]["room_prior"]["mean"]
+    assert summary["plan_by_sampler"]["room_prior"]["task_intervals"]["p_tgt"]["value"] == \
+        summary["plan"]["room_prior"]["task_intervals"]["p_tgt"]["value"]
+    # recomputed, first task
+    tasks, contexts = load_benchmark(out / "bench")
+    t = tasks[0]
+    rec = contexts[t.task_id.split("_", 1)[0]]
+    ws = GEN.method_worlds("room_prior", t, rec, 0, cfg)
+    (r,) = GEN.plan_by_sampler_shard("room_prior", [t], [rec], [ws], [0], GEN.plan_config(cfg))
+    m0 = next(x for x in plan["tasks"] if x["task_id"] == t.task_id)["methods"]["room_prior"]
+    assert r["methods"]["ours"]["metrics"] == m0["metrics"]
+    assert r["methods"]["ours"]["count"] == m0["count"]
+    assert r["methods"]["ours"]["p_plan_heldout"]["value"] == m0["p_plan_heldout"]["value"]
+
+
+def test_plan_by_sampler_deterministic_source_has_no_heldout(tiny_run):
+    out, cfg, _ = tiny_run
+    pbs = json.loads((out / "results" / "plan_by_sampler.json").read_text())["sources"]
+    c = pbs["centroid"]
+    assert c["num_worlds"] == 1
+    assert all(t["methods"]["ours"]["p_plan_heldout"] is None for t in c["tasks"])
+    assert "ours" not in c["summary"]["p_plan_heldout"]
+    rows = {r["Source"]: r for r in csv_rows(out / "tables" / "planning_by_sampler.csv")}
+    assert set(rows) == {RP_NAMES("room_prior"), RP_NAMES("centroid")}
+    assert rows[RP_NAMES("centroid")]["p_plan held-out"] == ""        # undefined
+    assert rows[RP_NAMES("centroid")]["p_plan in-sample (optimistic)"].count("[") == 0   # never an interval
+    # the λ check says it was not run (the tiny run has no misspecified sources), it does not pass
+    lam = [c for c in json.loads((out / "summary.json").read_text())["checks"] if "λ" in c["check"]]
+    assert len(lam) == 1 and lam[0]["holds"] is None and lam[0]["status"].startswith("not run")
+    assert not (out / "tables" / "lambda_sweep.csv").exists()
+
+
+def csv_rows(path):
+    import csv
+
+    return list(csv.DictReader(open(path)))
+
+
+def RP_NAMES(m):
+    from mdjax.reproduce import common as C
+
+    return C.GEN_NAMES.get(m, m)

@@ -95,3 +95,61 @@ def test_cluster_bootstrap_equals_brute_force():
     assert got["lo"] == pytest.approx(np.quantile(means, 0.05)) and got["hi"] == pytest.approx(np.quantile(means, 0.95))
     assert got["num_tasks"] == 6 and got["covers"] == "tasks"
     assert (draws.sum(1) == 4).all()
+
+
+def _synthetic_results(per_lambda: dict, num_ctx: int = 4, per_ctx: int = 2):
+    """A results dict (as common.load_results gives) of the λ sweep sources with planted per-task values:
+    metric m of source i is per_lambda[m][i] + 0.01 * (task index)."""
+    tids = [f"c{c:03d}_q{q}" for c in range(num_ctx) for q in range(per_ctx)]
+    gen, pbs = {}, {}
+    for i, (_, src) in enumerate(CK.LAMBDA_SOURCES):
+        def v(m, j):
+            return per_lambda[m][i] + 0.01 * j
+
+        gen[src] = {"K": [1, 8], "tau": [0.5, 1.0], "num_samples": 8,
+                    "aggregate": {"D_sem": 0.1 * i, "intervals": {"D_sem": {"tasks": {"lo": 0.0, "hi": 1.0}}}},
+                    "tasks": {t: {"p_det": v("p_det", j), "energy": v("energy", j), "energy_fair": v("energy", j),
+                                  "chamfer": v("chamfer", j),
+                                  "mOPR": [[0, 0], [0, v("mOPR@1m", j)]], "bOPR": [[0, 0], [0, v("bOPR@1m", j)]]}
+                              for j, t in enumerate(tids)}}
+        pbs[src] = {"tasks": [{"task_id": t, "methods": {"ours": {
+            "metrics": {"p_tgt": v("p_tgt", j), "p_coll": v("p_coll", j)},
+            "p_plan_heldout": {"value": v("p_plan_heldout", j)}}}} for j, t in enumerate(tids)]}
+    return {"gen": gen, "plan_by_sampler": {"sources": pbs}}, tids
+
+
+def test_lambda_table_means_are_the_planted_means_and_the_check_reads_them():
+    tables = importlib.import_module("mdjax.reproduce.tables")
+    base = {m: [0.5] * 5 for m in ("p_det", "energy", "chamfer", "p_plan_heldout", "p_tgt", "p_coll", "bOPR@1m")}
+    res, tids = _synthetic_results({**base, "mOPR@1m": [0.9, 0.8, 0.7, 0.6, 0.5]})
+    rows = tables.lambda_sweep(res)
+    off = 0.01 * np.mean(range(len(tids)))                          # closed-form mean of the planted offsets
+    assert [r["lambda"] for r in rows] == [0.0, 0.25, 0.5, 0.75, 1.0]
+    for r, want in zip(rows, [0.9, 0.8, 0.7, 0.6, 0.5]):
+        assert r["mOPR@1m"]["value"] == pytest.approx(want + off)
+        assert r["mOPR@1m"]["lo"] <= r["mOPR@1m"]["value"] <= r["mOPR@1m"]["hi"]
+        assert r["mOPR@1m"]["covers"] == "tasks" and r["p_tgt"]["value"] == pytest.approx(0.5 + off)
+    assert rows[2]["D_sem"]["value"] == pytest.approx(0.2)
+    header, trows = tables.table_lambda_sweep(res)
+    assert header[0] == "λ" and len(trows) == 5 and trows[0][3].startswith(f"{0.9 + off:.3f} [")
+    import mdjax.reproduce.common as C
+
+    vals, ctx = C.lambda_values(res, [s for _, s in CK.LAMBDA_SOURCES])
+    r = CK.lambda_monotone_check(vals, ctx)
+    assert r["valid"] == ["mOPR@1m"] and r["holds"] is True
+    # p_tgt falling with λ makes it valid too; one planted rise of bOPR (significant) fails the check
+    res2, _ = _synthetic_results({**base, "p_tgt": [0.6, 0.5, 0.4, 0.3, 0.2], "mOPR@1m": [0.5] * 5,
+                                  "bOPR@1m": [0.9, 0.4, 0.8, 0.3, 0.2]})
+    r2 = CK.lambda_monotone_check(*C.lambda_values(res2, [s for _, s in CK.LAMBDA_SOURCES]))
+    assert sorted(r2["valid"]) == ["bOPR@1m", "p_tgt"] and r2["holds"] is False
+    assert r2["violations"] == ["bOPR@1m: λ 0.25 -> 0.5"]
+
+
+def test_lambda_figure_draws_from_synthetic_results():
+    figures = importlib.import_module("mdjax.reproduce.figures")
+    res, _ = _synthetic_results({m: [0.1, 0.2, 0.3, 0.4, 0.5] for m in
+                                 ("p_det", "energy", "chamfer", "p_plan_heldout", "p_tgt", "p_coll", "bOPR@1m",
+                                  "mOPR@1m")})
+    fig = figures.fig_lambda_sweep(res)
+    assert len([a for a in fig.axes if a.get_visible()]) == len(importlib.import_module(
+        "mdjax.reproduce.tables").LAMBDA_COLUMNS)

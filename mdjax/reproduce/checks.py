@@ -154,19 +154,29 @@ def lambda_monotone_check(values: dict, contexts: dict, *, level: float = LAMBDA
     ctx_index = {t: ctx_ids.index(c) for t, c in contexts.items()}
     draws = cluster_draws(max(1, len(ctx_ids)), num_resamples=num_resamples, seed=seed)
     base = {"check": name, "rule": rule, "lambdas": lams, "untested": dict(LAMBDA_UNTESTED)}
-    missing = sorted({src for _, src in LAMBDA_SOURCES for m in LAMBDA_WORSE if src not in values.get(m, {})})
-    if missing:
-        return {**base, "holds": None, "status": f"not run: sources missing ({', '.join(missing)})", "valid": [],
-                "family_size_validity": 0, "family_size_monotone": 0, "per_metric": {}}
+    untested = dict(LAMBDA_UNTESTED)
+    tested = [m for m in LAMBDA_WORSE if values.get(m)]
+    for m in LAMBDA_WORSE:
+        if m not in tested:
+            untested[m] = "not computed in this run (no source has it, e.g. planning off)"
+    base["untested"] = untested
+    missing = sorted({src for _, src in LAMBDA_SOURCES for m in tested if src not in values[m]})
+    if missing or not tested:
+        why = f"sources missing ({', '.join(missing)})" if missing else "no metric computed"
+        return {**base, "holds": None, "status": f"not run: {why}", "valid": [],
+                "family_size_validity": 0, "family_size_monotone": 0, "per_metric": {},
+                "detail": {"status": f"not run: {why}"}}
     srcs = [src for _, src in LAMBDA_SOURCES]
     diffs = {}
     for m, sign in LAMBDA_WORSE.items():
+        if m not in tested:
+            continue
         d, c = _paired(values[m][srcs[0]], values[m][srcs[-1]], sign, ctx_index)
         if len(d):
             diffs[m] = (d, c)
     fam = len(diffs)
     per, valid = {}, []
-    for m in LAMBDA_WORSE:
+    for m in tested:
         if m not in diffs:
             per[m] = {"valid": None, "why": "no task with both λ = 0 and λ = 1 defined"}
             continue
@@ -199,4 +209,6 @@ def lambda_monotone_check(values: dict, contexts: dict, *, level: float = LAMBDA
         holds, status = True, f"monotone: {len(valid)} valid metric(s), no step significantly better"
     return {**base, "holds": holds, "status": status, "valid": valid, "violations": violations,
             "family_size_validity": fam, "family_size_monotone": fam_m, "correction": "Bonferroni",
-            "per_metric": per}
+            "per_metric": per, "detail": {"status": status, "valid": valid, "violations": violations,
+                                          "family_size_validity": fam, "family_size_monotone": fam_m,
+                                          "correction": "Bonferroni"}}

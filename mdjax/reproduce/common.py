@@ -45,8 +45,11 @@ SPLIT_NAMES = {"partially_in_crop": "Partially in crop", "not_in_crop": "Not in 
 ROOM_PRIOR_NAME = "Room prior (Ours, well-specified ref.)"
 #: Generative methods: results/gen/<key>.json, printed name; main-table order first.
 GEN_METHODS = ("no_generation", "uniform", "centroid", "frontier", "room_prior", "gt_oracle")
-GEN_EXTRA = ("noisy_oracle", "perception", "object_everywhere", "everything_everywhere")
-GEN_NAMES = {"no_generation": "No generation", "uniform": "Unif. random", "centroid": "Centroid",
+GEN_EXTRA = ("noisy_oracle", "perception", "object_everywhere", "everything_everywhere", "continuation",
+             "misspecified_025", "misspecified_050", "misspecified_075", "misspecified_100")
+GEN_NAMES = {"continuation": "Continuation", "misspecified_025": "Misspecified (λ=0.25)",
+             "misspecified_050": "Misspecified (λ=0.5)", "misspecified_075": "Misspecified (λ=0.75)",
+             "misspecified_100": "Misspecified (λ=1)", "no_generation": "No generation", "uniform": "Unif. random", "centroid": "Centroid",
              "frontier": "Frontier", "room_prior": ROOM_PRIOR_NAME, "gt_oracle": "GT oracle", "noisy_oracle": "Noisy oracle",
              "perception": "Perception", "object_everywhere": "Object-everywhere",
              "everything_everywhere": "Everything-everywhere"}
@@ -143,7 +146,56 @@ def load_results(results_dir) -> dict:
             gen[p.stem] = read_json(p)
     plan = read_json(d / "plan.json") if (d / "plan.json").is_file() else None
     runtime = read_json(d / "runtime.json") if (d / "runtime.json").is_file() else None
-    return {"dir": d, "gen": gen, "plan": plan, "runtime": runtime}
+    pbs = read_json(d / "plan_by_sampler.json") if (d / "plan_by_sampler.json").is_file() else None
+    return {"dir": d, "gen": gen, "plan": plan, "runtime": runtime, "plan_by_sampler": pbs}
+
+
+def need_plan_by_sampler(results: dict) -> dict:
+    if not results.get("plan_by_sampler"):
+        raise Missing("plan_by_sampler.json")
+    return results["plan_by_sampler"]
+
+
+#: Per-task metrics of the λ sweep: name -> where it is read (gen report task entry or by-sampler plan).
+LAMBDA_METRICS = ("p_det", "mOPR@1m", "bOPR@1m", "energy", "energy_fair", "chamfer", "p_plan_heldout", "p_tgt",
+                  "p_coll")
+
+
+def lambda_values(results: dict, sources) -> tuple[dict, dict]:
+    """``({metric: {source: {task_id: value or None}}}, {task_id: context})`` of :data:`LAMBDA_METRICS` for
+    the given sources: gen metrics from ``gen/<source>.json`` task entries (mOPR/bOPR at the largest K and
+    τ = 1 m), planning metrics (held-out p_plan, GT-replay p_tgt / p_coll of the source's own all-worlds
+    plan) from ``plan_by_sampler.json``. A source without its file is absent from the inner dicts."""
+    vals: dict = {m: {} for m in LAMBDA_METRICS}
+    ctx: dict = {}
+    pbs = (results.get("plan_by_sampler") or {}).get("sources", {})
+    for src in sources:
+        rep = results["gen"].get(src)
+        if rep is not None:
+            ki, ti = k_index(rep), tau_index(rep)
+            for m in vals:
+                if m in ("p_plan_heldout", "p_tgt", "p_coll"):
+                    continue
+                col = {}
+                for tid, t in rep["tasks"].items():
+                    ctx[tid] = tid.split("_", 1)[0]
+                    key = m.split("@")[0]
+                    col[tid] = num(grid(t.get(key), ki, ti)) if key in ("mOPR", "bOPR") else num(t.get(key))
+                vals[m][src] = col
+        if src in pbs:
+            tasks = pbs[src]["tasks"]
+            for m in ("p_plan_heldout", "p_tgt", "p_coll"):
+                col = {}
+                for t in tasks:
+                    ctx[t["task_id"]] = t["task_id"].split("_", 1)[0]
+                    o = t["methods"]["ours"]
+                    if m == "p_plan_heldout":
+                        h = o.get("p_plan_heldout")
+                        col[t["task_id"]] = None if h is None else num(h.get("value"))
+                    else:
+                        col[t["task_id"]] = num(o["metrics"].get(m))
+                vals[m][src] = col
+    return vals, ctx
 
 
 class Missing(Exception):

@@ -18,8 +18,14 @@ PLAN_SOURCE = "room_prior"
 #: Planning priors reported (``mdjax.planning`` names its all-worlds prior ``ours``; reproduce names it by
 #: the source of its worlds, :data:`PLAN_SOURCE`).
 PLAN_METHODS = ("uniform", "one_sample", PLAN_SOURCE, "gt_oracle")
+#: Sources a default run evaluates: the paper's methods and baselines, the SPEC §4 fill baselines, the
+#: continuation sampler and the λ sweep of the misspecified room prior (λ = 0 is ``room_prior`` itself).
 DEFAULT_METHODS = ("room_prior", "no_generation", "uniform", "centroid", "frontier", "gt_oracle", "noisy_oracle",
-                   "perception")
+                   "perception", "object_everywhere", "everything_everywhere", "continuation", "misspecified_025",
+                   "misspecified_050", "misspecified_075", "misspecified_100")
+#: Sources not planned on by sampler: their worlds hold no generated geometry (planning on them would be
+#: planning on the visible cloud alone, which is not a sampler's output).
+NO_PLAN_SOURCES = ("no_generation",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,6 +41,8 @@ class ReproduceConfig:
       plan: run the planning evaluation.
       gate: run the gate study.
       plan_nodes, plan_k: PRM size.
+      plan_sources: sources planned on with their own worlds (``results/plan_by_sampler.json``); ``None``:
+        every source of ``methods`` but :data:`NO_PLAN_SOURCES`. Only with ``plan``.
       methods: world sources to evaluate (names of :data:`mdjax.sources.SOURCES`; must include
         :data:`PLAN_SOURCE`, whose worlds the planner uses).
       perception_samples: N for the perception-backed sampler (its worlds are
@@ -55,6 +63,7 @@ class ReproduceConfig:
     plan_nodes: int = 3000
     plan_k: int = 30
     methods: tuple[str, ...] = DEFAULT_METHODS
+    plan_sources: tuple[str, ...] | None = None
     perception_samples: int | None = 10
     width: int = 320
     height: int = 256
@@ -82,6 +91,12 @@ class ReproduceConfig:
             SOURCES.get(m, field="methods")
         if len(set(self.methods)) != len(self.methods):
             validate.fail("methods", "distinct names", list(self.methods))
+        if self.plan_sources is not None:
+            if isinstance(self.plan_sources, str):
+                validate.fail("plan_sources", "a list of names of methods", self.plan_sources)
+            for m in self.plan_sources:
+                if m not in self.methods:
+                    validate.fail("plan_sources", f"names in methods {list(self.methods)}", m)
         if PLAN_SOURCE not in self.methods:
             validate.fail("methods", f"a list that includes {PLAN_SOURCE!r} (the planner uses its worlds)",
                           list(self.methods))
@@ -96,6 +111,7 @@ class ReproduceConfig:
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         d["methods"] = list(self.methods)
+        d["plan_sources"] = None if self.plan_sources is None else list(self.plan_sources)
         return d
 
     def samples_of(self, method: str) -> int:
@@ -138,6 +154,20 @@ def gen_shard_path(state: Path, method: str, shard: int, replicate: int = 0, *, 
 
 def plan_shard_path(state: Path, shard: int) -> Path:
     return state / "plan" / f"shard_{shard:03d}.json"
+
+
+def plan_by_sampler_path(state: Path, method: str, shard: int) -> Path:
+    """``state/plan_by_sampler/<method>/shard_<k>.json``: one source's own all-worlds planning of a shard."""
+    return state / "plan_by_sampler" / method / f"shard_{shard:03d}.json"
+
+
+def plans_by_sampler(cfg: "ReproduceConfig") -> tuple[str, ...]:
+    """Sources of ``cfg`` planned on with their own worlds (:data:`PLAN_SOURCE` first: its rows are the
+    main planning shards' ``ours``, not planned again)."""
+    if not cfg.plan:
+        return ()
+    want = cfg.methods if cfg.plan_sources is None else cfg.plan_sources
+    return tuple(m for m in cfg.methods if m in want and m not in NO_PLAN_SOURCES)
 
 
 def progress_bar(total, desc, progress, unit="shard"):

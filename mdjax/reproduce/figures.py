@@ -33,7 +33,11 @@ Missing = C.Missing
 STYLE = {"room_prior": {"color": "C3", "lw": 2.2, "marker": "o"}, "uniform": {"color": "C0", "marker": "s"},
          "centroid": {"color": "C2", "marker": "^"}, "frontier": {"color": "C4", "marker": "v"},
          "no_generation": {"color": "0.4", "marker": "x"}, "gt_oracle": {"color": "k", "ls": "--"},
-         "noisy_oracle": {"color": "C5", "marker": "d"}, "perception": {"color": "C1", "marker": "P"}}
+         "noisy_oracle": {"color": "C5", "marker": "d"}, "perception": {"color": "C1", "marker": "P"},
+         "continuation": {"color": "C6", "marker": "h"}, "object_everywhere": {"color": "C7", "marker": "*"},
+         "everything_everywhere": {"color": "C8", "marker": "X"},
+         **{f"misspecified_{k:03d}": {"color": str(0.25 + 0.5 * k / 100), "ls": ":", "marker": "."}
+            for k in (25, 50, 75, 100)}}
 PLAN_STYLE = {"room_prior": {"color": "C3", "lw": 2.4, "zorder": 6}, "uniform": {"color": "C0", "lw": 1.2, "ls": "--"},
               "one_sample": {"color": "C2", "lw": 1.2, "ls": ":"}, "gt_oracle": {"color": "k", "lw": 1.2, "ls": "-."}}
 #: room of a room-type heat map (qualitative plots): target-support density
@@ -388,6 +392,39 @@ def fig_doorway_views(results, bench_dir, *, k: int = 4) -> Figure:
 
 # ----------------------------------------------------------------------------- registry
 
+def fig_lambda_sweep(results, bench_dir=None) -> Figure:
+    """Each metric of the λ sweep (:func:`mdjax.reproduce.tables.lambda_sweep`) against λ: mean over tasks with
+    its 95 % percentile cluster-bootstrap interval over contexts (covers tasks)."""
+    from mdjax.reproduce.tables import LAMBDA_COLUMNS, lambda_sweep
+
+    rows = lambda_sweep(results)
+    cols = [(m, h) for m, h in LAMBDA_COLUMNS if any(r[m] is not None and C.num(r[m].get("value")) is not None
+                                                      for r in rows)]
+    if not cols:
+        raise Missing("metric values of the λ sweep")
+    nc = 5
+    nr = (len(cols) + nc - 1) // nc
+    fig = _figure(2.6 * nc, 2.2 * nr)
+    axes = np.atleast_1d(fig.subplots(nr, nc)).ravel()
+    for ax, (m, h) in zip(axes, cols):
+        lam = np.array([r["lambda"] for r in rows], float)
+        v = _arr(None if r[m] is None else r[m].get("value") for r in rows)
+        lo = _arr(None if r[m] is None else r[m].get("lo") for r in rows)
+        hi = _arr(None if r[m] is None else r[m].get("hi") for r in rows)
+        err = np.vstack([np.where(np.isfinite(lo), v - lo, 0), np.where(np.isfinite(hi), hi - v, 0)])
+        ax.errorbar(lam, v, yerr=err, marker="o", color="C3", capsize=3, lw=1.4)
+        ax.set_title(h, fontsize=9)
+        ax.set_xticks(lam)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in axes[len(cols):]:
+        ax.set_visible(False)
+    for ax in axes[max(0, len(cols) - nc):len(cols)]:
+        ax.set_xlabel("λ (misspecification weight)", fontsize=8)
+    fig.suptitle("λ sweep: mean over tasks, 95 % cluster bootstrap over contexts", fontsize=9)
+    return fig
+
+
 FIGURES = (
     ("app_opr_budget_thresholds", fig_opr_budget_thresholds),
     ("app_opr_budget_baselines", fig_opr_budget_baselines),
@@ -399,6 +436,7 @@ FIGURES = (
     ("plans", fig_plans),
     ("plan_calibration", fig_plan_calibration),
     ("doorway_views", fig_doorway_views),
+    ("lambda_sweep", fig_lambda_sweep),
 )
 
 

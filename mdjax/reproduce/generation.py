@@ -7,7 +7,10 @@
   (:func:`mdjax.generative.per_sample_statistics`) into ``state/gen/<method>/shard_<k>.npz``; the
   planner's source (:data:`.config.PLAN_SOURCE`) also plans every task of the shard with the four
   planning priors (``state/plan/shard_<k>.json``) from the same worlds, so its worlds are sampled once
-  and never stored whole. A finished shard is a file written atomically and never recomputed.
+  and never stored whole. Every other source of :func:`.config.plans_by_sampler` is planned on with its own
+  worlds (:func:`plan_by_sampler_shard`: that sampler's all-worlds prior, the roadmap built on its own
+  worlds' floors, ``state/plan_by_sampler/<method>/shard_<k>.json``). A finished shard is a file written
+  atomically and never recomputed.
 
 A deterministic source (one hypothesis) is evaluated on its one world and its per-sample statistics
 are tiled to N — identical to evaluating N copies, since every statistic is per sample — and never
@@ -32,7 +35,9 @@ from mdjax.reproduce.config import (
     ReproduceConfig,
     context_of,
     gen_shard_path,
+    plan_by_sampler_path,
     plan_shard_path,
+    plans_by_sampler,
     progress_bar,
     save_npz,
     shards,
@@ -164,6 +169,44 @@ def _per_prior_plan(task, rec, worlds, t: int, pcfg) -> dict:
     return r
 
 
+def _compact_plan(r: dict) -> dict:
+    """A plan_task result without paths and poses (kept small; the replay metrics stay)."""
+    for m in r["methods"].values():
+        m.pop("poses", None)
+        m.pop("path", None)
+        h = m.get("p_plan_heldout")
+        if isinstance(h, dict):
+            h.pop("path", None)
+            h.pop("heldout_worlds", None)
+    return r
+
+
+def plan_by_sampler_shard(method: str, tasks, recs, worlds_per_task, offsets, pcfg) -> list[dict]:
+    """One source's own planning of a shard: :func:`mdjax.planning.plan_task` with ``methods=("ours",)`` on
+    the source's worlds (its all-worlds prior; the shared roadmap is built on those worlds' C_F, so on their
+    floors), GT replay by the GT oracle plan_task always runs. A source that does not fuse the visible cloud
+    itself (``fuse_visible`` False: box, fill and GT baselines) gets it fused here, as plan_task requires of
+    its worlds. A deterministic source has one world: ``p_plan_heldout`` is null (no split of one world)."""
+    from mdjax.planning import plan_task
+    from mdjax.sources import SOURCES, visible_rows
+
+    fuse = not SOURCES.get(method).fuse_visible
+    out = []
+    for task, rec, ws, t in zip(tasks, recs, worlds_per_task, offsets):
+        t0 = time.perf_counter()
+        if fuse:
+            vis = visible_rows(rec)
+            ws = [np.concatenate([w, vis]) for w in ws]
+        r = plan_task(task, pack_tasks([ws])[0], task.gt_points, visible=rec["visible_points"], config=pcfg,
+                      task_index=t, methods=("ours",))
+        r = _compact_plan(r)
+        r["wall_s"] = time.perf_counter() - t0
+        r.update(room=task.room, object=task.object, split=task.split, context=context_of(task.task_id),
+                 source=method)
+        out.append(r)
+    return out
+
+
 def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: dict, *,
               progress: bool = True) -> dict:
     """Per source and shard: worlds → per-sample statistics (and, for :data:`PLAN_SOURCE`, plans). Returns seconds."""
@@ -176,6 +219,7 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
     pcfg = plan_config(cfg) if cfg.plan else None
     qual_ids = _qualitative_ids(tasks, cfg.qualitative)
     gt_size = bucket_size(max(len(t.gt_points) for t in tasks))
+    by_sampler = set(plans_by_sampler(cfg)) - {PLAN_SOURCE}
     for method in cfg.methods:
         m_run = 0
         runs = cfg.replicates_of(method)
@@ -186,11 +230,13 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
                 f = gen_shard_path(state, method, s, u, replicated=replicated)
                 p = plan_shard_path(state, s)
                 need_plan = method == PLAN_SOURCE and cfg.plan and not p.is_file()
-                if not f.is_file() or need_plan:
-                    todo.append((s, lo, hi, u, f, p, need_plan))
+                q = plan_by_sampler_path(state, method, s)
+                need_own = method in by_sampler and u == 0 and not q.is_file()   # replicate 0's worlds
+                if not f.is_file() or need_plan or need_own:
+                    todo.append((s, lo, hi, u, f, p, need_plan, q, need_own))
         bar = progress_bar(len(ranges) * len(runs), f"gen {method}", progress)
         bar.update(len(ranges) * len(runs) - len(todo))
-        for s, lo, hi, u, f, p, need_plan in todo:
+        for s, lo, hi, u, f, p, need_plan, q, need_own in todo:
             t0 = time.perf_counter()
             sub = list(tasks[lo:hi])
             recs = [contexts[context_of(t.task_id)] for t in sub]
@@ -212,6 +258,10 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
                 t1 = time.perf_counter()
                 plans = _plan_shard(sub, recs, ws, range(lo, hi), pcfg, m_run)
                 write_json(p, {"tasks": plans, "seconds": time.perf_counter() - t1})
+            if need_own:
+                t1 = time.perf_counter()
+                plans = plan_by_sampler_shard(method, sub, recs, ws, range(lo, hi), pcfg)
+                write_json(q, {"tasks": plans, "seconds": time.perf_counter() - t1, "source": method})
             seconds[method] = seconds.get(method, 0.0) + time.perf_counter() - t0
             del pts
             bar.update(1)

@@ -1,7 +1,8 @@
 """Merge stage of a reproduce run: generative shards → ``results/gen/<method>.json``
 (:func:`mdjax.generative.pool_seed_reports`: a replicated source's seeds averaged, its intervals computed
 once on the pooled draws; a deterministic source without Monte-Carlo intervals), plan shards →
-``results/plan.json`` (:func:`mdjax.planning.summarize`, each task with its gate group)."""
+``results/plan.json`` (:func:`mdjax.planning.summarize`, each task with its gate group), by-sampler
+plan shards → ``results/plan_by_sampler.json`` (:func:`merge_plans_by_sampler`)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,16 @@ import numpy as np
 
 from mdjax.io import write_json
 from mdjax.provenance import stamp
-from mdjax.reproduce.config import PLAN_SOURCE, ReproduceConfig, gen_shard_path, load_npz, plan_shard_path, shards
+from mdjax.reproduce.config import (
+    PLAN_SOURCE,
+    ReproduceConfig,
+    gen_shard_path,
+    load_npz,
+    plan_by_sampler_path,
+    plan_shard_path,
+    plans_by_sampler,
+    shards,
+)
 from mdjax.reproduce.generation import gen_config, plan_config, registered_metrics
 from mdjax.tasks import Task
 
@@ -94,6 +104,7 @@ def merge_plans(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], *, gate_
         d = json.loads(f.read_text())
         results += d["tasks"]
         secs += d["seconds"]
+    raw = json.loads(json.dumps(results))          # before renaming (the by-sampler merge reads "ours")
     summary = rename_plan_methods(P.summarize(results))
     per_prior = [r.get("per_prior") for r in results]
     if per_prior and all(x is not None for x in per_prior):  # baselines on their own C_F roadmaps
@@ -105,4 +116,57 @@ def merge_plans(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], *, gate_
     plan = stamp(plan, command="mdjax reproduce", inputs=inputs,
                  settings={"plan_config": plan["config"], "reproduce": cfg.to_json()})
     write_json(out / "results" / "plan.json", plan)
+    merge_plans_by_sampler(out, cfg, tasks, main_results=raw)
     return plan, secs
+
+
+def _own_rows_of_main(r: dict) -> dict:
+    """A main plan shard's task (``ours`` = all :data:`PLAN_SOURCE` worlds on the shared roadmap, which is
+    built on those worlds) reduced to what a by-sampler run of the same source computes: ``ours`` and the
+    GT oracle (``plan_task(..., methods=("ours",))`` on the same worlds gives these same results; tested)."""
+    import copy
+
+    from mdjax.reproduce.generation import _compact_plan
+
+    keep = {k: v for k, v in r.items() if k not in ("per_prior", "methods", "runtime_s")}
+    keep["methods"] = {m: copy.deepcopy(r["methods"][m]) for m in ("ours", "gt_oracle")}
+    keep["runtime_s"] = {k: v for k, v in r["runtime_s"].items() if k in ("roadmap_build", "ours", "gt_oracle",
+                                                                         "ours_heldout")}
+    keep["source"] = PLAN_SOURCE
+    return _compact_plan(keep)
+
+
+def merge_plans_by_sampler(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], *,
+                           main_results: Sequence[dict]) -> dict:
+    """``results/plan_by_sampler.json``: per source of :func:`.config.plans_by_sampler`, its own planning
+    results (all-worlds prior, roadmap on its own worlds; :data:`PLAN_SOURCE`'s are the main shards' ``ours``)
+    and their :func:`mdjax.planning.summarize` (cluster bootstrap over contexts, every interval labelled
+    with what it covers). Keys are source names; within a source the prior is named ``ours``."""
+    from mdjax import planning as P
+
+    srcs = plans_by_sampler(cfg)
+    res, inputs = {}, {}
+    n_shards = len(shards(len(tasks), cfg.shard_tasks))
+    for src in srcs:
+        if src == PLAN_SOURCE:
+            results, secs = [_own_rows_of_main(r) for r in main_results], None
+        else:
+            results, secs = [], 0.0
+            for s in range(n_shards):
+                f = plan_by_sampler_path(out / "state", src, s)
+                if not f.is_file():
+                    raise ValueError(f"state: plan shard missing ({f}); run the gen stage again")
+                inputs[f.relative_to(out).as_posix()] = f
+                d = json.loads(f.read_text())
+                results += d["tasks"]
+                secs += d["seconds"]
+        res[src] = {"num_worlds": results[0]["num_worlds"] if results else None, "seconds": secs,
+                    "summary": P.summarize(results), "tasks": results}
+    doc = {"config": plan_config(cfg).to_json(), "sources": res,
+           "note": ("each source planned on with its own worlds: that sampler's all-worlds prior ('ours') on the "
+                    "shared roadmap built on its own worlds' C_F (the deployed pipeline); sources that do not fuse "
+                    "the visible cloud get it fused; a deterministic source (one world) has no held-out p_plan")}
+    doc = stamp(doc, command="mdjax reproduce", inputs=inputs,
+                settings={"plan_config": doc["config"], "reproduce": cfg.to_json()})
+    write_json(out / "results" / "plan_by_sampler.json", doc)
+    return doc

@@ -109,17 +109,37 @@ def summary_json(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
         paired = {k: {f: v["bootstrap"][f] for f in ("p_tgt", "p_coll")} for k, v in p["summary"]["paired"].items()}
         plan_calibration = P.calibration(p["tasks"], method=PLAN_SOURCE)
         plan_sensitivity = p["summary"].get("roadmap_sensitivity")
+    by_sampler, lam_check = _by_sampler_and_lambda(res)
     summary = {"config": cfg.to_json(), "gen": gen, "plan": plan, "plan_paired_bootstrap": paired,
                "plan_calibration": plan_calibration, "plan_roadmap_sensitivity": plan_sensitivity,
-               "runtime": runtime, "checks": checks(gen, plan, paired)}
+               "plan_by_sampler": by_sampler, "runtime": runtime,
+               "checks": checks(gen, plan, paired) + [lam_check]}
     from mdjax.provenance import stamp
 
     inputs = {f.relative_to(out).as_posix(): f for f in sorted((res / "gen").glob("*.json"))}
-    if pf.is_file():
-        inputs[pf.relative_to(out).as_posix()] = pf
+    for f in (pf, res / "plan_by_sampler.json"):
+        if f.is_file():
+            inputs[f.relative_to(out).as_posix()] = f
     summary = stamp(summary, command="mdjax reproduce", settings=cfg.to_json(), inputs=inputs)
     write_json(out / "summary.json", summary)
     return summary
+
+
+def _by_sampler_and_lambda(res: Path) -> tuple[dict, dict]:
+    """``(plan_by_sampler headline per source, the λ-sweep check)`` (:func:`.checks.lambda_monotone_check`)."""
+    import importlib
+
+    from mdjax import planning as P
+    from mdjax.reproduce import common as C
+
+    CK = importlib.import_module("mdjax.reproduce.checks")
+    results = C.load_results(res)
+    by_sampler = {}
+    for src, d in ((results.get("plan_by_sampler") or {}).get("sources") or {}).items():
+        by_sampler[src] = {"num_worlds": d.get("num_worlds"), "seconds": d.get("seconds"),
+                           **P.headline_fields(d["summary"], "ours")}
+    vals, ctx = C.lambda_values(results, [s for _, s in CK.LAMBDA_SOURCES])
+    return by_sampler, CK.lambda_monotone_check(vals, ctx)
 
 
 def stage_report(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:

@@ -523,6 +523,83 @@ def table_runtime_stages(results):
     return ["Stage", "Seconds"], [[k, float(v)] for k, v in _flatten(rt)]
 
 
+# ----------------------------------------------------------------------------- by sampler, λ sweep
+
+def _ci(d: dict | None, *, optimistic: bool = False) -> str | None:
+    """``value [lo, hi]`` of an interval dict (3 decimals), ``value`` alone without bounds, None undefined."""
+    if not d or C.num(d.get("value")) is None:
+        return None
+    v = f"{d['value']:.3f}"
+    if C.num(d.get("lo")) is not None and C.num(d.get("hi")) is not None and not optimistic:
+        v += f" [{d['lo']:.3f}, {d['hi']:.3f}]"
+    return v
+
+
+def table_planning_by_sampler(results):
+    """Every sampler planned on with its own worlds (:func:`mdjax.reproduce.merge.merge_plans_by_sampler`):
+    path found, in-sample p_plan (optimistic, no interval), held-out p_plan and GT-replay p_tgt / p_coll over
+    all tasks and over the tasks with a path, each with its 95 % cluster-bootstrap interval over contexts."""
+    pbs = C.need_plan_by_sampler(results)["sources"]
+    header = ["Source", "N", "Tasks", "Path found", "p_plan in-sample (optimistic)", "p_plan held-out",
+              "p_tgt", "p_coll", "Tasks w/ path", "p_tgt | path", "p_coll | path"]
+    rows = []
+    for src in C.ordered(pbs, ("room_prior",) + C.GEN_METHODS + C.GEN_EXTRA):
+        sm = pbs[src]["summary"]
+        ti, wp = sm["task_intervals"]["ours"], sm["means_with_path"]["ours"]
+        h = (sm.get("p_plan_heldout") or {}).get("ours")
+        rows.append([C.GEN_NAMES.get(src, src), pbs[src].get("num_worlds"), sm["num_tasks"],
+                     _ci(ti["path_found"]), _ci(ti["p_plan_in_sample"], optimistic=True),
+                     None if h is None else _ci(h["mean"]), _ci(ti["p_tgt"]), _ci(ti["p_coll"]), wp["num_tasks"],
+                     _ci(wp["p_tgt"]), _ci(wp["p_coll"])])
+    return header, rows
+
+
+def lambda_sweep(results) -> list[dict]:
+    """Per λ of :data:`mdjax.reproduce.checks.LAMBDA_SOURCES` whose gen report exists: each metric of
+    :data:`mdjax.reproduce.common.LAMBDA_METRICS` as a mean over tasks with its 95 % percentile cluster
+    bootstrap over contexts (:func:`mdjax.reproduce.checks.cluster_bootstrap`, covers tasks), and D_sem with
+    the gen report's own task interval (a room-level statistic)."""
+    import importlib
+
+    CK = importlib.import_module("mdjax.reproduce.checks")
+    srcs = [(lam, s) for lam, s in CK.LAMBDA_SOURCES if s in results["gen"]]
+    if len(srcs) < 2:
+        raise Missing("gen reports of the λ sweep (room_prior, misspecified_025 ... misspecified_100)")
+    vals, ctx = C.lambda_values(results, [s for _, s in srcs])
+    ids = sorted(set(ctx.values()))
+    draws = CK.cluster_draws(max(1, len(ids)), num_resamples=CK.LAMBDA_RESAMPLES, seed=CK.LAMBDA_SEED)
+    out = []
+    for lam, s in srcs:
+        row = {"lambda": lam, "source": s}
+        for m in C.LAMBDA_METRICS:
+            col = vals[m].get(s)
+            if col is None:
+                row[m] = None
+                continue
+            tids = list(col)
+            v = np.array([np.nan if col[t] is None else col[t] for t in tids], np.float64)
+            row[m] = CK.cluster_bootstrap(v, [ids.index(ctx[t]) for t in tids], draws, CK.LAMBDA_LEVEL)
+        iv = ((results["gen"][s]["aggregate"].get("intervals") or {}).get("D_sem") or {}).get("tasks") or {}
+        dv = results["gen"][s]["aggregate"].get("D_sem")
+        row["D_sem"] = None if dv is None else {"value": dv, "lo": iv.get("lo"), "hi": iv.get("hi"),
+                                                "covers": "tasks"}
+        out.append(row)
+    return out
+
+
+LAMBDA_COLUMNS = (("p_det", "p_det"), ("mOPR@1m", "mOPR@1m"), ("bOPR@1m", "bOPR@1m"), ("energy", "E (V, m)"),
+                  ("energy_fair", "E (U, m)"), ("chamfer", "CD (m)"), ("D_sem", "D_s"),
+                  ("p_plan_heldout", "p_plan held-out"), ("p_tgt", "p_tgt"), ("p_coll", "p_coll"))
+
+
+def table_lambda_sweep(results):
+    """The λ sweep (λ = 0: room_prior; misspecified_025 ... misspecified_100): mean over tasks [95 % cluster
+    bootstrap over contexts] of each metric; OPR at K = N, τ = 1 m; planning from each source's own worlds."""
+    rows = [[f"{r['lambda']:g}", C.GEN_NAMES.get(r["source"], r["source"]), *(_ci(r[m]) for m, _ in LAMBDA_COLUMNS)]
+            for r in lambda_sweep(results)]
+    return ["λ", "Source", *(h for _, h in LAMBDA_COLUMNS)], rows
+
+
 # ----------------------------------------------------------------------------- registry
 
 #: name (file stem), function, paper label, caption, first column is a group
@@ -570,6 +647,18 @@ TABLES = (
     ("planning_ablation_outcome_transitions", table_planning_outcome_transitions,
      "tab:planning_ablation_outcome_transitions",
      "Outcome transitions (MC miss+collision, MS miss+safe, RC reach+collision, RS reach+safe).", True),
+    ("planning_by_sampler", table_planning_by_sampler, "tab:planning_by_sampler",
+     "Planning with every sampler's own worlds (the deployed pipeline: that sampler's all-worlds prior, roadmap "
+     "built on its own worlds' floors; box/fill/GT baselines get the visible cloud fused). Room prior = the "
+     "main table's row. p_plan in-sample is optimistic (the path maximises it), no interval. Brackets: 95 % "
+     "percentile cluster bootstrap over contexts (covers tasks). Held-out p_plan undefined (--) for a "
+     "deterministic source (one world, no split). 'w/ path': over the tasks where that source found a path.",
+     False),
+    ("lambda_sweep", table_lambda_sweep, "tab:lambda_sweep",
+     "Controlled prior misspecification: the room prior mixed with a wrong prior at weight λ. Mean over tasks, "
+     "brackets: 95 % percentile cluster bootstrap over contexts (covers tasks; D_s: the gen report's task "
+     "interval). OPR at K = N, τ = 1 m; E (V): the paper's V-statistic, E (U): the unbiased U-statistic; "
+     "planning: each source's own all-worlds plan, GT replay.", False),
     ("runtime", table_runtime, "tab:runtime", "Planning runtime per task (ms).", False),
     ("runtime_stages", table_runtime_stages, "tab:runtime_stages", "Reproduce stages, wall-clock seconds.", False),
 )
