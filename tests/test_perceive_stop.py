@@ -173,3 +173,47 @@ def test_bad_rules_and_stages_are_named(tmp_path):
         run_shard(queries(3), tmp_path / "a", stages()[:2], progress=False, stop=StopRule(0.3))
     with pytest.raises(ValueError, match="generating stage"):
         run_shard(queries(3), tmp_path / "b", stages()[:1], progress=False, stop=StopRule(0.3))
+
+
+def test_perceive_cli_stop_width_with_tiny_models(tmp_path):
+    """``mdjax perceive --stop-width`` end to end: the planted SegFormer labels every pixel floor, so no
+    sample ever detects the queried object — the indicator sequence is all zeros, known in advance."""
+    pytest.importorskip("transformers", reason="model backends need transformers (the 'perception' extra)")
+    from test_model_backends import planted_depthpro, planted_segformer
+    from typer.testing import CliRunner
+
+    from mdjax.cli import app
+
+    n_max, h, w = 24, 32, 40
+    planted_segformer().save_pretrained(tmp_path / "models" / "segment")
+    planted_depthpro(0.5).save_pretrained(tmp_path / "models" / "depth")
+    np.save(tmp_path / "im.npy", np.random.default_rng(0).integers(0, 256, (n_max, h, w, 3), dtype=np.uint8))
+    qf = tmp_path / "q.json"
+    qf.write_text(json.dumps([{"id": "a", "object": OBJ, "room": "bedroom", "num_samples": n_max,
+                               "extra": {"images": "im.npy", "intrinsics": [40.0, 40.0, (w - 1) / 2, (h - 1) / 2]}}]))
+    base = ["perceive", "--no-progress", "--queries", str(qf), "--models", str(tmp_path / "models"), "--stride", "2"]
+    r = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "o"), "--stop-width", "0.5", "--stop-batch", "4"])
+    assert r.exit_code == 0, r.output
+    lo, hi = bounds.betting_cs(np.zeros(n_max), 0.05)
+    n, l, h_ = bounds.stopping_time(lo, hi, 0.5)
+    assert 0 < n < n_max
+    rec = json.loads((tmp_path / "o" / "manifest.json").read_text())["queries"]["a"]["stop"]
+    assert (rec["n"], rec["reached"], rec["lo"], rec["hi"]) == (n, True, l, h_)
+    assert rec["generated"] == math.ceil(n / 4) * 4 <= n_max
+    with np.load(tmp_path / "o" / "a" / "lift.npz") as z:
+        assert z["points"].shape[0] == n and not detection_indicators(z["points"], OBJ).any()
+        assert int(z["stop_n"]) == n
+    with np.load(tmp_path / "o" / "a" / "outpaint.npz") as z:
+        assert np.array_equal(z["images"], np.load(tmp_path / "im.npy")[:n])
+    assert f"1/1 queries stopped early, {n} samples kept, {rec['generated']} generated" in r.output
+    # a resumed run with another rule is refused, naming the setting
+    r = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "o"), "--stop-width", "0.4", "--stop-batch", "4"])
+    assert r.exit_code == 2 and "settings.stop" in r.output
+    # options named: --voxel is gone (perceive's was the cloud's downsampling voxel), rule options need the rule
+    r = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "p"), "--voxel", "0.05"])
+    assert r.exit_code == 2 and "--voxel" in r.output and "--cloud-voxel" in r.output
+    r = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "p"), "--stop-batch", "4"])
+    assert r.exit_code == 2 and "--stop-batch" in r.output and "--stop-width" in r.output
+    r = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "p"), "--stop-width", "2"])
+    assert r.exit_code == 2 and "--stop-width" in r.output
+    assert not (tmp_path / "p").exists()
