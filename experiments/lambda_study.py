@@ -5,6 +5,13 @@
 
 Generates the benchmark first when ``--bench`` holds none (``--contexts``, ``--seed``).
 Writes ``lambda_study.json``, ``lambda_study.md`` and ``lambda_lemma.png`` under ``--out``.
+
+``mdjax reproduce`` runs the λ sweep's *metrics* itself (sources ``misspecified_025`` ... ``misspecified_100``;
+``tables/lambda_sweep``, ``figures/lambda_sweep.png`` and the λ check of ``summary.json``). The TV estimates
+and the Lemma check stay here: they need generator reference draws by rejection sampling (M accepted per
+context) and B extra sampler draws per task and λ, conditioned and not; on 10 contexts at
+``--num-worlds 16 --tv-draws 32 --reference-draws 64`` this took 20 min on the shared 2 cores, twice the
+whole quick reproduce budget.
 """
 
 from __future__ import annotations
