@@ -19,14 +19,18 @@ def view_cmd(
     samples: int = typer.Option(8, "--samples", help="Sampled worlds on the 'sample' timeline (at most N)."),
     roadmap: bool = typer.Option(True, help="Rebuild and show the shared roadmap (with --plan)."),
     save: Optional[Path] = typer.Option(None, "--save", help="Write the recording to FILE.rrd (no window)."),
+    png: Optional[Path] = typer.Option(None, "--png", help="Also draw the same entities to FILE.png (matplotlib, "
+                                                           "3D and top-down; alone: no recording, no window)."),
+    max_points: Optional[int] = typer.Option(None, "--max-points", help="Cap every cloud at this many points "
+                                                                        "(seeded uniform draw; targets kept whole)."),
 ):
     """One task in 3D with rerun: clouds, GT boxes, sampled worlds, target instances, roadmap, paths, replay."""
     from mdjax import viewer
 
     try:
         counts = viewer.record(tasks, worlds, task_id=task, plan_path=plan, gt_path=gt, samples=samples,
-                               roadmap=roadmap,
-                               save=save, spawn=save is None)
+                               roadmap=roadmap, save=save, spawn=save is None and png is None,
+                               max_points=max_points, png=png)
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)
@@ -34,6 +38,8 @@ def view_cmd(
         typer.echo(f"  {path}: {n}")
     if save is not None:
         typer.echo(f"wrote {save} (open it with: rerun {save})")
+    if png is not None:
+        typer.echo(f"wrote {png}")
 
 
 def export_cmd(

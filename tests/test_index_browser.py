@@ -1,7 +1,8 @@
-"""reproduce's index.html in a real browser: headless Chromium loads it and every table and figure it links.
+"""reproduce's index.html in a real browser: headless Chromium loads it and every table, figure and 3D
+recording it links.
 
 The page is written by the real writer (:func:`mdjax.reproduce.html.write_index`) over a fixture run folder
-(CSV/Markdown/LaTeX tables, PNG figures), served over HTTP on 127.0.0.1 and opened by a small harness page
+(CSV/Markdown/LaTeX tables, PNG figures, ``recordings/*.rrd`` with their ``recordings.json`` manifest), served over HTTP on 127.0.0.1 and opened by a small harness page
 in the same folder that loads ``index.html`` in an iframe, waits for every image and fetches every link, then
 writes what it saw into its DOM, which ``--dump-dom`` prints.
 """
@@ -69,11 +70,21 @@ def _fixture(out):
         f = out / "figures" / f"{name}.png"
         f.write_bytes(_png(w, h))
         figures.append(f)
+    recordings = []
+    (out / "recordings").mkdir()
+    for i, tid in enumerate(("c000_chair_0", "c001_bed_0")):
+        f = out / "recordings" / f"{tid}.rrd"
+        f.write_bytes(bytes(range(256)) * (3 + i))   # the links are what is checked, not the format
+        recordings.append({"task_id": tid, "file": f"recordings/{tid}.rrd", "bytes": f.stat().st_size,
+                           "in_plan_figure": i == 0, "contains": "visible cloud (10 points)",
+                           "command": f"rerun recordings/{tid}.rrd"})
+    (out / "recordings" / "recordings.json").write_text(json.dumps(
+        {"max_points_per_cloud": 20000, "max_worlds": 8, "source": "room_prior", "recordings": recordings}))
     summary = {"config": {"contexts": 2, "quick": True}, "runtime": {"total_s": 1.0},
                "checks": [{"check": "p_det(room_prior) > p_det(uniform)", "holds": True, "detail": {"a": 1}}]}
     write_index(out, summary, tables, figures)
     (out / "harness.html").write_text(HARNESS)
-    return tables, figures
+    return tables, figures, [out / r["file"] for r in recordings]
 
 
 def _render(folder) -> dict:
@@ -102,16 +113,16 @@ def _render(folder) -> dict:
 
 
 @pytest.mark.slow
-def test_index_html_loads_every_table_and_figure(tmp_path):
+def test_index_html_loads_every_table_figure_and_recording(tmp_path):
     out = tmp_path / "run"
-    tables, figures = _fixture(out)
+    tables, figures, recordings = _fixture(out)
     seen = _render(out)
     assert seen["title"] == "mdjax reproduce"
-    assert seen["tables"] == 2  # each CSV rendered as an HTML table
+    assert seen["tables"] == 3  # each CSV rendered as an HTML table, and the recordings table
     images = {src: (w, h) for src, w, h in seen["images"]}
     assert images == {"figures/curves.png": (7, 5), "figures/gate_sweep.png": (11, 3)}
     links = {href: (status, size) for href, status, size in seen["links"]}
-    assert set(links) == {str(t.relative_to(out)) for t in tables}
+    assert set(links) == {str(p.relative_to(out)) for p in tables + recordings}
     for href, (status, size) in links.items():
         assert status == 200 and size == (out / href).stat().st_size
 
@@ -122,8 +133,10 @@ def test_a_missing_figure_is_seen_as_broken(tmp_path):
     _fixture(out)
     (out / "figures" / "curves.png").unlink()
     (out / "tables" / "plan_table.tex").unlink()
+    (out / "recordings" / "c001_bed_0.rrd").unlink()
     seen = _render(out)
     images = {src: w for src, w, _ in seen["images"]}
     assert images["figures/curves.png"] == 0 and images["figures/gate_sweep.png"] == 11
     links = {href: status for href, status, _ in seen["links"]}
     assert links["tables/plan_table.tex"] == 404
+    assert links["recordings/c001_bed_0.rrd"] == 404 and links["recordings/c000_chair_0.rrd"] == 200

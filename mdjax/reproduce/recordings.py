@@ -94,45 +94,67 @@ def _target_xy_matches(q_path: Path, worlds: list, label: int) -> bool | None:
     return bool(np.array_equal(xy.astype(np.float32), kept))
 
 
+class _Run:
+    """What building a task's scene needs from a run directory, read once."""
+
+    def __init__(self, out: Path):
+        from mdjax.synthdoor.sampler import load_benchmark
+
+        self.out = Path(out)
+        self.cfg = run_config(self.out)
+        self.tasks, self.contexts = load_benchmark(self.out / "bench")
+        self.index = {t.task_id: i for i, t in enumerate(self.tasks)}
+        pf = self.out / "results" / "plan.json"
+        self.plan = json.loads(pf.read_text()) if pf.is_file() else {"tasks": [], "config": {}}
+        self.rows = {r["task_id"]: r for r in self.plan.get("tasks", [])}
+
+
+def task_scene(run, task_id: str, *, max_points: int | None = MAX_POINTS, max_worlds: int = MAX_WORLDS):
+    """``(scene, worlds)``: the :class:`mdjax.viewer.Scene` of one task of a run (``run``: its directory or a
+    ``_Run``), capped, and the task's N regenerated worlds (each f32[M_i 4])."""
+    from mdjax import viewer
+    from mdjax.reproduce.config import PLAN_SOURCE, context_of
+    from mdjax.reproduce.generation import method_worlds, pack_tasks
+
+    run = run if isinstance(run, _Run) else _Run(run)
+    if task_id not in run.index:
+        raise ValueError(f"task: no task {task_id!r} in {run.out / 'bench'}")
+    t = run.index[task_id]
+    task = run.tasks[t]
+    rec = run.contexts[context_of(task_id)]
+    ws = method_worlds(PLAN_SOURCE, task, rec, t, run.cfg)
+    worlds = pack_tasks([ws])[0]
+    scene = viewer.scene_of(task, worlds, visible=rec["visible_points"], samples=max_worlds)
+    row = run.rows.get(task_id)
+    if row is not None:
+        scene = viewer.with_plan(scene, task, worlds, row, run.plan.get("config", {}))
+    return viewer.subsample(scene, max_points), ws
+
+
 def write_recordings(out: Path, *, max_points: int | None = MAX_POINTS, max_worlds: int = MAX_WORLDS) -> list[Path]:
     """Writes ``OUT/recordings/<task_id>.rrd`` and ``OUT/recordings/recordings.json`` (module docstring);
     returns the written paths (none when skipped)."""
     try:
-        import rerun  # noqa: F401
+        import rerun
     except ImportError:
         log.info("recordings: skipped (rerun-sdk not installed: pip install 'mdjax[viz]')")
         return []
     from mdjax import viewer
-    from mdjax.reproduce.config import PLAN_SOURCE, context_of
-    from mdjax.reproduce.generation import method_worlds, pack_tasks
-    from mdjax.synthdoor.sampler import load_benchmark
+    from mdjax.reproduce.config import PLAN_SOURCE
 
     out = Path(out)
     ids, picked = recording_tasks(out)
     if not ids:
         log.info("recordings: skipped (no results/qualitative/*.npz)")
         return []
-    cfg = run_config(out)
-    tasks, contexts = load_benchmark(out / "bench")
-    index = {t.task_id: i for i, t in enumerate(tasks)}
-    pf = out / "results" / "plan.json"
-    plan = json.loads(pf.read_text()) if pf.is_file() else {"tasks": [], "config": {}}
-    rows = {r["task_id"]: r for r in plan.get("tasks", [])}
+    run = _Run(out)
     folder = out / SUBDIR
     entries, paths = [], []
     for tid in ids:
-        if tid not in index:
+        if tid not in run.index:
             continue
-        t = index[tid]
-        task = tasks[t]
-        rec = contexts[context_of(tid)]
-        ws = method_worlds(PLAN_SOURCE, task, rec, t, cfg)
-        worlds = pack_tasks([ws])[0]
-        scene = viewer.scene_of(task, worlds, visible=rec["visible_points"], samples=max_worlds)
-        row = rows.get(tid)
-        if row is not None:
-            scene = viewer.with_plan(scene, task, worlds, row, plan.get("config", {}))
-        scene = viewer.subsample(scene, max_points)
+        scene, ws = task_scene(run, tid, max_points=max_points, max_worlds=max_worlds)
+        row = run.rows.get(tid)
         f = folder / f"{tid}.rrd"
         counts = viewer.log_scene(scene, save=f)
         rel = f.relative_to(out).as_posix()
@@ -142,7 +164,7 @@ def write_recordings(out: Path, *, max_points: int | None = MAX_POINTS, max_worl
                  "contains": describe(counts, scene.num_points_full, num_worlds=len(ws),
                                       num_samples=len(scene.samples)),
                  "worlds_match_run": _target_xy_matches(out / "results" / "qualitative" / f"{tid}.npz", ws,
-                                                        task.label),
+                                                        scene.label),
                  "roadmap_matches_plan": None if row is None else bool(
                      counts.get("plan/roadmap/nodes") == row["roadmap"]["num_nodes"]
                      and counts.get("plan/roadmap/edges") == row["roadmap"]["num_edges"]),
@@ -161,3 +183,34 @@ def write_recordings(out: Path, *, max_points: int | None = MAX_POINTS, max_worl
 @register_output("recordings")
 def _recordings(out: Path) -> list:
     return write_recordings(out)
+
+
+def main(argv=None) -> int:
+    """``python -m mdjax.reproduce.recordings --run OUT --task ID [--rrd FILE.rrd] [--png FILE.png]``: one
+    task's scene of a finished run, as a recording and/or a picture (:func:`mdjax.viewer.render_png`)."""
+    import argparse
+
+    from mdjax import viewer
+
+    ap = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
+    ap.add_argument("--run", required=True, help="a reproduce run directory (OUT)")
+    ap.add_argument("--task", required=True, help="task id (with bench/ and results/ of the run)")
+    ap.add_argument("--rrd", default=None, help="write the recording here")
+    ap.add_argument("--png", default=None, help="draw the same entities here")
+    ap.add_argument("--max-points", type=int, default=MAX_POINTS, help="cap per cloud")
+    args = ap.parse_args(argv)
+    if args.rrd is None and args.png is None:
+        ap.error("give --rrd and/or --png")
+    scene, _ = task_scene(Path(args.run), args.task, max_points=args.max_points)
+    if args.rrd:
+        for k, v in viewer.log_scene(scene, save=args.rrd).items():
+            print(f"  {k}: {v}")
+        print(f"wrote {args.rrd} (open it with: rerun {args.rrd})")
+    if args.png:
+        viewer.render_png(scene, args.png)
+        print(f"wrote {args.png}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
