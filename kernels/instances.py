@@ -4,7 +4,8 @@ For one world and a queried label:
 
 1. The points with that label go into a fixed-capacity buffer of ``capacity``
    slots (static). When the world is label-sorted (``presorted=True``, the
-   layout :class:`mdjax.Worlds` builds) this is a binary search and a slice;
+   layout :class:`mdjax.Worlds` builds) this is a binary search that reads
+   only the rows it visits (cost independent of M) and a slice;
    otherwise a prefix-sum compaction. The true count is returned so the host
    can detect overflow and retry with a larger buffer (as jax-md does for
    neighbour lists).
@@ -15,10 +16,12 @@ For one world and a queried label:
    voxel, modulo the grid shape; every point checks that its cell holds its
    own voxel, so any aliasing (target points spanning more voxels than the
    grid along an axis) is detected and reported, never silently merged.
-   Voxels that lose their cell (far-apart instances wrapping onto the same
-   cells) try three multiplicative-hash tables of the same size in turn, so
-   the host's grid growth (a recompile) is needed only when a voxel loses
-   all four probes.
+   Where slot and voxel quotient fit 32 bits the table holds both packed, so
+   a neighbour lookup is one gather. Voxels that lose their cell (far-apart
+   instances wrapping onto the same cells) go to a dense list of
+   ``losers`` slots whose edges are Chebyshev tests against every point (no
+   hashing); the host's growth (a recompile: first the list, then the grid)
+   is needed only when more points than that lose their cell.
    Components come from min-label propagation over the 26 neighbour cells
    with hooking (each node also pushes the smallest label it sees to its
    current root, as in Shiloach–Vishkin) and pointer jumping, until a fixed
@@ -48,10 +51,7 @@ from mdjax_kernels.common import aabb_centre, aabb_gap, labels
 
 _OFFSETS = np.array([(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
                      if (dx, dy, dz) != (0, 0, 0)], np.int32)
-_OFFSET_KEYS = (_OFFSETS[:, 0] << 20) + (_OFFSETS[:, 1] << 10) + _OFFSETS[:, 2]
 _MAX_EXTENT = 1021
-#: Odd multipliers of the hash tables after the local grid (Fibonacci, then two other odd constants).
-_PROBE_MULTIPLIERS = (0x9E3779B1, 0x85EBCA77, 0xC2B2AE3D)  # rel + 1 ± 1 must stay inside 10 bits
 DEFAULT_GRID = (32, 32, 16)
 
 
@@ -88,6 +88,24 @@ def _prefix_sum(x, rows: int = 128):
     return (inner + offset[:, None]).reshape(-1)[:m]
 
 
+def _lower_bound(col, value, *, right: bool):
+    """First row ``i`` of the label-sorted ``col: f32[M]`` with ``round(col[i]) > value`` (``right``)
+    or ``>= value``: a binary search that rounds only the rows it visits (no pass over all M rows)."""
+    m = col.shape[0]
+    steps = max(1, int(m).bit_length())
+
+    def body(_, state):
+        lo, hi = state
+        mid = (lo + hi) // 2
+        v = jnp.round(col[jnp.minimum(mid, m - 1)]).astype(jnp.int32)
+        go = (v <= value) if right else (v < value)
+        go = go & (lo < hi)
+        return jnp.where(go, mid + 1, lo), jnp.where(go | (lo >= hi), hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, steps + 1, body, (jnp.int32(0), jnp.int32(m)))
+    return lo
+
+
 def target_slots(points, label, *, capacity: int, presorted: bool):
     """Row indices of the points with ``label``.
 
@@ -100,17 +118,18 @@ def target_slots(points, label, *, capacity: int, presorted: bool):
     Returns:
       ``(idx i32[P], live bool[P], count i32[])``.
     """
-    lab = labels(points)
-    m = lab.shape[0]
+    m = points.shape[0]
     k = jnp.arange(capacity, dtype=jnp.int32)
+    label = jnp.asarray(label, jnp.int32)
     if presorted:
-        start = jnp.searchsorted(lab, label, side="left").astype(jnp.int32)
-        end = jnp.searchsorted(lab, label, side="right").astype(jnp.int32)
+        # two binary searches that read only the rows they visit (no pass over the M labels)
+        start = _lower_bound(points[:, 3], label, right=False)
+        end = _lower_bound(points[:, 3], label, right=True)
         count = end - start
         idx = start + k
         live = k < count
     else:
-        csum = _prefix_sum((lab == label).astype(jnp.int32))
+        csum = _prefix_sum((labels(points) == label).astype(jnp.int32))
         count = csum[-1]
         # slot k holds the (k+1)-th match: a binary search in the prefix sum (no scatter)
         idx = jnp.searchsorted(csum, k + 1, side="left", method="scan").astype(jnp.int32)
@@ -118,14 +137,16 @@ def target_slots(points, label, *, capacity: int, presorted: bool):
     return jnp.where(live, jnp.minimum(idx, m - 1), 0), live, count
 
 
-def _hash2(key, size: int, mult: int = 0x9E3779B1):
-    """Multiplicative hash of packed keys into ``[0, size)`` (size a power of two, ``mult`` odd)."""
-    bits = int(size).bit_length() - 1
-    h = key.astype(jnp.uint32) * jnp.uint32(mult)
-    return (h >> jnp.uint32(32 - bits)).astype(jnp.int32)
+#: Voxels that lose their local-grid cell and are kept in the dense fallback list.
+LOSER_SLOTS = 64
 
 
-def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAULT_GRID):
+def _log2(g: int) -> int:
+    return int(g).bit_length() - 1
+
+
+def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAULT_GRID,
+                         losers: int = LOSER_SLOTS):
     """26-connected components of points on a voxel grid.
 
     Args:
@@ -133,13 +154,27 @@ def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAU
       live: bool[P] which slots hold points.
       voxel: f32[] voxel edge in metres (traced).
       grid: static local hash-grid shape, powers of two.
+      losers: static size of the dense list of voxels that lose their cell.
 
     Returns:
       ``(comp i32[P], extent i32[3], aliased bool[])``: for live slots
-      ``comp[p]`` is the smallest slot index of p's component, valid unless
-      ``aliased`` (two occupied voxels fell in one hash cell, which needs an
-      extent larger than ``grid`` along every axis at once); ``extent`` is
-      the number of voxels spanned per axis.
+      ``comp[p]`` is a slot of p's component, the same for all its points and
+      equal to its own index for exactly one point per component; valid unless
+      ``aliased`` (more than ``losers`` points lost their hash cell: the host
+      re-runs with a larger ``grid``); ``extent`` is the number of voxels
+      spanned per axis.
+
+    Every voxel goes to the cell ``(rel + 1) mod grid`` of one table (``rel``
+    relative to the world's minimum voxel). Where the slot index and the
+    quotient ``(rel + 1) // grid`` fit 32 bits together the table holds both
+    packed (one gather per neighbour lookup, the quotient verifies the voxel),
+    else two gathers (slot, then the slot's key). Points whose voxel lost the
+    cell to another voxel (far-apart instances wrapping onto the same cells)
+    go to a dense list of ``losers`` slots whose edges to every point are
+    Chebyshev tests (``[P, losers]`` elementwise, no hashing), pulled and
+    pushed in each round. Labels then follow min-label propagation with
+    hooking (each node also pushes the smallest label it sees to its current
+    root, as in Shiloach–Vishkin) and pointer jumping, until a fixed point.
     """
     p = xyz.shape[0]
     ar = jnp.arange(p, dtype=jnp.int32)
@@ -147,51 +182,66 @@ def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAU
     vmin = jnp.min(jnp.where(live[:, None], v, jnp.iinfo(jnp.int32).max), axis=0)
     rel = jnp.where(live[:, None], v - vmin, 0)
     extent = jnp.max(rel, axis=0) + 1
-    # packed key of (rel + 1) with 10 bits per axis; +1 keeps the -1 neighbours borrow-free
-    r1 = (rel + 1) & 1023
-    key = (r1[:, 0] << 20) | (r1[:, 1] << 10) | r1[:, 2]
+    r1 = (rel + 1) & 1023  # +1 keeps the -1 neighbours borrow-free
+    offs = jnp.asarray(_OFFSETS)
+    nr = r1[:, None, :] + offs[None]  # [P 26 3] neighbour voxels
     gx, gy, gz = grid
+    bits = [_log2(g) for g in grid]
     ncell = gx * gy * gz
 
-    def cell(k):  # hash cell of packed keys: the low bits of each axis (mod the grid)
-        return ((((k >> 20) & (gx - 1)) * gy + ((k >> 10) & (gy - 1))) * gz) + (k & (gz - 1))
+    def cell(r):  # [..., 3] -> cell index (low bits of each axis)
+        return (((r[..., 0] & (gx - 1)) * gy + (r[..., 1] & (gy - 1))) * gz) + (r[..., 2] & (gz - 1))
 
-    # probe 1: the local grid (mod its shape); collision-free for compact targets
-    h1 = cell(key)
-    t1 = jnp.full((ncell,), -1, jnp.int32).at[jnp.where(live, h1, ncell)].max(ar, mode="drop")
-    r1 = t1[h1]
-    win1 = live & (key[r1] == key)
-    # probes 2..: voxels that lost every earlier probe (e.g. far-apart instances that wrap onto the
-    # same cells of the local grid) go to multiplicative-hash tables of the same size, one per probe,
-    # with different multipliers; only a voxel that loses all of them is "aliased"
-    tables = [t1]
-    hashes = [cell]
-    win = win1
-    rep = jnp.where(win1, r1, ar)
-    for mult in _PROBE_MULTIPLIERS:
-        h = functools.partial(_hash2, size=ncell, mult=mult)
-        lose = live & ~win
-        hk = h(key)
-        t = jnp.full((ncell,), -1, jnp.int32).at[jnp.where(lose, hk, ncell)].max(ar, mode="drop")
-        r = t[hk]
-        won = lose & (key[r] == key)
-        rep = jnp.where(won, r, rep)
-        win = win | won
-        tables.append(t)
-        hashes.append(h)
-    aliased = jnp.any(live & ~win) | jnp.any(extent > _MAX_EXTENT)
-    nkey = key[:, None] + jnp.asarray(_OFFSET_KEYS)[None, :]  # [P 26]
-    # the neighbour voxel's canonical representative: the winner of the first probe that holds it
-    nrep = jnp.full(nkey.shape, -1, jnp.int32)
-    for t, h in zip(tables[::-1], hashes[::-1]):
-        n = t[h(nkey)]
-        ok = (n >= 0) & (key[jnp.maximum(n, 0)] == nkey)
-        nrep = jnp.where(ok, n, nrep)
-    nbr = jnp.where((nrep >= 0) & live[:, None], rep[jnp.maximum(nrep, 0)], rep[:, None])
+    qbits = [max(10 - b, 0) for b in bits]
+    sbits = int(p + 1).bit_length()
+    packed = sum(qbits) + sbits <= 32
+
+    h = cell(r1)
+    if packed:  # (quotient, slot + 1) in one uint32; 0 = empty; the max wins a cell
+        def quot(r):
+            q = jnp.zeros(r.shape[:-1], jnp.uint32)
+            for a in range(3):
+                q = (q << qbits[a]) | (r[..., a] >> bits[a]).astype(jnp.uint32)
+            return q
+
+        code = (quot(r1) << sbits) | (ar + 1).astype(jnp.uint32)
+        table = jnp.zeros((ncell,), jnp.uint32).at[jnp.where(live, h, ncell)].max(code, mode="drop")
+
+        def lookup(r):  # slot of the winner voxel of r's cell if it is r, else -1
+            c = table[cell(r)]
+            ok = (c != 0) & ((c >> sbits) == quot(r))
+            return jnp.where(ok, (c & jnp.uint32((1 << sbits) - 1)).astype(jnp.int32) - 1, -1)
+    else:
+        key = (r1[:, 0] << 20) | (r1[:, 1] << 10) | r1[:, 2]
+        table = jnp.full((ncell,), -1, jnp.int32).at[jnp.where(live, h, ncell)].max(ar, mode="drop")
+
+        def lookup(r):
+            n = table[cell(r)]
+            k = (r[..., 0] << 20) | (r[..., 1] << 10) | r[..., 2]
+            return jnp.where((n >= 0) & (key[jnp.maximum(n, 0)] == k), n, -1)
+
+    own = lookup(r1)
+    win = live & (own >= 0)
+    lose = live & ~win
+    # the dense list of losing points (slot order); beyond `losers` of them the result is aliased
+    csum = jnp.cumsum(lose.astype(jnp.int32))
+    k = jnp.arange(losers, dtype=jnp.int32)
+    lslot = jnp.minimum(jnp.searchsorted(csum, k + 1, side="left", method="scan").astype(jnp.int32), p - 1)
+    lok = k < csum[-1]
+    aliased = (csum[-1] > losers) | jnp.any(extent > _MAX_EXTENT)
+    lrel = rel[lslot]
+    adj = jnp.all(jnp.abs(rel[:, None, :] - lrel[None, :, :]) <= 1, axis=-1) & lok[None, :] & live[:, None]
+    rep = jnp.where(win, own, ar)  # a voxel's winner slot; a loser is its own node
+    nrep = lookup(nr)  # [P 26]
+    nbr = jnp.where((nrep >= 0) & live[:, None], nrep, rep[:, None])
+    big = jnp.int32(p)
 
     def step(state):
         lab, _ = state
-        best = jnp.minimum(lab, jnp.min(lab[nbr], axis=1))  # smallest label among self and neighbours
+        pull = jnp.min(jnp.where(adj, lab[lslot][None, :], big), axis=1)   # losers -> every point
+        push = jnp.min(jnp.where(adj, lab[:, None], big), axis=0)           # every point -> losers
+        best = jnp.minimum(jnp.minimum(lab, jnp.min(lab[nbr], axis=1)), pull)
+        best = best.at[lslot].min(jnp.where(lok, push, big))
         new = jnp.minimum(lab.at[lab].min(best), best)  # hook: push it to the current root too
         new = new[new]  # shortcut (pointer jumping)
         new = new[new]
@@ -217,7 +267,7 @@ def target_extent(points, label, voxel):
 
 
 def placement(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presorted: bool = False,
-              grid: tuple[int, int, int] = DEFAULT_GRID) -> Placement:
+              grid: tuple[int, int, int] = DEFAULT_GRID, losers: int = LOSER_SLOTS) -> Placement:
     """``d`` and the attaining centre for one world (SPEC §4).
 
     Args:
@@ -230,10 +280,11 @@ def placement(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presort
       capacity: static target-point buffer size.
       presorted: static; ``points`` rows are sorted by label.
       grid: static hash-grid shape for the components.
+      losers: static size of the components' dense fallback list.
     """
     idx, live, count = target_slots(points, label, capacity=capacity, presorted=presorted)
     xyz = points[idx, :3]
-    comp, extent, aliased = connected_components(xyz, live, voxel, grid=grid)
+    comp, extent, aliased = connected_components(xyz, live, voxel, grid=grid, losers=losers)
     seg = jnp.where(live, comp, capacity)  # dead slots go to an extra segment
     big = jnp.float32(jnp.inf)
     lo = jax.ops.segment_min(jnp.where(live[:, None], xyz, big), seg, num_segments=capacity + 1)[:capacity]
@@ -257,14 +308,15 @@ CPU_MAP_BATCH = 8
 
 
 def placement_batch(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presorted: bool = False,
-                    grid: tuple[int, int, int] = DEFAULT_GRID, map_batch: int | None = None) -> Placement:
+                    grid: tuple[int, int, int] = DEFAULT_GRID, map_batch: int | None = None,
+                    losers: int = LOSER_SLOTS) -> Placement:
     """:func:`placement` over tasks and samples.
 
     Args:
       points: f32[T N M 4] worlds of T tasks.
       label: i32[T] queried label per task.
       gt_boxes: f32[T G 6]; gt_mask: bool[T G] (which boxes count for ``d``).
-      voxel, capacity, presorted, grid: as in :func:`placement`.
+      voxel, capacity, presorted, grid, losers: as in :func:`placement`.
       map_batch: static; the T·N worlds are visited by ``lax.map`` in groups
         of this many (each group vmapped). ``None`` picks
         :data:`CPU_MAP_BATCH` on CPU, where one vmap over every world
@@ -282,7 +334,8 @@ def placement_batch(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, p
 
     def per_world(x):
         pts, lab, gb, gm = x
-        return placement(pts, lab, gb, gm, voxel=voxel, capacity=capacity, presorted=presorted, grid=grid)
+        return placement(pts, lab, gb, gm, voxel=voxel, capacity=capacity, presorted=presorted, grid=grid,
+                         losers=losers)
 
     rep = lambda a: jnp.repeat(a, n, axis=0)
     flat = (points.reshape(t * n, *points.shape[2:]), rep(label), rep(gt_boxes), rep(gt_mask))
