@@ -54,6 +54,22 @@ sha256:…>`` for embeddings without text), ``gate`` (above) and
 other settings (any option, model folder or stage) is refused with the
 differing fields named.
 
+Options beyond the stages: ``--cloud-voxel`` (0.05 m) is the edge of the
+per-label voxel downsampling of each lifted cloud (``LiftSettings.voxel_size``;
+0 turns it off) — not the occupancy voxel that ``--voxel`` means in ``eval
+plan`` and ``collide``, which ``perceive`` does not build, so ``--voxel`` is
+refused naming ``--cloud-voxel``. ``--stop-width EPS`` (with ``--stop-delta``
+0.05, ``--stop-batch`` 1) stops each query's samples at the first N where
+the anytime-valid betting confidence sequence of its detection indicator has
+width <= EPS (:class:`perception.runner.StopRule`); the manifest's ``stop``
+and ``lift.npz``'s ``stop_*`` record the N and the interval there.
+``--ray auto|ADDRESS`` splits the queries into shards of ``--shard-size``
+(1) in ``OUT/shard-NNNNN`` (indexed by ``OUT/shards.json``, which at the end
+also holds every query's entry and its shard) and runs each as a Ray actor
+call (:mod:`perception.distributed`; ``--ray-workers``, ``--ray-cpus``,
+``--ray-gpus``, ``--ray-retries``); a directory made with ``--ray`` is
+refused without it and the other way round.
+
 Queries file: a JSON list of objects with ``id``, ``object``, ``room``,
 ``num_samples`` and ``extra`` (fields above); relative paths are relative
 to the queries file. Every model folder is checked before anything loads:

@@ -166,8 +166,9 @@ def run_shards(shards: Sequence[Shard], stages, *, address: str = "auto", worker
             workers = max(1, min(len(shards), int(cpus // num_cpus) if num_cpus > 0 else len(shards)))
         actor = ray.remote(ShardWorker).options(max_restarts=max_retries, max_task_retries=max_retries,
                                                 num_cpus=num_cpus, num_gpus=num_gpus)
-        ref = ray.put(list(stages))
-        actors = [actor.remote(ref) for _ in range(workers)]
+        # the stages by value (small, unloaded): a restarted actor rebuilds from them (no object-store argument
+        # that could be gone by then)
+        actors = [actor.remote(list(stages)) for _ in range(workers)]
         pool = ActorPool(actors)
         it = pool.map_unordered(lambda a, sh: a.run.remote(sh, settings, stop), list(shards))
         if progress:

@@ -27,6 +27,25 @@ and ``run(query, inputs) -> dict[str, np.ndarray]`` where ``inputs`` maps
 ``"<stage>.<key>"`` to the arrays of earlier stages. A gate stage may
 return ``accept`` (a bool scalar); a rejected query skips the remaining
 stages and is marked ``"rejected"``.
+
+Sequential stopping (``stop=``:class:`StopRule`, ``perceive --stop-width``):
+the stages in ``stop.once`` (the gate) run as above; the generating stages
+then go batch by batch: batch j (samples ``j·B … j·B + B − 1``, a sub-query
+with ``first_sample``/``total_samples`` and those samples' seeds) through
+every generating stage — each stage loaded once per batch round, over every
+query still running — to ``OUT/<id>/batches/<stage>.<j>.npz`` (atomic, so a
+killed run resumes at the first missing batch), then the rule is checked on
+the detection indicators so far. A stopped query's batches are merged into
+the usual ``OUT/<id>/<stage>.npz`` over its first ``n`` samples (the last
+stage's file also holds ``stop_n``, ``stop_lo``, ``stop_hi``, ...) and its
+manifest entry gets ``stop`` (``n``, ``reached``, ``lo``, ``hi``,
+``width``, ``p_hat``, ``generated``, ``eps``, ``delta``, ``batch``); the
+batch files are then removed. A backend's per-query outputs that could be
+mistaken for per-sample ones (an ``[H W]`` array when H equals the batch
+size) are named in its optional ``shared_outputs``.
+
+Several machines: :mod:`perception.distributed` runs shards as Ray actor
+calls, each through :func:`run_shard` on its own directory.
 """
 
 from __future__ import annotations
