@@ -32,8 +32,9 @@ Sequential stopping (``stop=``:class:`StopRule`, ``perceive --stop-width``):
 the stages in ``stop.once`` (the gate) run as above; the generating stages
 then go batch by batch: batch j (samples ``j·B … j·B + B − 1``, a sub-query
 with ``first_sample``/``total_samples`` and those samples' seeds) through
-every generating stage — each stage loaded once per batch round, over every
-query still running — to ``OUT/<id>/batches/<stage>.<j>.npz`` (atomic, so a
+every generating stage, over every query still running (each generating
+stage is loaded at its first batch and stays loaded, with the others, until
+every query has stopped), to ``OUT/<id>/batches/<stage>.<j>.npz`` (atomic, so a
 killed run resumes at the first missing batch), then the rule is checked on
 the detection indicators so far. A stopped query's batches are merged into
 the usual ``OUT/<id>/<stage>.npz`` over its first ``n`` samples (the last
@@ -386,12 +387,10 @@ def _indicators(points: np.ndarray, label: str) -> np.ndarray:
 
 
 def _run_sampled(queries, out: Path, stages, once, sampled, manifest, stop: StopRule, progress: bool) -> None:
-    """The generating stages, batch by batch, with the stop rule checked after every batch."""
-    from mdjax import bounds
-
-    mpath = out / MANIFEST
-    last = sampled[-1]
-    b = stop.batch
+    """The generating stages, batch by batch, with the stop rule checked after every batch. Each generating
+    stage is loaded at its first batch and kept loaded until every query has stopped (all of them resident
+    at once: reloading a model for every batch would cost more than the samples saved), then released."""
+    mpath, b = out / MANIFEST, stop.batch
     ind: dict[str, np.ndarray] = {}
     active = []
     for q in queries:
@@ -403,18 +402,20 @@ def _run_sampled(queries, out: Path, stages, once, sampled, manifest, stop: Stop
             continue
         active.append(q)
         ind[q.id] = np.zeros(0, bool)
+    loaded: list = []  # generating stages stay loaded from their first batch to the end of this phase
     j = 0
-    while active:
-        todo = [q for q in active if j * b < q.num_samples]
-        for stage in sampled:
-            need = [q for q in todo if not _batch_path(out, q.id, stage.name, j).exists()]
-            if not need:
-                continue
-            t0 = time.perf_counter()
-            stage.load()
-            manifest.setdefault("load_s", {})[stage.name] = round(
-                manifest.get("load_s", {}).get(stage.name, 0.0) + time.perf_counter() - t0, 6)
-            try:
+    try:
+        while active:
+            todo = [q for q in active if j * b < q.num_samples]
+            for stage in sampled:
+                need = [q for q in todo if not _batch_path(out, q.id, stage.name, j).exists()]
+                if not need:
+                    continue
+                if not any(stage is s for s in loaded):
+                    t0 = time.perf_counter()
+                    stage.load()
+                    loaded.append(stage)
+                    manifest.setdefault("load_s", {})[stage.name] = round(time.perf_counter() - t0, 6)
                 for q in _bar(need, f"{stage.name} batch {j}", progress):
                     entry = manifest["queries"][q.id]
                     inputs = {}
@@ -434,37 +435,47 @@ def _run_sampled(queries, out: Path, stages, once, sampled, manifest, stop: Stop
                     _save(_batch_path(out, q.id, stage.name, j), result, stage.name)
                     _record(entry, stage, result)
                     write_json(mpath, manifest)
-            finally:
-                stage.release()
-        still = []
-        for q in todo:
-            entry = manifest["queries"][q.id]
-            with np.load(_batch_path(out, q.id, last.name, j), allow_pickle=False) as z:
-                if "points" not in z.files:
-                    fail(f"stage {last.name} output (--stop-width)", "a 'points' array f32[N M 4] (the lifted "
-                         "samples the stop rule reads)", f"keys {sorted(z.files)}")
-                pts = z["points"]
-            nb = min(b, q.num_samples - j * b)
-            if pts.ndim != 3 or pts.shape[0] != nb or pts.shape[2] != 4:
-                fail(f"stage {last.name} output points (--stop-width)", f"f32[{nb} M 4] for batch {j}",
-                     f"shape {pts.shape}")
-            ind[q.id] = np.concatenate([ind[q.id], _indicators(pts, q.object)])
-            lo, hi = bounds.betting_cs(ind[q.id].astype(np.float64), stop.delta)
-            n, lo_n, hi_n = bounds.stopping_time(lo, hi, stop.width)
-            if n == 0 and len(ind[q.id]) < q.num_samples:
-                still.append(q)
-                continue
-            reached = n > 0
-            n = n if reached else q.num_samples
-            entry["stop"] = {"n": int(n), "reached": bool(reached), "lo": float(lo_n), "hi": float(hi_n),
-                             "width": float(hi_n - lo_n), "p_hat": float(ind[q.id][:n].mean()),
-                             "generated": int(len(ind[q.id])), "eps": float(stop.width),
-                             "delta": float(stop.delta), "batch": b}
-            _finish(out, q, sampled, j + 1, entry["stop"])
-            write_json(mpath, manifest)
-            shutil.rmtree(out / q.id / "batches", ignore_errors=True)
-        active = [q for q in active if q in still or (q not in todo)]
-        j += 1
+            active = _check_rule(todo, out, sampled, manifest, ind, stop, j)
+            j += 1
+    finally:
+        for stage in loaded:
+            stage.release()
+
+
+def _check_rule(todo, out: Path, sampled, manifest, ind: dict, stop: "StopRule", j: int) -> list:
+    """After batch j: the rule on every query's indicators so far; finishes the stopped ones (merged outputs,
+    manifest ``stop``) and returns those still running."""
+    from mdjax import bounds
+
+    mpath, last, b = out / MANIFEST, sampled[-1], stop.batch
+    still = []
+    for q in todo:
+        entry = manifest["queries"][q.id]
+        with np.load(_batch_path(out, q.id, last.name, j), allow_pickle=False) as z:
+            if "points" not in z.files:
+                fail(f"stage {last.name} output (--stop-width)", "a 'points' array f32[N M 4] (the lifted "
+                     "samples the stop rule reads)", f"keys {sorted(z.files)}")
+            pts = z["points"]
+        nb = min(b, q.num_samples - j * b)
+        if pts.ndim != 3 or pts.shape[0] != nb or pts.shape[2] != 4:
+            fail(f"stage {last.name} output points (--stop-width)", f"f32[{nb} M 4] for batch {j}",
+                 f"shape {pts.shape}")
+        ind[q.id] = np.concatenate([ind[q.id], _indicators(pts, q.object)])
+        lo, hi = bounds.betting_cs(ind[q.id].astype(np.float64), stop.delta)
+        n, lo_n, hi_n = bounds.stopping_time(lo, hi, stop.width)
+        if n == 0 and len(ind[q.id]) < q.num_samples:
+            still.append(q)
+            continue
+        reached = n > 0
+        n = n if reached else q.num_samples
+        entry["stop"] = {"n": int(n), "reached": bool(reached), "lo": float(lo_n), "hi": float(hi_n),
+                         "width": float(hi_n - lo_n), "p_hat": float(ind[q.id][:n].mean()),
+                         "generated": int(len(ind[q.id])), "eps": float(stop.width),
+                         "delta": float(stop.delta), "batch": b}
+        _finish(out, q, sampled, j + 1, entry["stop"])
+        write_json(mpath, manifest)
+        shutil.rmtree(out / q.id / "batches", ignore_errors=True)
+    return still
 
 
 def _finish(out: Path, q, sampled, num_batches: int, rec: dict) -> None:

@@ -130,6 +130,7 @@ def test_stop_n_and_interval_equal_the_library_on_the_planted_sequence(tmp_path,
         assert not (tmp_path / "stop" / q.id / "batches").exists()
     assert {q: m["queries"][q]["stop"]["reached"] for q in P} == {"often": True, "rarely": True, "never": True}
     assert st[2].samples == total <= sum(q.num_samples for q in queries())  # never more than without the rule
+    assert [s.loads for s in st] == [1, 1, 1]  # each generating stage loaded once, not once per batch
     assert all(full["queries"][q]["status"] == "complete" and "stop" not in full["queries"][q] for q in P)
 
 
