@@ -435,8 +435,8 @@ def render_png(scene: Scene, path, *, sample: int = 0, dpi: int = 110) -> Path:
         from matplotlib.collections import LineCollection
 
         n, e = scene.roadmap_nodes, scene.roadmap_edges
-        ax2.add_collection(LineCollection(np.stack([n[e[:, 0], :2], n[e[:, 1], :2]], 1), colors="0.75", lw=0.3,
-                                          zorder=0, label="roadmap"))
+        ax2.add_collection(LineCollection(np.stack([n[e[:, 0], :2], n[e[:, 1], :2]], 1), colors="0.6", lw=0.2,
+                                          alpha=0.25, zorder=0, label="roadmap"))
     for m, poses in scene.paths.items():
         colour = np.asarray(PATH_COLOURS.get(m, [80, 80, 80])) / 255.0
         ax2.plot(poses[:, 0], poses[:, 1], color=colour, lw=1.8, label=m)

@@ -102,3 +102,28 @@ def test_export_ply_reads_back(run, tmp_path):
     np.testing.assert_array_equal(np.asarray(cloud.colors)[:, :3], viewer.colours_of(p[:, 3]))
     res = runner.invoke(app, ["export", "--worlds", str(d / "worlds.npz"), "--ply", str(out), "--sample", "9"])
     assert res.exit_code == 2 and "--sample" in res.output
+
+
+@pytest.mark.slow
+def test_view_png_and_cap_draw_and_log_the_same_capped_scene(run, tmp_path):
+    d = run
+    rrd, png = tmp_path / "t0.rrd", tmp_path / "t0.png"
+    res = runner.invoke(app, ["view", "--tasks", str(d / "tasks.jsonl"), "--worlds", str(d / "worlds.npz"),
+                              "--plan", str(d / "plan.json"), "--samples", "2", "--max-points", "300",
+                              "--save", str(rrd), "--png", str(png)])
+    assert res.exit_code == 0, res.output
+    got = viewer.read_recording(rrd)
+    raw = np.load(d / "worlds.npz")
+    pts, vis = raw["points"][0], raw["visible"]
+    assert got["world/visible"] == min(int((vis[:, 3] >= 0).sum()), 300)
+    assert got["world/sample/points"] == sum(min(int((pts[k, :, 3] >= 0).sum()), 300) for k in range(2))
+    assert got["world/sample/target"] == int((np.round(pts[:2, :, 3]) == TARGET).sum())   # targets never thinned
+    from PIL import Image
+
+    with Image.open(png) as im:
+        assert im.format == "PNG" and im.size[0] > 500
+    # --png alone: no recording, no window; the printed counts are the scene's
+    res = runner.invoke(app, ["view", "--tasks", str(d / "tasks.jsonl"), "--worlds", str(d / "worlds.npz"),
+                              "--samples", "2", "--max-points", "300", "--png", str(tmp_path / "only.png")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "only.png").is_file() and f"world/visible: {got['world/visible']}" in res.output
