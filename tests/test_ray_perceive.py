@@ -188,3 +188,31 @@ def test_ray_is_not_imported_without_ray(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                        cwd=Path(__file__).resolve().parents[1])
     assert r.stdout.strip() == "False"
+
+
+def test_ray_with_the_stop_rule_equals_the_run_without_ray(tmp_path, local_ray):
+    """Planted detection backends of test_perceive_stop, with --stop-width's rule, on Ray vs in-process."""
+    import test_perceive_stop as ps
+
+    from perception.runner import StopRule
+
+    rule = StopRule(0.3, batch=5)
+    qs = ps.queries(60)
+    local = run_shard(qs, tmp_path / "local", ps.stages(), progress=False, stop=rule)
+    shards = [Shard(q.id, tmp_path / "ray" / q.id, [q]) for q in qs]
+    ms = run_shards(shards, ps.stages(), address="auto", workers=2, progress=False, stop=rule)
+    for q in qs:
+        assert ms[q.id]["queries"][q.id]["stop"] == local["queries"][q.id]["stop"]
+        same_outputs(tmp_path / "ray" / q.id, tmp_path / "local", [q.id], ["gate", "outpaint", "lift"])
+
+
+def test_bad_ray_arguments_are_named_before_ray_starts(tmp_path):
+    qs = [Query("a", "tv", "office", num_samples=1)]
+    sh = [Shard("a", tmp_path / "a", qs)]
+    for kw, field in (({"workers": 0}, "--ray-workers"), ({"max_retries": -1}, "--ray-retries"),
+                      ({"num_gpus": -1.0}, "--ray-gpus"), ({"address": ""}, "--ray")):
+        with pytest.raises(ValueError, match=field):
+            run_shards(sh, [], **kw)
+    with pytest.raises(ValueError, match="unique names"):
+        run_shards(sh * 2, [])
+    assert not (tmp_path / "a").exists()
