@@ -62,7 +62,7 @@ from mdjax_kernels import energy as energy_k
 from mdjax_kernels import opr as opr_k
 from mdjax_kernels import semantic as semantic_k
 from mdjax_kernels.events import pad_polygon
-from mdjax_kernels.instances import DEFAULT_GRID, placement_batch, target_extent
+from mdjax_kernels.instances import DEFAULT_GRID, LOSER_SLOTS, placement_batch, target_extent
 from mdjax import bounds, validate
 from mdjax.registry import METRICS, Metric, MetricRegistry, TaskContext, metric_values
 from mdjax.tasks import ROOMS, Task
@@ -223,10 +223,10 @@ def align_tasks(tasks: Sequence[Task], task_ids: Sequence[str] | None, num_tasks
 # -- jitted per-chunk work ---------------------------------------------------------
 
 
-@functools.partial(jax.jit, static_argnames=("capacity", "grid", "presorted"))
-def _placement(points, ctx: TaskContext, voxel, *, capacity, grid, presorted):
+@functools.partial(jax.jit, static_argnames=("capacity", "grid", "presorted", "losers"))
+def _placement(points, ctx: TaskContext, voxel, *, capacity, grid, presorted, losers=LOSER_SLOTS):
     return placement_batch(points, ctx.label, ctx.gt_boxes, ctx.gt_mask, voxel=voxel, capacity=capacity,
-                           presorted=presorted, grid=grid)
+                           presorted=presorted, grid=grid, losers=losers)
 
 
 @functools.partial(jax.jit, static_argnames=("object_labels",))
@@ -249,32 +249,82 @@ def placement_context(ctx: TaskContext, d_target: str) -> TaskContext:
     return dataclasses.replace(ctx, gt_mask=ctx.gt_mask & keep)
 
 
+def _pow2(n: int, minimum: int) -> int:
+    return max(int(minimum), 1 << max(int(n) - 1, 0).bit_length())
+
+
+#: Process-wide placement sizes per world width M: ``{M: (capacity, grid, losers)}``. Later calls
+#: (the shards of a long run) start from the sizes an earlier call grew to, so a run compiles each
+#: (M, capacity, grid, losers) once; capacities are powers of two (at most log2(M) of them per M)
+#: and the grid and the loser list only grow, so the number of executables is bounded by design.
+_PLACEMENT_SIZES: dict[int, tuple[int, tuple[int, int, int], int]] = {}
+#: Process-wide grid-Chamfer voxel capacities ``{(M, P, voxel): capacity}`` (same reasoning).
+_CHAMFER_CAPACITY: dict[tuple[int, int, float], int] = {}
+MAX_LOSERS = 256
+
+
 class _Buffers:
     """Host-side buffer sizes: the capacity fitted to the data by one cheap
-    pass, the hash grid grown only when a chunk reports aliasing; both kept
-    for later chunks (so recompiles stay bounded)."""
+    pass (a power of two, reused from earlier calls with the same M when it
+    fits), the loser list and then the hash grid grown only when a chunk
+    reports aliasing; all kept for later chunks and calls (so recompiles stay
+    bounded)."""
 
     def __init__(self, points, label, voxel):
         count, _ = _extents(points, label, voxel)
-        self.capacity = bucket_size(max(int(count), 1), minimum=64)
-        self.grid = DEFAULT_GRID
+        self.m = int(points.shape[-2])
+        need = _pow2(max(int(count), 1), 64)
+        cap, grid, losers = _PLACEMENT_SIZES.get(self.m, (need, DEFAULT_GRID, LOSER_SLOTS))
+        self.capacity = max(cap, need) if cap <= 4 * need else need
+        self.grid, self.losers = grid, losers
+        self._remember()
+
+    def _remember(self):
+        _PLACEMENT_SIZES[self.m] = (self.capacity, self.grid, self.losers)
 
     def placement(self, points, ctx, voxel, presorted):
         while True:
-            out = _placement(points, ctx, voxel, capacity=self.capacity, grid=self.grid, presorted=presorted)
+            out = _placement(points, ctx, voxel, capacity=self.capacity, grid=self.grid, presorted=presorted,
+                             losers=self.losers)
             count = int(jnp.max(out.count))
             if count > self.capacity:
-                self.capacity = bucket_size(count)
+                self.capacity = _pow2(count, 64)
+                self._remember()
                 continue
             if bool(jnp.any(out.aliased)):
                 extent = np.asarray(jnp.max(out.extent.reshape(-1, 3), axis=0))
                 if int(np.max(extent)) > 1021:
                     validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
                                   f"{int(np.max(extent))} voxels")
-                self.grid = tuple(min(2 * g, 1 << int(math.ceil(math.log2(max(int(e), 1)))))
-                                  if e > g else g for g, e in zip(self.grid, extent))
+                if self.losers < min(MAX_LOSERS, self.capacity):
+                    self.losers *= 2
+                else:
+                    self.grid = tuple(min(2 * g, 1 << int(math.ceil(math.log2(max(int(e), 1)))))
+                                      if e > g else g for g, e in zip(self.grid, extent))
+                self._remember()
                 continue
             return out
+
+
+def _chamfer(pts, gt, ctx, cfg: "GenConfig"):
+    """Per-sample Chamfer of one chunk; in grid mode the voxel capacity is reused across chunks and calls
+    (counted only the first time and after an overflow)."""
+    if cfg.chamfer != "grid":
+        return chamfer_k.chamfer_batch(pts, gt, region=ctx.score_region, mode=cfg.chamfer, voxel=cfg.chamfer_voxel,
+                                       form=cfg.chamfer_form)
+    key = (int(pts.shape[-2]), int(gt.shape[-2]), float(cfg.chamfer_voxel))
+    cap = _CHAMFER_CAPACITY.get(key)
+    for _ in range(3):
+        if cap is None:
+            cap = chamfer_k.grid_capacity(pts, gt, region=ctx.score_region, voxel=cfg.chamfer_voxel)
+        cd, overflow = chamfer_k.chamfer_tasks(pts, gt, ctx.score_region, cfg.chamfer_voxel, mode="grid",
+                                               capacity=int(cap), form=cfg.chamfer_form)
+        if not bool(overflow):
+            _CHAMFER_CAPACITY[key] = int(cap)
+            return cd
+        old, cap = cap, None
+        cap = max(chamfer_k.grid_capacity(pts, gt, region=ctx.score_region, voxel=cfg.chamfer_voxel), old)
+    raise RuntimeError(f"grid Chamfer: voxel capacity {cap} still overflows")
 
 
 def _chunks(num: int, size: int):
@@ -310,7 +360,9 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
     """Runs the per-chunk kernels; returns numpy arrays with leading axes ``[T N]``.
 
     ``gt_size`` pads the GT clouds to at least that many rows (callers that evaluate
-    many shards keep one shape, so one compile).
+    many shards keep one shape, so one compile); with it every chunk, the last
+    one included, is padded to the full chunk size (the padding repeats a
+    task; its rows are dropped), so every shard of a run has the same shapes.
     """
     from tqdm.auto import tqdm
 
@@ -352,6 +404,7 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
             start_task, state = restored  # orbax step = tasks done (independent of the chunk size)
             print(f"resuming from checkpoint {ckpt.dir}: {start_task} tasks done", file=sys.stderr)
     buffers = _Buffers(points_all, ctx_all.label, jnp.float32(cfg.voxel))
+    fixed = gt_size is not None
     chunks = [(start_task + lo, start_task + hi) for lo, hi in _chunks(t_total - start_task, size)]
     sharding = None
     if mesh is not None:
@@ -360,8 +413,9 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
         sharding = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
     bar = tqdm(total=len(chunks), desc="eval gen", unit="chunk", disable=not progress, leave=False)
     for lo, hi in chunks:
-        # the last chunk is padded only to a multiple of the device count, never to the full size
-        idx = _pad_index(lo, hi, int(math.ceil((hi - lo) / ndev) * ndev))
+        # the last chunk is padded only to a multiple of the device count, except for callers that
+        # evaluate many shards (gt_size given): there every chunk has the full size, so one shape
+        idx = _pad_index(lo, hi, size if fixed else int(math.ceil((hi - lo) / ndev) * ndev))
         pts = points_all[idx]
         ctx = jax.tree_util.tree_map(lambda a: a[idx], ctx_all)
         if sharding is not None:
@@ -383,9 +437,7 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
                 state[f"metric/{m.name}"][lo:hi] = np.asarray(vals[m.name])[:k]
         if gt_all is not None:
             gt = jnp.asarray(gt_all[idx])
-            state["chamfer"][lo:hi] = np.asarray(chamfer_k.chamfer_batch(
-                pts, gt, region=ctx.score_region, mode=cfg.chamfer, voxel=cfg.chamfer_voxel,
-                form=cfg.chamfer_form))[:k]
+            state["chamfer"][lo:hi] = np.asarray(_chamfer(pts, gt, ctx, cfg))[:k]
         if ckpt is not None:
             ckpt.save(hi, state)
         bar.update(1)
