@@ -78,7 +78,8 @@ def recordings_html(out: Path) -> str:
     note = (f"One rerun recording per qualitative task (worlds of <code>{html.escape(str(m.get('source')))}</code>, "
             f"at most {m.get('max_worlds')} on the <code>sample</code> timeline; every cloud capped at "
             f"{cap if cap is not None else 'no'} points, target points kept whole). Open one with "
-            "<code>rerun FILE.rrd</code> (rerun-sdk, the <code>viz</code> extra), from this folder.")
+            "<code>rerun FILE.rrd</code> (rerun-sdk, the <code>viz</code> extra), from this folder; a picture of the "
+            "same entities: <code>python -m mdjax.reproduce.recordings --run . --task TASK --png TASK.png</code>.")
     return ("<h2>3D recordings</h2>" f"<p>{note}</p>"
             "<table><thead><tr><th>task</th><th>in plan figure</th><th>contains</th><th>size</th>"
             f"<th>open with</th></tr></thead><tbody>{''.join(rows)}</tbody></table>")
