@@ -181,6 +181,56 @@ def _compact_plan(r: dict) -> dict:
     return r
 
 
+#: The planner's refusals to build the shared roadmap on a source's worlds, and the no-path reason of each:
+#: the start pose collides in every world (fill baselines fill the search volume), or no floor of these
+#: worlds lies inside the search polygon (box baselines whose visible floor misses it).
+NO_ROADMAP = {"start: expected a pose free in at least one world":
+              "the start pose collides in every world of this source",
+              "worlds (C_F): expected floor-labelled points":
+              "empty C_F (no floor of this source's worlds inside the search polygon)"}
+
+
+def _no_roadmap_plan(task, rec, pts: np.ndarray, t: int, pcfg, reason: str) -> dict:
+    """The plan of a source on whose worlds plan_task refuses to build the shared roadmap (:data:`NO_ROADMAP`):
+    no path in any world, so the robot stays at the start, as plan_task's no-path rule says. The
+    stay-at-start GT replay is taken from plan_task's ``one_sample`` prior under ``roadmap="per_prior"`` (its
+    one world is this source's first, which has the same defect, so it has no path and is replayed as the
+    one-pose trajectory); renamed ``ours``, with N, p_plan_in_sample = 0/N and, for N >= 2, the held-out
+    record of a planning part without a path (0 of n_h, as plan_task writes it)."""
+    from mdjax import bounds
+    from mdjax.planning import holdout_split, plan_task
+
+    n = int(pts.shape[0])
+    cfg = dataclasses.replace(pcfg, roadmap="per_prior", holdout=0.0)
+    r = plan_task(task, pts, task.gt_points, visible=rec["visible_points"], config=cfg, task_index=t,
+                  methods=("one_sample",))
+    o = r["methods"].pop("one_sample")
+    if o["path_found"]:
+        raise AssertionError(f"task {task.task_id}: a path from a start that collides in every world")
+    o.update(no_path_reason=reason, num_worlds=n, count=0,
+             p_plan_in_sample={"value": 0.0, "count": 0, "n": n, "optimistic": True}, p_plan_heldout=None,
+             p_plan_heldout_undefined="N < 2 or holdout = 0")
+    split = holdout_split(n, pcfg.holdout, pcfg.seed)
+    if split is not None:
+        n_h = len(split[1])
+
+        def iv(method):
+            return {**bounds.interval(0, n_h, method=method, delta=pcfg.delta).to_json(), "covers": "mc_worlds"}
+
+        o["p_plan_heldout"] = {
+            "path_found": False, "no_path_reason": reason, "n_plan": int(len(split[0])), "n_heldout": n_h,
+            "holdout": float(pcfg.holdout), "count": 0, "value": 0.0, "hoeffding": iv("hoeffding"),
+            "clopper_pearson": iv("clopper_pearson"),
+            "planning_part_in_sample": {"value": 0.0, "count": 0, "n": int(len(split[0])), "optimistic": True},
+            "metrics": dict(o["metrics"]), "runtime_s": {}}
+        o["p_plan_heldout_undefined"] = None
+    r["methods"] = {"ours": o, **r["methods"]}
+    rt = r["runtime_s"]
+    rt["ours"] = rt.pop("one_sample")
+    r.update(num_worlds=n, no_roadmap=reason)
+    return r
+
+
 def plan_by_sampler_shard(method: str, tasks, recs, worlds_per_task, offsets, pcfg) -> list[dict]:
     """One source's own planning of a shard: :func:`mdjax.planning.plan_task` with ``methods=("ours",)`` on
     the source's worlds (its all-worlds prior; the shared roadmap is built on those worlds' C_F, so on their
@@ -197,8 +247,15 @@ def plan_by_sampler_shard(method: str, tasks, recs, worlds_per_task, offsets, pc
         if fuse:
             vis = visible_rows(rec)
             ws = [np.concatenate([w, vis]) for w in ws]
-        r = plan_task(task, pack_tasks([ws])[0], task.gt_points, visible=rec["visible_points"], config=pcfg,
-                      task_index=t, methods=("ours",))
+        pts = pack_tasks([ws])[0]
+        try:
+            r = plan_task(task, pts, task.gt_points, visible=rec["visible_points"], config=pcfg, task_index=t,
+                          methods=("ours",))
+        except ValueError as e:
+            reason = next((v for k, v in NO_ROADMAP.items() if str(e).startswith(k)), None)
+            if reason is None:
+                raise
+            r = _no_roadmap_plan(task, rec, pts, t, pcfg, reason)
         r = _compact_plan(r)
         r["wall_s"] = time.perf_counter() - t0
         r.update(room=task.room, object=task.object, split=task.split, context=context_of(task.task_id),
