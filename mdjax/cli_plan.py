@@ -100,6 +100,10 @@ def eval_plan(
                                                                     "planners, tasks = runs) for "
                                                                     "ompl_benchmark_statistics.py / Planner Arena."),
     allow_path_outside: bool = typer.Option(False, help="Allow gt_points paths outside the tasks file's folder."),
+    ray_address: Optional[str] = typer.Option(None, "--ray", help="Plan each task as a Ray task: 'auto' (attach to "
+                                                                  "or start a local instance) or a cluster address; "
+                                                                  "the summary is made here from every task's "
+                                                                  "result, in task order."),
 ):
     """Plans every task with Uniform, 1-sample, Ours and GT oracle; replays against GT."""
     from tqdm import tqdm
@@ -130,22 +134,23 @@ def eval_plan(
             if gt_pts.shape[1] != 1:
                 raise ValueError(f"--gt: expected one GT world per task (points [T, 1, M, 4]), "
                                  f"got shape {gt_pts.shape}")
-        results = []
-        for i, task in enumerate(tqdm(task_list, desc="plan", unit="task", disable=not progress)):
-            wi = _match(ids, task.task_id, w.points.shape[0], "--worlds", len(task_list))
-            if gt_pts is not None:
-                gi = _match(gt_ids, task.task_id, gt_pts.shape[0], "--gt", len(task_list))
-                gt_world = gt_pts[gi, 0]
-            elif task.gt_points is not None:
-                gt_world = task.gt_points
-            else:
-                raise ValueError(f"task {task.task_id!r}: no GT world (give --gt or gt_points in the tasks file)")
-            try:
-                r = P.plan_task(task, w[wi], gt_world, visible=visible, config=cfg, task_index=i, vocab=w.vocab)
-                r.update(room=task.room, object=task.object, split=task.split)
-                results.append(r)
-            except (ValueError, LabelBudgetExceeded) as e:
-                raise type(e)(f"task {task.task_id!r}: {e}") from None
+        if ray_address is not None:
+            jobs = []
+            for i, task in enumerate(task_list):  # every input matched before any planning
+                wi = _match(ids, task.task_id, w.points.shape[0], "--worlds", len(task_list))
+                jobs.append((i, task, wi, _gt_world(task, gt_pts, gt_ids, len(task_list))))
+            results = _plan_on_ray(ray_address, jobs, w, visible, cfg, progress=progress)
+        else:
+            results = []
+            for i, task in enumerate(tqdm(task_list, desc="plan", unit="task", disable=not progress)):
+                wi = _match(ids, task.task_id, w.points.shape[0], "--worlds", len(task_list))
+                gt_world = _gt_world(task, gt_pts, gt_ids, len(task_list))
+                try:
+                    r = P.plan_task(task, w[wi], gt_world, visible=visible, config=cfg, task_index=i, vocab=w.vocab)
+                    r.update(room=task.room, object=task.object, split=task.split)
+                    results.append(r)
+                except (ValueError, LabelBudgetExceeded) as e:
+                    raise type(e)(f"task {task.task_id!r}: {e}") from None
         summary = P.summarize(results, num_resamples=resamples, cluster=cluster, delta=delta)
     except (ValueError, LabelBudgetExceeded) as e:
         typer.echo(f"error: {e}", err=True)
@@ -165,6 +170,75 @@ def eval_plan(
     for line in format_table(summary):
         typer.echo(line)
     typer.echo(f"wrote {out}")
+
+
+def _gt_world(task, gt_pts, gt_ids, num_tasks: int):
+    if gt_pts is not None:
+        return gt_pts[_match(gt_ids, task.task_id, gt_pts.shape[0], "--gt", num_tasks), 0]
+    if task.gt_points is not None:
+        return task.gt_points
+    raise ValueError(f"task {task.task_id!r}: no GT world (give --gt or gt_points in the tasks file)")
+
+
+def _plan_one(i, task, points, vocab, gt_world, visible, cfg) -> dict:
+    """One task, as :func:`eval_plan` plans it without Ray (run in a Ray worker)."""
+    from mdjax import planning as P
+    from mdjax.worlds import Worlds
+    from mdjax_kernels.search import LabelBudgetExceeded
+
+    import jax.numpy as jnp
+
+    try:
+        r = P.plan_task(task, Worlds(jnp.asarray(points), vocab), gt_world, visible=visible, config=cfg,
+                        task_index=i, vocab=vocab)
+    except (ValueError, LabelBudgetExceeded) as e:
+        raise ValueError(f"task {task.task_id!r}: {e}") from None
+    r.update(room=task.room, object=task.object, split=task.split)
+    return r
+
+
+def _plan_on_ray(address: str, jobs, w, visible, cfg, *, progress: bool) -> list[dict]:
+    """``eval plan --ray``: one Ray task per planning task (retried on a lost worker), results in task order.
+
+    ``address``: ``"auto"`` attaches to this process's Ray connection, else a running local instance, else
+    starts one for the run (shut down after); anything else is a cluster address for :func:`ray.init`.
+    Ray is imported here only, never without ``--ray``.
+    """
+    from tqdm import tqdm
+
+    if not address.strip():
+        raise ValueError(f"--ray: expected 'auto' or a Ray cluster address, got {address!r}")
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--ray: expected the ray package (pip install 'mdjax[ray]'), got not installed") from None
+    started = False
+    if not ray.is_initialized():
+        if address == "auto":
+            try:
+                ray.init(address="auto", include_dashboard=False, log_to_driver=False)
+            except ConnectionError:
+                ray.init(include_dashboard=False, log_to_driver=False)
+                started = True
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        fn = ray.remote(max_retries=3)(_plan_one)
+        vis, conf = ray.put(visible), ray.put(cfg)
+        refs = [fn.remote(i, task, np.asarray(w.points[wi]), w.vocab, gt_world, vis, conf)
+                for i, task, wi, gt_world in jobs]
+        pending, bar = list(refs), tqdm(total=len(refs), desc="plan (ray)", unit="task", disable=not progress)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            bar.update(len(done))
+        bar.close()
+        try:
+            return ray.get(refs)
+        except ray.exceptions.RayTaskError as e:
+            raise ValueError(str(e.cause) if isinstance(e.cause, ValueError) else str(e)) from None
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def format_table(summary: dict) -> list[str]:

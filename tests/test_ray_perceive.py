@@ -183,7 +183,7 @@ def test_perceive_cli_with_ray_auto_equals_the_run_without_ray_and_resumes(tmp_p
 def test_ray_is_not_imported_without_ray(tmp_path):
     import subprocess
 
-    code = ("import sys; from mdjax.cli import app; import perception.cli, perception.runner; "
+    code = ("import sys; from mdjax.cli import app; import perception.cli, perception.runner, mdjax.cli_plan; "
             "print('ray' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                        cwd=Path(__file__).resolve().parents[1])
