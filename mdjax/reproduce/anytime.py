@@ -16,7 +16,9 @@ Indicators: ``detected`` bool[T N] of ``state/gen/<method>/shard_*.npz`` (the pe
 task mean is p_det), in shard order, checked against ``results/gen/<method>.json`` (task ids and p_det).
 
 Writes ``figures/anytime_worlds_needed.png``, ``tables/anytime_worlds_needed.csv`` (one row per source
-and ε) and ``tables/anytime_worlds_needed.json`` (the per-task stopping N as well).
+and ε) and ``tables/anytime_worlds_needed.json`` (the per-task stopping N as well); :func:`write_anytime` is an
+entry of :data:`mdjax.reproduce.report.OUTPUTS` (added there: this module does not import the report, so
+the import graph stays acyclic).
 """
 
 from __future__ import annotations
@@ -29,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 
-from mdjax.reproduce.report import register_output
 
 #: sources compared (the room prior and the perception-backed sampler)
 METHODS = ("room_prior", "perception")
@@ -194,7 +195,3 @@ def write_anytime(out: Path, methods=METHODS, eps=EPS, *, delta: float = DELTA) 
     png = save_figure(figure(res, eps, delta=delta), figures / f"{NAME}.png")
     return [tables / f"{NAME}.csv", tables / f"{NAME}.json", png]
 
-
-@register_output(NAME)
-def _anytime(out: Path) -> list:
-    return write_anytime(out)

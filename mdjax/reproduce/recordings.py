@@ -16,6 +16,8 @@ regenerated worlds' target points equal the run's ``qualitative`` ``target_xy``)
 ``roadmap_matches_plan`` (the rebuilt roadmap has plan.json's node and edge counts).
 
 Skipped (nothing written) when rerun-sdk is missing or the run kept no qualitative data.
+:func:`write_recordings` is an entry of :data:`mdjax.reproduce.report.OUTPUTS` (added there: this module
+does not import the report, so the import graph stays acyclic).
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ from pathlib import Path
 import numpy as np
 
 from mdjax.io import write_json
-from mdjax.reproduce.report import register_output
 
 #: Cap on points per logged cloud (visible, GT, each sampled world); about 16 bytes a point in the file.
 MAX_POINTS = 20_000
@@ -35,7 +36,7 @@ MAX_POINTS = 20_000
 MAX_WORLDS = 8
 #: Tasks of the plan figure (as :func:`mdjax.reproduce.figures.fig_plans` picks them).
 PLAN_FIGURE_TASKS = 4
-SUBDIR = "recordings"
+SUBDIR = NAME = "recordings"
 MANIFEST = "recordings.json"
 
 log = logging.getLogger(__name__)
@@ -179,10 +180,6 @@ def write_recordings(out: Path, *, max_points: int | None = MAX_POINTS, max_worl
     write_json(folder / MANIFEST, manifest)
     return paths + [folder / MANIFEST]
 
-
-@register_output("recordings")
-def _recordings(out: Path) -> list:
-    return write_recordings(out)
 
 
 def main(argv=None) -> int:

@@ -149,4 +149,6 @@ def stage_report(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
     write_index(out, summary, [p for p in files if p.suffix == ".csv"], [p for p in files if p.suffix == ".png"])
     return summary
 
-from mdjax.reproduce import anytime, recordings  # noqa: E402,F401  (register their outputs)
+from mdjax.reproduce import anytime, recordings  # noqa: E402  (writers kept outside this module)
+
+OUTPUTS.update({anytime.NAME: anytime.write_anytime, recordings.NAME: recordings.write_recordings})
