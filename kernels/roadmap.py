@@ -194,6 +194,35 @@ def edge_free_words(nodes, edges, edge_mask, chunk_edge, chunk_start, edge_chunk
     return jnp.where(edge_mask[:, None], ~per_edge & valid, jnp.uint32(0))
 
 
+def chunk_hit_words(nodes, chunk_a, chunk_b, chunk_start, *, check, chunk, trans_step, rot_step, block=256):
+    """Collision words of edge chunks: the per-chunk half of :func:`edge_free_words`.
+
+    Args:
+      nodes: f32[V 3] roadmap poses.
+      chunk_a, chunk_b: i32[C] end nodes of each chunk's edge (C a multiple of ``block``).
+      chunk_start: i32[C] index of the chunk's first pose on its edge.
+      check, chunk, trans_step, rot_step: as in :func:`edge_free_words`.
+      block: static chunks per block (bounds the working set).
+
+    Returns:
+      u32[C Wd]: bit n set when world n may collide at one of the chunk's
+      ``chunk`` poses (the same poses and verdicts as :func:`edge_free_words`;
+      an edge's bits are the complement of the OR over its chunks).
+    """
+    c = chunk_a.shape[0]
+
+    def one_block(args):
+        ia, ib, cs = args
+        a, b = nodes[ia], nodes[ib]
+        n = edge_steps(a, b, trans_step=trans_step, rot_step=rot_step)
+        poses = jax.vmap(lambda x, y, m, o: interpolate(x, y, m, steps=chunk, offset=o))(a, b, n, cs)
+        words = check(poses)
+        return jax.lax.reduce(words, jnp.uint32(0), jax.lax.bitwise_or, (1,))
+
+    blocks = tuple(x.reshape(c // block, block) for x in (chunk_a, chunk_b, chunk_start))
+    return jax.lax.map(one_block, blocks).reshape(c, -1)
+
+
 def chunk_table(steps, mask, *, chunk, block):
     """Host-side (numpy) chunk layout for :func:`edge_free_words`.
 

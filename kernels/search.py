@@ -350,7 +350,7 @@ def greedy_search(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start:
         return no_path(w)
     out, t = found
     nodes, edges = trace_path(np.asarray(out.parent), np.asarray(out.parent_edge), t)
-    bits = np.asarray(out.labels[t])[:w] & goal_bits[t]
+    bits = np.asarray(out.labels)[t, :w] & goal_bits[t]  # indexed on the host (no eager per-shape compile)
     return PathResult(nodes, edges, bits, int(best), best_len)
 
 

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mdjax_kernels import bitset
 from mdjax_kernels import collision as kc
 from mdjax_kernels import occupancy as ko
 from mdjax_kernels import roadmap as kr
@@ -41,6 +42,8 @@ from mdjax.worlds import Worlds, bucket_size
 
 #: Grid shapes are rounded up to a multiple of this many cells per axis.
 GRID_BUCKET = 16
+#: Smallest grid axis (cells) of :func:`grid_bucket`.
+GRID_MIN = 64
 #: Default k of the k-nearest PRM (about 5·10⁴ unique edges for 3000 nodes).
 DEFAULT_K = 30
 #: Poses per chunk of the all-edge kernel (an edge is checked in ceil((n+1)/CHUNK) chunks).
@@ -178,7 +181,7 @@ class CSpace:
 
     def occupied_mask(self) -> np.ndarray:
         """bool[N H W] unpacked band occupancy (host copy)."""
-        return np.moveaxis(np.asarray(ko.unpack_worlds(self.occupied, num_worlds=self.num_worlds)), -1, 0)
+        return np.moveaxis(bitset.unpack_np(np.asarray(self.occupied), num_worlds=self.num_worlds), -1, 0)
 
     def cell_bounds(self) -> np.ndarray:
         """f64[4] ``(xmin, ymin, xmax, ymax)`` of the grid in metres."""
@@ -228,12 +231,11 @@ class Roadmap:
 
     def edge_free_mask(self) -> np.ndarray:
         """bool[E N] unpacked edge bits of the real edges (host copy)."""
-        m = ko.unpack_worlds(self.edge_free[: self.num_edges], num_worlds=self.num_worlds)
-        return np.asarray(m)
+        return bitset.unpack_np(np.asarray(self.edge_free)[: self.num_edges], num_worlds=self.num_worlds)
 
     def goal_mask(self) -> np.ndarray:
         """bool[V N] unpacked goal bits (host copy)."""
-        return np.asarray(ko.unpack_worlds(self.goal, num_worlds=self.num_worlds))
+        return bitset.unpack_np(np.asarray(self.goal), num_worlds=self.num_worlds)
 
 
 # -- validation ---------------------------------------------------------------
@@ -330,7 +332,24 @@ def grid_for_volume(volume: SearchVolume, robot: RobotConfig = RobotConfig(),
     origin = np.floor(lo / v).astype(np.int64)
     size = np.ceil(hi / v).astype(np.int64) - origin
     size = -(-size // GRID_BUCKET) * GRID_BUCKET
-    return origin.astype(np.int32), (int(size[0]), int(size[1]))
+    return origin.astype(np.int32), grid_bucket(int(size[0]), int(size[1]))
+
+
+def grid_bucket(h: int, w: int) -> tuple[int, int]:
+    """The compiled grid shape for a needed ``(h, w)`` (cells): bounded recompiles across tasks.
+
+    Each axis is rounded up to the ladder ``{2^k, 1.5·2^k}`` (at least
+    :data:`GRID_MIN` cells), and to the square of the longer axis when that at
+    most doubles the cells, so rooms of similar size share one shape (one
+    compile of every kernel) whichever way they are oriented. The grid only
+    grows past the needed margin (same origin), so no verdict changes: poses
+    inside the search volume never reach the added cells.
+    """
+    from mdjax_kernels.common import bucket_size
+
+    bh, bw = bucket_size(h, minimum=GRID_MIN), bucket_size(w, minimum=GRID_MIN)
+    s = max(bh, bw)
+    return (s, s) if s * s <= 2 * bh * bw else (bh, bw)
 
 
 def grid_bytes(shape: tuple[int, int], num_worlds: int, grid: GridConfig = GridConfig()) -> int:
@@ -366,12 +385,43 @@ def _pad_polygon(poly: np.ndarray) -> np.ndarray:
     return np.asarray(pad_polygon(poly, size=max(8, -(-poly.shape[0] // 8) * 8)))
 
 
+#: Point rows per occupancy scatter call: worlds of any size reuse one compiled scatter.
+POINT_CHUNK = 8192
+
+
+@functools.partial(jax.jit, static_argnames=("shape", "voxel"), donate_argnums=(0, 1, 2))
+def _scatter_chunk_jit(occ, flo, tgt, points, origin, floor_label, target_label, z_lo, z_hi, *, shape, voxel):
+    """ORs one chunk of rows (f32[N POINT_CHUNK 4]) into the three bool[N H W] grids."""
+    o, f, t = ko.occupancy_grids(points, origin, shape=shape, voxel=voxel, floor_label=floor_label,
+                                 target_label=target_label, z_lo=z_lo, z_hi=z_hi)
+    return occ | o, flo | f, tgt | t
+
+
+def _occupancy_chunked(pts: np.ndarray, origin, floor_label, target_label, z_lo, z_hi, *, shape, voxel):
+    """The three bool[N H W] grids of :func:`kernels.occupancy.occupancy_grids`, scattered
+    :data:`POINT_CHUNK` rows at a time (the last chunk padded with label -1 rows, which every kernel
+    drops): each cell is the OR over all rows either way, so the grids equal one call's, and the
+    compiled shapes depend on N and the grid only, not on the worlds' point count."""
+    from mdjax_kernels.common import PAD_LABEL
+
+    n, m = pts.shape[0], pts.shape[1]
+    grids = tuple(jnp.zeros((n,) + tuple(shape), bool) for _ in range(3))
+    args = (jnp.asarray(origin), floor_label, target_label, z_lo, z_hi)
+    for lo in range(0, max(m, 1), POINT_CHUNK):
+        part = pts[:, lo: lo + POINT_CHUNK]
+        if part.shape[1] < POINT_CHUNK:
+            full = np.zeros((n, POINT_CHUNK, 4), np.float32)
+            full[..., 3] = PAD_LABEL
+            full[:, : part.shape[1]] = part
+            part = full
+        grids = _scatter_chunk_jit(*grids, jnp.asarray(part), *args, shape=shape, voxel=voxel)
+    return grids
+
+
 @functools.partial(jax.jit, static_argnames=("shape", "voxel", "subdiv", "ext", "levels", "run_levels",
                                              "cspace"))
-def _build_cspace_jit(points, origin, polygon, table, floor_label, target_label, z_lo, z_hi, *,
-                      shape, voxel, subdiv, ext, levels, run_levels, cspace):
-    occ, flo, tgt = ko.occupancy_grids(points, origin, shape=shape, voxel=voxel, floor_label=floor_label,
-                                       target_label=target_label, z_lo=z_lo, z_hi=z_hi)
+def _build_cspace_jit(occ, flo, tgt, origin, polygon, table, *, shape, voxel, subdiv, ext, levels, run_levels,
+                       cspace):
     occ_w, flo_w, tgt_w = ko.pack_worlds(occ), ko.pack_worlds(flo), ko.pack_worlds(tgt)
     bits = kc.dilate(occ_w, table, ext=ext, levels=levels, subdiv=subdiv) if cspace else None
     runs = kc.span_table(occ_w, spans=run_levels)
@@ -420,9 +470,11 @@ def build_cspace(worlds, volume: SearchVolume | dict | None = None, *, label: in
     else:
         table, levels, ext = np.zeros((1, 1, 3), np.int32), 1, 0
     n = pts.shape[0]
+    occ, flo, tgt = _occupancy_chunked(np.asarray(pts, np.float32), origin, np.int32(vocab.floor), np.int32(lab),
+                                       np.float32(robot.clearance), np.float32(robot.height), shape=shape,
+                                       voxel=float(grid.voxel))
     bits, runs, occ_w, flo_w, tgt_w, free_floor = _build_cspace_jit(
-        jnp.asarray(pts), jnp.asarray(origin), jnp.asarray(_pad_polygon(vol.polygon)), jnp.asarray(table),
-        vocab.floor, lab, float(robot.clearance), float(robot.height),
+        occ, flo, tgt, jnp.asarray(origin), jnp.asarray(_pad_polygon(vol.polygon)), jnp.asarray(table),
         shape=shape, voxel=float(grid.voxel), subdiv=int(grid.subdiv), ext=ext, levels=levels,
         run_levels=_run_params(robot, grid)[1], cspace=grid.method == "cspace")
     if require_floor and not bool(np.asarray(free_floor).any()):
@@ -450,7 +502,8 @@ def collision_words(configs, cs: CSpace, *, field: str = "configs", check_volume
     if check_volume:
         _check_inside(arr, cs, field=field)
     words = _collision_words_jit(jnp.asarray(_padded(arr)), cs)
-    return words[: arr.shape[0]]
+    # sliced on the host and put back with device_put: jnp.asarray of a host array compiles per shape
+    return jax.device_put(np.asarray(words)[: arr.shape[0]])
 
 
 def collides(configs, cs: CSpace, *, check_volume: bool = True) -> np.ndarray:
@@ -463,7 +516,7 @@ def collides(configs, cs: CSpace, *, check_volume: bool = True) -> np.ndarray:
       cs: the task's :class:`CSpace`.
     """
     words = collision_words(configs, cs, check_volume=check_volume)
-    return np.asarray(ko.unpack_worlds(words, num_worlds=cs.num_worlds))
+    return bitset.unpack_np(np.asarray(words), num_worlds=cs.num_worlds)
 
 
 def p_coll(configs, cs: CSpace, *, delta: float = 0.05, check_volume: bool = True):
@@ -507,14 +560,19 @@ def _nodes_jit(key, start, cs, rot_weight, *, num_nodes, oversample, k):
     return nodes, kr.knn(nodes, k=k, rot_weight=rot_weight)
 
 
-@functools.partial(jax.jit, static_argnames=("window", "chunk", "block"))
-def _edges_jit(nodes, edges, edge_mask, chunk_edge, chunk_start, edge_chunks, cs, trans_step, rot_step, radius, *,
-               window, chunk, block):
-    free = kr.edge_free_words(nodes, edges, edge_mask, chunk_edge, chunk_start, edge_chunks, check=cs.check_words,
-                              chunk=chunk, trans_step=trans_step, rot_step=rot_step, num_worlds=cs.num_worlds,
-                              block=block)
-    goal = kr.goal_words(nodes, cs.target, cs.origin, radius=radius, voxel=cs.grid.voxel, window=window)
-    return free, goal
+#: Chunks per call of the all-edge kernel: roadmaps of any size reuse one compiled kernel.
+SUPER_BLOCK = 8 * CHUNK_BLOCK
+
+
+@functools.partial(jax.jit, static_argnames=("chunk", "block"))
+def _chunk_hits_jit(nodes, chunk_a, chunk_b, chunk_start, cs, trans_step, rot_step, *, chunk, block):
+    return kr.chunk_hit_words(nodes, chunk_a, chunk_b, chunk_start, check=cs.check_words, chunk=chunk,
+                              trans_step=trans_step, rot_step=rot_step, block=block)
+
+
+@functools.partial(jax.jit, static_argnames=("voxel", "window"))
+def _goal_jit(nodes, target, origin, radius, *, voxel, window):
+    return kr.goal_words(nodes, target, origin, radius=radius, voxel=voxel, window=window)
 
 
 def check_edges(nodes, edges, edge_mask, steps, cs: "CSpace", *, trans_step: float, rot_step: float,
@@ -522,17 +580,44 @@ def check_edges(nodes, edges, edge_mask, steps, cs: "CSpace", *, trans_step: flo
     """Edge and goal bits of an edge list (no validation; used by the roadmap builders).
 
     Args:
-      nodes: f32[V 3]; edges: i32[E 2] (E a multiple of EDGE_BUCKET); edge_mask: bool[E];
+      nodes: f32[V 3]; edges: i32[E 2]; edge_mask: bool[E];
       steps: i[E] interpolation intervals per edge (host array); cs: the CSpace.
+
+    An edge's ``n + 1`` poses are checked in chunks of :data:`CHUNK` (the last
+    chunk repeats the end pose), :data:`SUPER_BLOCK` chunks per kernel call
+    (the last call padded with copies of chunk 0), so the compiled kernel
+    depends on V, N and the grid only, never on the number of edges or
+    chunks; the per-edge OR over its (contiguous) chunks runs on the host.
+    The poses and verdicts are those of :func:`kernels.roadmap.edge_free_words`.
 
     Returns:
       ``(edge_free u32[E Wd], goal u32[V Wd])``.
     """
-    ce, cst, table = kr.chunk_table(np.asarray(steps), np.asarray(edge_mask), chunk=CHUNK, block=EDGE_BUCKET)
+    ed = np.asarray(edges, np.int64).reshape(-1, 2)
+    mask = np.asarray(edge_mask, bool)
+    steps = np.asarray(steps, np.int64)
+    per = np.where(mask, -(-(steps + 1) // CHUNK), 0)
+    total = int(per.sum())
+    first = np.concatenate([[0], np.cumsum(per)[:-1]])
+    edge_of = np.repeat(np.arange(len(per)), per)
+    start = (np.arange(total) - first[edge_of]) * CHUNK
+    cp = max(SUPER_BLOCK, -(-total // SUPER_BLOCK) * SUPER_BLOCK)
+    cols = np.zeros((3, cp), np.int32)
+    cols[0, :total], cols[1, :total], cols[2, :total] = ed[edge_of, 0], ed[edge_of, 1], start
+    if total:
+        cols[:2, total:] = cols[:2, :1]
+    nodes_j = jnp.asarray(nodes)
+    parts = [_chunk_hits_jit(nodes_j, *(jax.device_put(c) for c in cols[:, lo: lo + SUPER_BLOCK]), cs, trans_step,
+                             rot_step, chunk=CHUNK, block=CHUNK_BLOCK) for lo in range(0, cp, SUPER_BLOCK)]
     window = int(math.ceil(radius / cs.grid.voxel)) + 1
-    return _edges_jit(jnp.asarray(nodes), jnp.asarray(edges), jnp.asarray(edge_mask), jnp.asarray(ce),
-                      jnp.asarray(cst), jnp.asarray(table), cs, trans_step, rot_step, radius, window=window,
-                      chunk=CHUNK, block=CHUNK_BLOCK)
+    goal = _goal_jit(nodes_j, cs.target, cs.origin, radius, voxel=cs.grid.voxel, window=window)
+    hits = np.concatenate([np.asarray(h) for h in parts], 0)[:total]
+    wd = hits.shape[1]
+    free = np.zeros((len(per), wd), np.uint32)
+    real = per > 0
+    if total:
+        free[real] = ~np.bitwise_or.reduceat(hits, first[real], axis=0) & bitset.full_np(cs.num_worlds)[None]
+    return jax.device_put(free), goal
 
 
 def undirected_edges(nbrs: np.ndarray) -> np.ndarray:
@@ -603,7 +688,7 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
     except (TypeError, ValueError):
         validate.fail("seed", "an integer", seed)
     sw = np.asarray(collision_words(st, cs, field="start"))
-    if not (np.asarray(ko.unpack_worlds(jnp.asarray(sw), num_worlds=cs.num_worlds))[0] == 0).any():
+    if not (bitset.unpack_np(sw, num_worlds=cs.num_worlds)[0] == 0).any():
         validate.fail("start", "a pose free in at least one world", f"{st[0].tolist()} collides in all "
                       f"{cs.num_worlds} worlds")
     t0 = time.perf_counter()
@@ -673,8 +758,9 @@ def edge_poses(rm: Roadmap, edge_ids) -> list[np.ndarray]:
     p = bucket_size(ids.size, minimum=64)
     sel = np.concatenate([ids, np.repeat(ids[-1:], p - ids.size)])
     edges = jnp.asarray(np.asarray(rm.edges)[sel])
-    poses = np.asarray(_edge_poses_jit(rm.nodes, edges, rm.trans_step, rm.rot_step, steps=rm.max_steps))
     n = np.asarray(rm.steps)[ids]
+    steps = max(8, 1 << int(n.max()).bit_length())  # >= max n + 1, a power of two: bounded recompiles
+    poses = np.asarray(_edge_poses_jit(rm.nodes, edges, rm.trans_step, rm.rot_step, steps=steps))
     return [poses[i, : n[i] + 1] for i in range(ids.size)]
 
 
@@ -689,15 +775,29 @@ def path_edges(rm: Roadmap, path: Sequence[int], *, index: dict | None = None) -
     path = [int(p) for p in path]
     if any(p < 0 or p >= rm.num_nodes for p in path):
         validate.fail("path", f"node ids in [0, {rm.num_nodes - 1}]", path)
-    index = edge_index(rm) if index is None else index
-    ids, fwd = [], []
-    for a, b in zip(path[:-1], path[1:]):
-        key = (min(a, b), max(a, b))
-        if key not in index:
-            validate.fail("path", "consecutive nodes joined by a roadmap edge", f"no edge {a}-{b}")
-        ids.append(index[key])
-        fwd.append(a < b)
-    return np.asarray(ids, np.int64), np.asarray(fwd, bool)
+    if index is not None:
+        ids, fwd = [], []
+        for a, b in zip(path[:-1], path[1:]):
+            key = (min(a, b), max(a, b))
+            if key not in index:
+                validate.fail("path", "consecutive nodes joined by a roadmap edge", f"no edge {a}-{b}")
+            ids.append(index[key])
+            fwd.append(a < b)
+        return np.asarray(ids, np.int64), np.asarray(fwd, bool)
+    # No dict of all E edges (a Python loop over E per call): a sorted-key lookup of the path's edges only.
+    p = np.asarray(path, np.int64)
+    a, b = p[:-1], p[1:]
+    v = int(rm.num_nodes)
+    ed = np.asarray(rm.edges)[: rm.num_edges].astype(np.int64)
+    keys = ed[:, 0] * v + ed[:, 1]
+    order = np.argsort(keys, kind="stable")
+    want = np.minimum(a, b) * v + np.maximum(a, b)
+    pos = np.minimum(np.searchsorted(keys[order], want), max(len(keys) - 1, 0))
+    hit = (keys[order][pos] == want) if len(keys) else np.zeros(len(want), bool)
+    if not hit.all():
+        i = int(np.argmin(hit))
+        validate.fail("path", "consecutive nodes joined by a roadmap edge", f"no edge {int(a[i])}-{int(b[i])}")
+    return order[pos].astype(np.int64), a < b
 
 
 def path_poses(rm: Roadmap, path: Sequence[int], *, index: dict | None = None) -> np.ndarray:

@@ -67,6 +67,7 @@ field, else each task alone — are resampled) and ``family_wise``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import Sequence
@@ -286,15 +287,21 @@ def path_success(rm: C.Roadmap, nodes, cs: C.CSpace, *, radius: float = 0.25,
     (:func:`kernels.roadmap.goal_words`) — the planner's objective, evaluated
     on worlds the path was not chosen on.
     """
-    from mdjax_kernels import roadmap as krm
 
     poses = C.path_poses(rm, nodes, index=index)
     hit = C.collides(poses, cs, check_volume=False)                    # bool[P N]
     window = int(math.ceil(radius / cs.grid.voxel)) + 1
     term = jnp.asarray(np.asarray(rm.nodes)[int(nodes[-1])][None])
-    goal = krm.goal_words(term, cs.target, cs.origin, radius=radius, voxel=cs.grid.voxel, window=window)
+    goal = _goal_words_jit(term, cs.target, cs.origin, radius, voxel=cs.grid.voxel, window=window)
     reach = ks.unpack_bits_np(np.asarray(goal), num_worlds=cs.num_worlds)[0]
     return ~hit.any(0) & reach
+
+
+@functools.partial(jax.jit, static_argnames=("voxel", "window"))
+def _goal_words_jit(nodes, target, origin, radius, *, voxel, window):
+    from mdjax_kernels import roadmap as krm
+
+    return krm.goal_words(nodes, target, origin, radius=radius, voxel=voxel, window=window)
 
 
 def _clip_convex(poly: np.ndarray, clip: np.ndarray) -> np.ndarray:
@@ -392,9 +399,12 @@ def _replay(poses: np.ndarray, gt_cs: C.CSpace, task: Task, oracle_length: float
     pp[n:] = poses[-1]
     cc = np.zeros(lp, bool)
     cc[:n] = collide
-    boxes = task.gt_boxes
-    m = kr.replay_metrics(jnp.asarray(pp), jnp.int32(n), jnp.asarray(cc), jnp.asarray(boxes),
-                          jnp.ones(len(boxes), bool), jnp.float32(oracle_length), threshold=threshold)
+    boxes = np.asarray(task.gt_boxes, np.float32)
+    g = max(8, 1 << max(len(boxes) - 1, 0).bit_length())  # box count bucketed: bounded recompiles
+    bp = np.zeros((g, 6), np.float32)
+    bp[: len(boxes)] = boxes
+    m = kr.replay_metrics(jnp.asarray(pp), jnp.int32(n), jnp.asarray(cc), jnp.asarray(bp),
+                          jnp.asarray(np.arange(g) < len(boxes)), jnp.float32(oracle_length), threshold=threshold)
     return m, pp, n
 
 
@@ -463,6 +473,37 @@ def _heldout(task: Task, pts: np.ndarray, split, *, config: PlanConfig, kw: dict
     return rec, {"roadmap": rm_p, "nodes": nodes}
 
 
+def _joint_recheck(rm: C.Roadmap, singles: Sequence[str], world_of: dict, vol, label, config: PlanConfig,
+                   kw: dict) -> dict:
+    """``{method: (roadmap, seconds)}``: the shared roadmap re-scored for every single-world prior at once.
+
+    The priors' worlds (one each) are stacked as the worlds of one C-space
+    (same grid, label, robot), so one all-edge pass gives every prior's bit:
+    world ``i`` of the stack is prior ``i``, checked exactly as alone (each
+    world's bit is computed from that world only). Each prior reports an
+    equal share of the pass's seconds as its ``edge_checks``.
+    """
+    from mdjax_kernels.common import PAD_LABEL
+
+    if not singles:
+        return {}
+    t0 = time.perf_counter()
+    clouds = [np.asarray(world_of[m][0], np.float32) for m in singles]
+    stack = np.zeros((len(clouds), max(len(c) for c in clouds), 4), np.float32)
+    stack[..., 3] = PAD_LABEL  # pad rows: dropped by every kernel, as the unpadded world's
+    for i, c in enumerate(clouds):
+        stack[i, : len(c)] = c
+    cs = C.build_cspace(stack, vol, label=label, require_floor=False, **kw)
+    both = _sync(C.recheck_roadmap(rm, cs, radius=config.goal_radius))
+    free, goal = np.asarray(both.edge_free), np.asarray(both.goal)
+    share = (time.perf_counter() - t0) / len(singles)
+    out = {}
+    for i, m in enumerate(singles):
+        bit = lambda x: jnp.asarray(((x[:, :1] >> np.uint32(i)) & np.uint32(1)).astype(np.uint32))
+        out[m] = (dataclasses.replace(both, edge_free=bit(free), goal=bit(goal), num_worlds=1), share)
+    return out
+
+
 def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray | None = None,
               config: PlanConfig = PlanConfig(), task_index: int = 0, vocab: Vocabulary = DEFAULT_VOCAB,
               methods: Sequence[str] = METHODS) -> dict:
@@ -522,16 +563,15 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     world_of = {"one_sample": pts[:1], "gt_oracle": gt[None],
                 "uniform": uniform_world(vol, label, visible, robot=config.robot, seed=config.seed + task_index,
                                          hidden=task.hidden_polygon)[None]}
-    for m in methods:
-        if m == "ours":
-            continue
+    singles = [m for m in methods if m != "ours"]
+    joint = _joint_recheck(rm, singles, world_of, vol, label, config, kw) if config.roadmap == "shared" else {}
+    for m in singles:
         t0 = time.perf_counter()
         cs = _sync(C.build_cspace(world_of[m], vol, label=label, require_floor=False, **kw))
         tm = {"occupancy_cspace": time.perf_counter() - t0}
         if config.roadmap == "shared":
-            t1 = time.perf_counter()
-            rmm, reason = _sync(C.recheck_roadmap(rm, cs, radius=config.goal_radius)), None
-            tm["edge_checks"] = time.perf_counter() - t1
+            rmm, reason = joint[m][0], None
+            tm["edge_checks"] = joint[m][1]
         else:
             rmm, reason = own_roadmap(cs, task.start, config=config, timings=tm)
             tm.setdefault("roadmap_build", 0.0)

@@ -152,11 +152,15 @@ def test_no_retrace_on_second_call():
     cs = C.build_cspace(w, vol)
     C.collides(np.array([[2.0, 2.0, 0.1]]), cs)
     C.build_cspace(pw.worlds(6, 3, num_points=3000), vol)
-    before = C._build_cspace_jit._cache_size(), C._collision_words_jit._cache_size()
+    sizes = lambda: (C._build_cspace_jit._cache_size(), C._scatter_chunk_jit._cache_size(),
+                     C._collision_words_jit._cache_size())
+    before = sizes()
     w2 = pw.worlds(5, 3, num_points=3000)
     cs2 = C.build_cspace(w2, _volume(0.5, 0.5, 4.5, 3.5))
     C.collides(np.array([[2.0, 2.0, 0.1], [1.0, 1.0, 3.0]]), cs2)
-    assert (C._build_cspace_jit._cache_size(), C._collision_words_jit._cache_size()) == before
+    # another point count and another (similar) volume: the same executables (bucketed grid, chunked rows)
+    C.build_cspace(pw.worlds(7, 3, num_points=5000), _volume(0.3, 0.6, 4.2, 3.7))
+    assert sizes() == before
 
 
 # -- soundness vs FCL ------------------------------------------------------------
