@@ -349,6 +349,11 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, cloud_voxe
         if v is not None and ray is None:
             fail(flag, "--ray with it (it sets the Ray run)", f"{flag} {v} alone")
     shard_size = 1 if shard_size is None else shard_size
+    if ray is not None:
+        from perception.distributed import check_options
+
+        check_options(workers=ray_workers, num_cpus=1.0 if ray_cpus is None else ray_cpus,
+                      num_gpus=0.0 if ray_gpus is None else ray_gpus, max_retries=3 if ray_retries is None else ray_retries)
     for name, v in (("--steps", steps), ("--working-size", working_size), ("--expand", expand),
                     ("--shard-size", shard_size)):
         if int(v) != v or v < 1:

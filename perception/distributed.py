@@ -126,6 +126,17 @@ class ShardWorker:
             s.close()
 
 
+def check_options(*, workers=None, num_cpus=1.0, num_gpus=0.0, max_retries=3) -> None:
+    """The Ray options of :func:`run_shards`, each refused by its flag name (callers check them before any work)."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        fail("--ray-workers", "an integer >= 1", workers)
+    if isinstance(max_retries, bool) or not isinstance(max_retries, int) or max_retries < 0:
+        fail("--ray-retries", "an integer >= 0", max_retries)
+    for f, v in (("--ray-cpus", num_cpus), ("--ray-gpus", num_gpus)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
+            fail(f, "a number >= 0", v)
+
+
 def run_shards(shards: Sequence[Shard], stages, *, address: str = "auto", workers: int | None = None,
                num_cpus: float = 1.0, num_gpus: float = 0.0, max_retries: int = 3, settings: dict | None = None,
                stop=None, progress: bool = True) -> dict[str, dict]:
@@ -149,13 +160,7 @@ def run_shards(shards: Sequence[Shard], stages, *, address: str = "auto", worker
         fail("shards", "at least one shard", 0)
     if len(set(names)) != len(names) or len({str(Path(s.out).resolve()) for s in shards}) != len(shards):
         fail("shards", "unique names and directories", names)
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        fail("--ray-workers", "an integer >= 1", workers)
-    if isinstance(max_retries, bool) or not isinstance(max_retries, int) or max_retries < 0:
-        fail("--ray-retries", "an integer >= 0", max_retries)
-    for f, v in (("--ray-cpus", num_cpus), ("--ray-gpus", num_gpus)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
-            fail(f, "a number >= 0", v)
+    check_options(workers=workers, num_cpus=num_cpus, num_gpus=num_gpus, max_retries=max_retries)
     started = connect(address)
     ray = _ray()
     from ray.util import ActorPool

@@ -206,7 +206,7 @@ def test_ray_with_the_stop_rule_equals_the_run_without_ray(tmp_path, local_ray):
         same_outputs(tmp_path / "ray" / q.id, tmp_path / "local", [q.id], ["gate", "outpaint", "lift"])
 
 
-def test_bad_ray_arguments_are_named_before_ray_starts(tmp_path):
+def test_bad_ray_arguments_are_named_before_ray_starts(tmp_path, inputs):
     qs = [Query("a", "tv", "office", num_samples=1)]
     sh = [Shard("a", tmp_path / "a", qs)]
     for kw, field in (({"workers": 0}, "--ray-workers"), ({"max_retries": -1}, "--ray-retries"),
@@ -216,3 +216,9 @@ def test_bad_ray_arguments_are_named_before_ray_starts(tmp_path):
     with pytest.raises(ValueError, match="unique names"):
         run_shards(sh * 2, [])
     assert not (tmp_path / "a").exists()
+    for flag, v in (("--ray-workers", "0"), ("--ray-retries", "-1"), ("--ray-gpus", "-1")):
+        r = CliRunner().invoke(app, ["perceive", "--no-progress", "--queries", str(inputs / "queries.json"),
+                                     "--models", str(inputs / "models"), "--out", str(tmp_path / "o"),
+                                     "--ray", "auto", flag, v])
+        assert r.exit_code == 2 and flag in r.output, r.output
+    assert not (tmp_path / "o").exists()
