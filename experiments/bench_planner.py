@@ -19,6 +19,15 @@ compared: ``speedup_per_check_vs_fcl = fcl_s_per_check / ours_s_per_check``
 with ``ours_s_per_check = edge_checks_s / (checked poses × N)``. The FCL
 sample's verdicts are compared with ours (``fcl_sample_unsound`` must be 0).
 
+Same-run reference of the all-edge kernel: ``edge_checks_one_call_s`` times
+:func:`kernels.roadmap.edge_free_words` in one call over every chunk (the
+pre-issue-11 layout, one compile per edge/chunk count) on the same roadmap
+and checks its bits equal ours; ``edge_checks_vs_one_call`` is
+``edge_checks_s / edge_checks_one_call_s`` (< 1: faster). ``compiles_new_roadmap``
+counts XLA compiles while building and checking a second roadmap of another
+size (fewer nodes, another seed) after the compile run: bounded-shape kernels
+give the node-stage compiles only (its V differs), never the edge checks'.
+
 Scaling rows time the all-edge kernel (and the occupancy build) for
 N ∈ ``--scaling-n`` (worlds tiled from the base set) and E ∈ ``--scaling-e``
 (edges sub-sampled / repeated from the base roadmap) and report ns per
@@ -134,6 +143,46 @@ def _fcl_sample(worlds, cs, rm, *, checks, rng, voxel_checks):
     }
 
 
+def _one_call_reference(rm, cs, repeats):
+    """(median seconds, bits equal) of kernels.roadmap.edge_free_words in one jitted call over all chunks."""
+    from mdjax_kernels import roadmap as kr
+
+    mask = np.asarray(rm.edge_mask)
+    ce, cst, table = kr.chunk_table(np.asarray(rm.steps), mask, chunk=C.CHUNK, block=C.EDGE_BUCKET)
+    fn = jax.jit(lambda nodes, edges, m, a, b, t, cs: kr.edge_free_words(
+        nodes, edges, m, a, b, t, check=cs.check_words, chunk=C.CHUNK, trans_step=rm.trans_step,
+        rot_step=rm.rot_step, num_worlds=cs.num_worlds, block=C.CHUNK_BLOCK))
+    call = lambda: fn(rm.nodes, rm.edges, jnp.asarray(mask), jnp.asarray(ce), jnp.asarray(cst), jnp.asarray(table), cs)
+    _, med, out = _timed(call, repeats)
+    return med, bool((np.asarray(out) == np.asarray(rm.edge_free)).all())
+
+
+def _compiles_new_roadmap(cs, start, args):
+    """XLA compiles while building a roadmap of another size (and seed) on the same C-space."""
+    import logging
+
+    count = [0]
+
+    class _Count(logging.Handler):
+        def emit(self, record):
+            count[0] += record.getMessage().startswith("Compiling ")
+
+    log = logging.getLogger("jax")
+    h, level, prop = _Count(), log.level, log.propagate
+    log.addHandler(h)
+    log.setLevel(logging.WARNING)
+    log.propagate = False
+    jax.config.update("jax_log_compiles", True)
+    try:
+        jax.block_until_ready(C.build_roadmap(cs, start, num_nodes=int(args.nodes * 0.8), seed=args.seed + 1).edge_free)
+    finally:
+        jax.config.update("jax_log_compiles", False)
+        log.removeHandler(h)
+        log.setLevel(level)
+        log.propagate = prop
+    return count[0]
+
+
 def _edges_only(rm, cs, edges, repeats):
     """Seconds of the all-edge kernel for an arbitrary edge list of the roadmap's nodes."""
     e = edges.shape[0]
@@ -178,6 +227,8 @@ def run(args) -> dict:
             if res is not None:
                 _, search_s, res = _timed(lambda: _search(rm, cs, start), args.repeats)
                 search_found = int(res.count)
+        one_s, one_equal = _one_call_reference(rm, cs, args.repeats)
+        compiles = _compiles_new_roadmap(cs, start, args)
         steps = np.asarray(rm.steps)[: rm.num_edges]
         poses = int((steps + 1).sum())
         checks = poses * cs.num_worlds
@@ -188,7 +239,9 @@ def run(args) -> dict:
                "padded_poses": int(C.CHUNK * np.ceil((steps + 1) / C.CHUNK).sum()),
                "pose_world_checks": checks, "ours_s_per_check": ours,
                "edge_free_fraction": float(rm.edge_free_mask().mean()),
-               "task_seconds": cs_s + build_s + edge_s + (search_s or 0.0)}
+               "task_seconds": cs_s + build_s + edge_s + (search_s or 0.0),
+               "edge_checks_one_call_s": one_s, "edge_checks_vs_one_call": edge_s / one_s,
+               "one_call_bits_equal": one_equal, "compiles_new_roadmap": compiles}
         if args.fcl_checks:
             row.update(_fcl_sample(worlds, cs, rm, checks=args.fcl_checks, rng=rng, voxel_checks=args.voxel_checks))
             row["speedup_per_check_vs_fcl"] = row["fcl_bvh_s_per_check"] / ours
@@ -238,6 +291,9 @@ def _print_row(method, r):
           f"{r['pose_world_checks']:.3g} pose-world checks, {1e9 * r['ours_s_per_check']:.2f} ns each) | "
           f"search {r['search_s'] if r['search_s'] is None else round(r['search_s'], 3)}s | "
           f"task_seconds {r['task_seconds']:.3f}")
+    print(f"   one-call edge kernel (same run) {r['edge_checks_one_call_s']:.3f}s: ours/one-call "
+          f"{r['edge_checks_vs_one_call']:.2f}, bits equal {r['one_call_bits_equal']} | "
+          f"compiles for a new roadmap size {r['compiles_new_roadmap']}")
     if "fcl_bvh_s_per_check" in r:
         vb = r["fcl_voxel_boxes_s_per_check"]
         print(f"   python-fcl BVH mesh {1e6 * r['fcl_bvh_s_per_check']:.1f} us/check"

@@ -99,3 +99,16 @@ def test_chunked_edge_checks_equal_the_one_call_kernel(worlds):
                              rot_step=rm.rot_step, num_worlds=cs.num_worlds, block=C.CHUNK_BLOCK)
     np.testing.assert_array_equal(np.asarray(rm.edge_free), np.asarray(ref))
     assert np.asarray(rm.edge_free).any()
+
+
+def test_second_roadmap_of_another_task_compiles_nothing(worlds):
+    """Another volume, point count and edge count: the same executables (bounded recompiles)."""
+    _roadmap(worlds)
+    sizes = lambda: tuple(f._cache_size() for f in (C._chunk_hits_jit, C._goal_jit, C._nodes_jit, C._build_cspace_jit,
+                                                    C._scatter_chunk_jit, C._edge_geometry_jit))
+    before = sizes()
+    vol = SearchVolume(np.array([[0.4, 0.3], [4.4, 0.3], [4.4, 3.1], [0.4, 3.1]], np.float32),
+                       np.array([0.0, 2.0], np.float32))
+    cs = C.build_cspace(pw.worlds(9, 4, num_points=3500, num_boxes=3), vol, label=TARGET)
+    rm = C.build_roadmap(cs, START, num_nodes=120, k=8, seed=4)
+    assert rm.num_edges > 0 and sizes() == before
