@@ -173,13 +173,21 @@ class GenConfig:
 # -- task arrays -----------------------------------------------------------------
 
 
+def _pow2(n: int, minimum: int) -> int:
+    """Host helper: the smallest power of two >= ``n``, at least ``minimum``."""
+    return max(int(minimum), 1 << max(int(n) - 1, 0).bit_length())
+
+
+
 def task_context(tasks: Sequence[Task], vocab: Vocabulary = DEFAULT_VOCAB) -> TaskContext:
     """Stacks what kernels need from the tasks into a :class:`TaskContext` with axis T."""
     t = len(tasks)
-    g = max(x.gt_boxes.shape[0] for x in tasks)
+    # box and vertex counts padded to powers of two (masked boxes, repeated vertices): contexts of
+    # different task sets (the shards of a run) share shapes, so the kernels taking them compile once
+    g = _pow2(max(x.gt_boxes.shape[0] for x in tasks), 4)
     boxes = np.zeros((t, g, 6), np.float32)
     mask = np.zeros((t, g), bool)
-    nverts = max([4] + [x.search_volume.polygon.shape[0] for x in tasks if x.search_volume is not None])
+    nverts = _pow2(max([4] + [x.search_volume.polygon.shape[0] for x in tasks if x.search_volume is not None]), 8)
     huge = np.array([[-1e9, -1e9], [1e9, -1e9], [1e9, 1e9], [-1e9, 1e9]], np.float32)
     polys = np.zeros((t, nverts, 2), np.float32)
     zs = np.zeros((t, 2), np.float32)
@@ -249,10 +257,6 @@ def placement_context(ctx: TaskContext, d_target: str) -> TaskContext:
     return dataclasses.replace(ctx, gt_mask=ctx.gt_mask & keep)
 
 
-def _pow2(n: int, minimum: int) -> int:
-    return max(int(minimum), 1 << max(int(n) - 1, 0).bit_length())
-
-
 #: Process-wide placement sizes per world width M: ``{M: (capacity, grid, losers)}``. Later calls
 #: (the shards of a long run) start from the sizes an earlier call grew to, so a run compiles each
 #: (M, capacity, grid, losers) once; capacities are powers of two (at most log2(M) of them per M)
@@ -261,6 +265,18 @@ _PLACEMENT_SIZES: dict[int, tuple[int, tuple[int, int, int], int]] = {}
 #: Process-wide grid-Chamfer voxel capacities ``{(M, P, voxel): capacity}`` (same reasoning).
 _CHAMFER_CAPACITY: dict[tuple[int, int, float], int] = {}
 MAX_LOSERS = 256
+#: Hash-grid cells per placement slot chosen up front (larger tables cost memory traffic per world).
+CELLS_PER_SLOT = 32
+
+
+def _grid_for(extent, capacity: int) -> tuple[int, int, int]:
+    """The hash grid chosen up front: powers of two covering ``extent + 2`` voxels per axis (no
+    wrapping), the largest axis halved while the grid has more than ``CELLS_PER_SLOT · capacity``
+    cells (wrapped voxels then go to the loser list); the budget is at least :data:`DEFAULT_GRID`'s cells."""
+    g = [_pow2(int(e) + 2, 2) for e in np.minimum(np.asarray(extent), 1021)]
+    while g[0] * g[1] * g[2] > max(CELLS_PER_SLOT * capacity, int(np.prod(DEFAULT_GRID))) and max(g) > 2:
+        g[int(np.argmax(g))] //= 2
+    return tuple(g)
 
 
 class _Buffers:
@@ -271,12 +287,19 @@ class _Buffers:
     bounded)."""
 
     def __init__(self, points, label, voxel):
-        count, _ = _extents(points, label, voxel)
+        # one task at a time: the pass compiles once per (N, M), whatever the number of tasks
+        per = [_extents(points[i:i + 1], label[i:i + 1], voxel) for i in range(points.shape[0])]
+        count = max(int(c) for c, _ in per)
+        extent = np.max(np.stack([np.asarray(e) for _, e in per]), axis=0)
         self.m = int(points.shape[-2])
-        need = _pow2(max(int(count), 1), 64)
-        cap, grid, losers = _PLACEMENT_SIZES.get(self.m, (need, DEFAULT_GRID, LOSER_SLOTS))
-        self.capacity = max(cap, need) if cap <= 4 * need else need
-        self.grid, self.losers = grid, losers
+        need = _pow2(max(count, 1), 64)
+        cap, grid, losers = _PLACEMENT_SIZES.get(self.m, (need, None, LOSER_SLOTS))
+        # sizes grown by earlier calls are kept (no recompile) unless far larger than this data needs
+        self.capacity = max(cap, need) if cap <= 8 * need else need
+        fit = _grid_for(extent, self.capacity)
+        merged = fit if grid is None else tuple(max(a, b) for a, b in zip(grid, fit))
+        self.grid = merged if np.prod(merged) <= 8 * np.prod(fit) else fit
+        self.losers = losers
         self._remember()
 
     def _remember(self):
