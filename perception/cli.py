@@ -353,7 +353,8 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, cloud_voxe
         from perception.distributed import check_options
 
         check_options(workers=ray_workers, num_cpus=1.0 if ray_cpus is None else ray_cpus,
-                      num_gpus=0.0 if ray_gpus is None else ray_gpus, max_retries=3 if ray_retries is None else ray_retries)
+                      num_gpus=0.0 if ray_gpus is None else ray_gpus,
+                      max_retries=3 if ray_retries is None else ray_retries)
     for name, v in (("--steps", steps), ("--working-size", working_size), ("--expand", expand),
                     ("--shard-size", shard_size)):
         if int(v) != v or v < 1:
@@ -362,8 +363,10 @@ def perceive(queries: Path, models: Path, out: Path, stride: int = 4, cloud_voxe
         fail("--cloud-voxel", "a voxel edge in metres >= 0 (0: no downsampling)", cloud_voxel)
     from perception.runner import StopRule
 
-    stop = None if stop_width is None else StopRule(float(stop_width), 0.05 if stop_delta is None else float(stop_delta),
-                                                    1 if stop_batch is None else int(stop_batch))
+    stop = None
+    if stop_width is not None:
+        stop = StopRule(float(stop_width), 0.05 if stop_delta is None else float(stop_delta),
+                        1 if stop_batch is None else int(stop_batch))
     index = out / SHARDS
     if ray is None and index.is_file():
         fail("--ray", f"the --ray option: {out} holds Ray shards ({index})", "no --ray")
@@ -492,7 +495,8 @@ def register(app, eval_app) -> None:
                   cloud_voxel: float = typer.Option(0.05, "--cloud-voxel", help=(
                       "edge (m) of the per-label voxel downsampling of each lifted cloud (0: none); not the "
                       "occupancy voxel of eval plan / collide")),
-                  voxel: Annotated[str | None, typer.Option("--voxel", hidden=True, help="removed: --cloud-voxel")] = None,
+                  voxel: Annotated[str | None, typer.Option(
+                      "--voxel", hidden=True, help="removed: --cloud-voxel")] = None,
                   stop_width: Annotated[float | None, typer.Option("--stop-width", help=(
                       "stop a query's samples once the anytime-valid betting CS of its detection indicator "
                       "has width <= EPS"))] = None,

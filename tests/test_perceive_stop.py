@@ -84,7 +84,8 @@ def lift(q, inputs):
 
 def stages(**crash):
     return [Stage("gate", lambda q, _: {"accept": np.array(True), "score": np.array(1.0)}),
-            Stage("outpaint", gen, crash.get("outpaint"), shared_outputs=("reference",)), Stage("lift", lift, crash.get("lift"))]
+            Stage("outpaint", gen, crash.get("outpaint"), shared_outputs=("reference",)),
+            Stage("lift", lift, crash.get("lift"))]
 
 
 def queries(n=120):
