@@ -10,14 +10,19 @@ Two comparisons, both printed, side by side, in one run:
 
 * ``end to end``: from the point arrays to the K × τ grid + energy + p_det:
   ours = target extraction, 26-connected instances, d, centres (one jitted
-  call per chunk) + the grid and energy (one jitted call). Reference = a
+  call per chunk) + the grid and energy (one jitted call), on worlds already
+  on the device (the copy of each chunk's numpy worlds into a jax array is
+  timed apart, ``host_to_device_seconds``, and ``speedup_vs_numpy_with_transfer``
+  includes it; left in, the asynchronous copy was timed inside the first kernel). Reference = a
   Python loop over tasks and samples with numpy masks, ``scipy.ndimage.label``
   on the voxel grid, per-component AABB gaps, then Python loops over K and τ
   and a numpy energy per task.
 * ``from d``: the K × τ grid + energy + p_det from the per-sample statistics
   (d, centres, detections), ours one jitted call vs the reference loops.
 
-Compile time is measured separately (first call minus a steady call).
+Compile time is measured separately (first call minus a steady call); a later chunk that grows
+a buffer (a recompile) is counted in ``placement_recompiles_after_first_chunk`` and re-timed at
+steady state (its growth time is reported, not timed).
 Chamfer (ms/sample, M = P = 20 000) comes from ``experiments/chamfer_timing.py``.
 
     python experiments/bench_metrics.py [--tasks 184 --samples 100 --points 20000] [--layout sorted]
@@ -177,21 +182,34 @@ def main(argv=None):
     d_all, c_all, det_all, tgt_all = [], [], [], []
     compile_s = None
     buffers = None
+    recompiles, growth_s = 0, 0.0
+    t_transfer = 0.0
     for lo in range(0, args.tasks, args.chunk):
         t = min(args.chunk, args.tasks - lo)
         pts, labels, gt = make_chunk(rng, args.chunk, args.samples, args.points)  # full chunk: fixed shapes
         if presorted:  # the storage layout, built when worlds are written (not timed); both sides read it
             pts = np.take_along_axis(pts, np.argsort(pts[..., 3], axis=-1, kind="stable")[..., None], axis=2)
-        jp, ctx = jnp.asarray(pts), ctx_for(labels, gt)
+        t0 = time.perf_counter()
+        jp, ctx = jax.block_until_ready(jnp.asarray(pts)), ctx_for(labels, gt)  # host -> device, timed apart
+        t_transfer += (time.perf_counter() - t0) * t / args.chunk
         if buffers is None:  # size the buffers on the first chunk (growing on overflow), then keep them
             buffers = _Buffers(jp, ctx.label, jnp.float32(VOXEL))
             t0 = time.perf_counter()
             jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted))
             first = time.perf_counter() - t0
+        sizes = (buffers.capacity, buffers.grid, buffers.losers)
         t0 = time.perf_counter()
         out = buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted)  # re-runs a chunk that overflows
         jax.block_until_ready(out)
         dt = time.perf_counter() - t0
+        if (buffers.capacity, buffers.grid, buffers.losers) != sizes:
+            # the chunk grew a buffer (a recompile): counted, and the chunk re-timed at steady state
+            recompiles += 1
+            growth_s += dt
+            t0 = time.perf_counter()
+            out = jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted))
+            dt = time.perf_counter() - t0
+            growth_s -= dt
         if compile_s is None:
             compile_s = max(first - dt, 0.0)
         t_ours_place += dt * t / args.chunk
@@ -211,7 +229,7 @@ def main(argv=None):
             t_ref_place += time.perf_counter() - t0
             ref_done += n_ref
         print(f"  chunk {lo // args.chunk + 1}/{math.ceil(args.tasks / args.chunk)}: placement {dt:.2f} s "
-              f"(capacity {buffers.capacity}, grid {buffers.grid})", file=sys.stderr)
+              f"(capacity {buffers.capacity}, grid {buffers.grid}, losers {buffers.losers})", file=sys.stderr)
     t_ref_place *= args.tasks / ref_done
     d, c, det, tgt = (np.concatenate(a) for a in (d_all, c_all, det_all, tgt_all))
     ks, taus = jnp.asarray(KS, jnp.int32), jnp.asarray(TAUS, jnp.float32)
@@ -247,11 +265,15 @@ def main(argv=None):
         "ours_seconds_end_to_end": ours_e2e, "ref_seconds_end_to_end": ref_e2e,
         "ref_tasks_timed": ref_done,
         "speedup_vs_numpy": ref_e2e / ours_e2e,
+        "host_to_device_seconds": t_transfer,
+        "speedup_vs_numpy_with_transfer": ref_e2e / (ours_e2e + t_transfer),
         "ours_seconds_from_d": t_ours_stats, "ref_seconds_from_d": t_ref_stats,
         "speedup_vs_numpy_from_d": t_ref_stats / t_ours_stats,
         "ours_us_per_sample_placement": t_ours_place / (args.tasks * args.samples) * 1e6,
         "ref_us_per_sample_placement": t_ref_place / (args.tasks * args.samples) * 1e6,
-        "compile_seconds_placement": compile_s, "capacity": buffers.capacity, "hash_grid": list(buffers.grid), "compile_seconds_grid_energy": compile_stats,
+        "compile_seconds_placement": compile_s, "capacity": buffers.capacity, "hash_grid": list(buffers.grid),
+        "losers": buffers.losers, "placement_recompiles_after_first_chunk": recompiles,
+        "placement_growth_seconds_untimed": growth_s, "compile_seconds_grid_energy": compile_stats,
         "chamfer": cham,
         "chamfer_ratio_vs_ckdtree": cham.get("chamfer_ratio_vs_ckdtree"),
     }
@@ -262,6 +284,8 @@ def main(argv=None):
           f"{ref_e2e / ours_e2e:>9.1f}x")
     print(f"{'from d: grid + energy + p_det':<42}{t_ours_stats:>12.4f}{t_ref_stats:>15.3f}"
           f"{t_ref_stats / t_ours_stats:>9.1f}x")
+    print(f"host -> device copy of the worlds (not in the end-to-end time): {t_transfer:.2f} s; "
+          f"speedup with it: {fig['speedup_vs_numpy_with_transfer']:.2f}x")
     print(f"placement per sample: ours {fig['ours_us_per_sample_placement']:.0f} us, "
           f"ref {fig['ref_us_per_sample_placement']:.0f} us; compile: placement {compile_s:.1f} s, "
           f"grid+energy {compile_stats:.2f} s")
