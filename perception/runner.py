@@ -130,7 +130,7 @@ class Query:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Query":
-        known = {f.name for f in dataclasses.fields(cls)}
+        known = {f.name for f in dataclasses.fields(cls)} - {"first_sample", "total_samples"}  # the runner's own
         unknown = set(d) - known
         if unknown:
             fail("query", f"fields {sorted(known)}", f"unknown fields {sorted(unknown)}")

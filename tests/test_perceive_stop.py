@@ -171,6 +171,8 @@ def test_bad_rules_and_stages_are_named(tmp_path):
                       ({"width": 0.1, "delta": 1.0}, "--stop-delta"), ({"width": 0.1, "batch": 0}, "--stop-batch")):
         with pytest.raises(ValueError, match=field):
             StopRule(**kw)
+    with pytest.raises(ValueError, match="unknown fields.*first_sample"):  # batch bookkeeping is the runner's
+        Query.from_dict({"id": "a", "object": "tv", "room": "office", "first_sample": 3})
     with pytest.raises(ValueError, match="'points'"):
         run_shard(queries(3), tmp_path / "a", stages()[:2], progress=False, stop=StopRule(0.3))
     with pytest.raises(ValueError, match="generating stage"):
