@@ -24,9 +24,11 @@ Same-run reference of the all-edge kernel: ``edge_checks_one_call_s`` times
 pre-issue-11 layout, one compile per edge/chunk count) on the same roadmap
 and checks its bits equal ours; ``edge_checks_vs_one_call`` is
 ``edge_checks_s / edge_checks_one_call_s`` (< 1: faster). ``compiles_new_roadmap``
-counts XLA compiles while building and checking a second roadmap of another
-size (fewer nodes, another seed) after the compile run: bounded-shape kernels
-give the node-stage compiles only (its V differs), never the edge checks'.
+counts XLA compiles while a second "task" is built after the compile run: the
+C-space of the worlds cut to 70 % of their points in a polygon shrunk by 0.3 m,
+and its roadmap (same node count, another seed, so another edge and chunk
+count); bounded shapes (grid buckets, fixed-size scatter and edge-kernel calls)
+keep it near 0.
 
 Scaling rows time the all-edge kernel (and the occupancy build) for
 N ∈ ``--scaling-n`` (worlds tiled from the base set) and E ∈ ``--scaling-e``
@@ -79,9 +81,9 @@ def _timed(fn, repeats):
     return first, statistics.median(times), out
 
 
-def _start(cs, rng):
+def _start(cs, rng, polygon=POLYGON):
     """A start pose free in as many worlds as possible (from 400 candidates)."""
-    poly = np.asarray(POLYGON, np.float32)
+    poly = np.asarray(polygon, np.float32)
     lo, hi = poly.min(0), poly.max(0)
     cand = np.concatenate([lo + rng.random((400, 2)) * (hi - lo), rng.uniform(-math.pi, math.pi, (400, 1))], 1)
     cand = cand[C._inside_polygon_np(cand[:, :2].astype(np.float64), poly.astype(np.float64))].astype(np.float32)
@@ -157,8 +159,8 @@ def _one_call_reference(rm, cs, repeats):
     return med, bool((np.asarray(out) == np.asarray(rm.edge_free)).all())
 
 
-def _compiles_new_roadmap(cs, start, args):
-    """XLA compiles while building a roadmap of another size (and seed) on the same C-space."""
+def _compiles_new_roadmap(worlds, args):
+    """XLA compiles while building another task's C-space and roadmap (see the module docstring)."""
     import logging
 
     count = [0]
@@ -173,8 +175,13 @@ def _compiles_new_roadmap(cs, start, args):
     log.setLevel(logging.WARNING)
     log.propagate = False
     jax.config.update("jax_log_compiles", True)
+    poly = np.asarray(POLYGON, np.float32)
+    poly = poly + 0.3 * np.sign(poly.mean(0) - poly)
+    vol = SearchVolume(poly, np.array([0.0, 2.0], np.float32))
     try:
-        jax.block_until_ready(C.build_roadmap(cs, start, num_nodes=int(args.nodes * 0.8), seed=args.seed + 1).edge_free)
+        cs = C.build_cspace(worlds[:, : int(worlds.shape[1] * 0.7)], vol, label=TARGET)
+        start = _start(cs, np.random.default_rng(args.seed + 1), poly)
+        jax.block_until_ready(C.build_roadmap(cs, start, num_nodes=args.nodes, seed=args.seed + 1).edge_free)
     finally:
         jax.config.update("jax_log_compiles", False)
         log.removeHandler(h)
@@ -228,7 +235,7 @@ def run(args) -> dict:
                 _, search_s, res = _timed(lambda: _search(rm, cs, start), args.repeats)
                 search_found = int(res.count)
         one_s, one_equal = _one_call_reference(rm, cs, args.repeats)
-        compiles = _compiles_new_roadmap(cs, start, args)
+        compiles = _compiles_new_roadmap(worlds, args) if method == args.methods[0] else None
         steps = np.asarray(rm.steps)[: rm.num_edges]
         poses = int((steps + 1).sum())
         checks = poses * cs.num_worlds
