@@ -411,8 +411,11 @@ def fig_lambda_sweep(results, bench_dir=None) -> Figure:
         v = _arr(None if r[m] is None else r[m].get("value") for r in rows)
         lo = _arr(None if r[m] is None else r[m].get("lo") for r in rows)
         hi = _arr(None if r[m] is None else r[m].get("hi") for r in rows)
-        err = np.vstack([np.where(np.isfinite(lo), v - lo, 0), np.where(np.isfinite(hi), hi - v, 0)])
-        ax.errorbar(lam, v, yerr=err, marker="o", color="C3", capsize=3, lw=1.4)
+        # the interval drawn as it is (a percentile interval of a non-linear statistic such as D_sem need
+        # not contain the point estimate, so no symmetric error bars)
+        ok = np.isfinite(lo) & np.isfinite(hi)
+        ax.vlines(lam[ok], lo[ok], hi[ok], color="C3", lw=1.2)
+        ax.plot(lam, v, marker="o", color="C3", lw=1.4)
         ax.set_title(h, fontsize=9)
         ax.set_xticks(lam)
         ax.tick_params(labelsize=7)
