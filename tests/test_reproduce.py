@@ -249,6 +249,7 @@ def test_plan_by_sampler_deterministic_source_has_no_heldout(tiny_run):
     assert all(t["methods"]["ours"]["p_plan_heldout"] is None for t in c["tasks"])
     assert "ours" not in c["summary"]["p_plan_heldout"]
     rows = {r["Source"]: r for r in csv_rows(out / "tables" / "planning_by_sampler.csv")}
+    assert len(csv_rows(out / "tables" / "planning_by_sampler.csv")) == len(rows)      # one row per source
     assert set(rows) == {RP_NAMES("room_prior"), RP_NAMES("centroid")}
     assert rows[RP_NAMES("centroid")]["p_plan held-out"] == ""        # undefined
     assert rows[RP_NAMES("centroid")]["p_plan in-sample (optimistic)"].count("[") == 0   # never an interval

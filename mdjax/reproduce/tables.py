@@ -541,9 +541,9 @@ def table_planning_by_sampler(results):
     all tasks and over the tasks with a path, each with its 95 % cluster-bootstrap interval over contexts."""
     pbs = C.need_plan_by_sampler(results)["sources"]
     header = ["Source", "N", "Tasks", "Path found", "p_plan in-sample (optimistic)", "p_plan held-out",
-              "p_tgt", "p_coll", "Tasks w/ path", "p_tgt | path", "p_coll | path"]
+              "p_tgt", "p_coll", "Tasks w/ path", "p_tgt (w/ path)", "p_coll (w/ path)"]
     rows = []
-    for src in C.ordered(pbs, ("room_prior",) + C.GEN_METHODS + C.GEN_EXTRA):
+    for src in C.ordered(pbs, tuple(dict.fromkeys(("room_prior",) + C.GEN_METHODS + C.GEN_EXTRA))):
         sm = pbs[src]["summary"]
         ti, wp = sm["task_intervals"]["ours"], sm["means_with_path"]["ours"]
         h = (sm.get("p_plan_heldout") or {}).get("ours")
