@@ -40,7 +40,6 @@ results never depend on the buffer sizes.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
