@@ -15,7 +15,7 @@ def reproduce(
     contexts: Optional[int] = typer.Option(None, help="Benchmark contexts (default 100; quick 10)."),
     samples: Optional[int] = typer.Option(None, help="Worlds per task N (default 100; quick 32)."),
     seed: int = typer.Option(0, help="Benchmark / sampler / planner seed."),
-    methods: Optional[str] = typer.Option(None, help="World sources to evaluate, comma-separated names of mdjax.sources.SOURCES (default: room_prior, no_generation, uniform, centroid, frontier, gt_oracle, noisy_oracle, perception)."),
+    methods: Optional[str] = typer.Option(None, help="World sources to evaluate, comma-separated names of mdjax.sources.SOURCES (default: all of mdjax.reproduce.config.DEFAULT_METHODS: the room prior, the λ sweep misspecified_025…_100, continuation, perception and every baseline)."),
     plan: bool = typer.Option(True, help="Run the planning evaluation."),
     gate: bool = typer.Option(True, help="Run the gate study."),
     plan_nodes: Optional[int] = typer.Option(None, help="PRM nodes (default 3000; quick 1500)."),

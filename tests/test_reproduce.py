@@ -152,18 +152,16 @@ def test_bad_config_names_the_field():
         RP.ReproduceConfig(methods=("ours",))           # the old name is not an alias
 
 
-def test_compiled_kernels_are_dropped_only_above_the_map_limit():
+def test_compiled_kernels_are_dropped_after_each_source():
+    """Executables live for one source at a time (generation.drop_compiled after each)."""
     import jax
     import jax.numpy as jnp
 
     f = jax.jit(lambda x: x * 2 + 1)
     f(jnp.ones(3))
-    n = GEN.num_maps()
-    assert n is not None and n > 0
-    assert GEN.clear_compiled_if_needed(limit=n + 10_000) is False
-    assert f._cache_size() == 1                    # kept below the limit
-    assert GEN.clear_compiled_if_needed(limit=1) is True
-    assert f._cache_size() == 0                    # dropped above it
+    assert f._cache_size() == 1
+    GEN.drop_compiled()
+    assert f._cache_size() == 0
 
 
 def test_toy_source_runs_through_every_stage(tiny_run):

@@ -322,40 +322,31 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
             seconds[method] = seconds.get(method, 0.0) + time.perf_counter() - t0
             del pts
             bar.update(1)
-            clear_compiled_if_needed()
         bar.close()
+        if todo:
+            drop_compiled()
     return seconds
 
 
-#: Memory maps of this process above which jax's in-process executables are dropped.
-MAX_MAPS = 30_000
+def drop_compiled() -> None:
+    """Drops jax's in-process executables; called once after each source.
 
-
-def num_maps() -> int | None:
-    try:
-        with open("/proc/self/maps", "rb") as fh:
-            return sum(1 for _ in fh)
-    except OSError:
-        return None
-
-
-def clear_compiled_if_needed(limit: int = MAX_MAPS) -> bool:
-    """Drops jax's in-process executables when this process holds more than ``limit`` memory
-    maps. A 45-minute full run accumulated enough XLA:CPU executables (each with its own LLVM
-    code mappings) to reach the kernel's 65 530 memory-map limit ("LLVM compilation error:
-    Cannot allocate memory", then a segfault). Clearing only near the limit keeps the
-    compiled kernels of a normal run (clearing every 8 shards made ``--quick`` 45 % slower:
-    every kernel was compiled again). Where ``/proc`` is missing, nothing is cleared."""
-    n = num_maps()
-    if n is None or n <= limit:
-        return False
+    Why: a 45-minute full run once accumulated enough XLA:CPU executables (each with its own LLVM
+    code mappings) to reach the kernel's 65 530 memory-map limit and segfault. The count is now
+    bounded by design: within one source, the generative kernels compile once per bucketed shape
+    (task batch, N, M bucket, power-of-two placement / grid / loser capacities that only grow; one
+    grid-Chamfer capacity per (M, P, voxel): :mod:`mdjax.generative`) and the planner's per bucketed
+    grid and chunk shape (:mod:`mdjax.planning`); across sources the executables of a finished
+    source are dropped here, so the live set never exceeds one source's plus the planner's. The
+    next source reloads what it shares from the persistent compilation cache (``state/jax_cache``)
+    instead of compiling it again. (It replaced a threshold on ``/proc/self/maps``.)
+    """
     import gc
 
     import jax
 
     jax.clear_caches()
     gc.collect()
-    return True
 
 
 def _qualitative_ids(tasks: Sequence[Task], count: int) -> set[str]:
