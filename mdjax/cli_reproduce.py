@@ -33,6 +33,9 @@ def reproduce(
 
     if not jax.config.jax_compilation_cache_dir:    # a resumed or repeated run reuses its compiled kernels
         jax.config.update("jax_compilation_cache_dir", str(out / "state" / "jax_cache"))
+        # every kernel, not only those compiling >= 1 s: reproduce drops the in-process executables after
+        # each source (mdjax.reproduce.generation.drop_compiled) and the next source reloads them from here
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
     try:
         kw = dict(seed=seed, plan=plan, gate=gate, shard_tasks=shard_tasks, max_points=max_points)

@@ -185,6 +185,10 @@ def test_toy_source_runs_through_every_stage(tiny_run):
         np.testing.assert_array_equal(hit[t], shift == 0, err_msg=tid)
     rows = (out / "tables" / "gen_all_methods.csv").read_text().splitlines()
     assert any(r.startswith(TOY) for r in rows)
+    # N is the number of hypotheses: a deterministic source tiled to N copies has 1
+    import csv
+    by = {r["Method"]: r for r in csv.DictReader((out / "tables" / "gen_all_methods.csv").open())}
+    assert by["Centroid"]["N"] == "1" and by["Room prior (Ours, well-specified ref.)"]["N"] == str(cfg.samples)
 
 
 def test_composition_table_counts_the_benchmark(tiny_run):

@@ -85,6 +85,8 @@ def table_gen_all_methods(results):
     for m in C.ordered(results["gen"], C.GEN_METHODS + C.GEN_EXTRA):
         rep = results["gen"][m]
         n = rep.get("num_samples", rep["aggregate"].get("num_samples"))
+        if (rep.get("config") or {}).get("deterministic"):
+            n = 1                     # one hypothesis tiled to N copies: the copies are not samples
         rows.append([C.GEN_NAMES.get(m, m), n, *_gen_row(rep, mask=None)])
     return header, rows
 
