@@ -58,6 +58,9 @@ def eval_gen(
                                    "<= EPS' stops, and the interval there."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
     allow_path_outside: bool = typer.Option(False, help="Allow gt_points paths outside the tasks file's folder."),
+    ray_address: Optional[str] = typer.Option(None, "--ray", help="Compute each chunk of --task-batch tasks as a "
+                                              "Ray task: 'auto' (attach to or start a local instance) or a "
+                                              "cluster address; the report equals the run without Ray."),
 ):
     """Generative metrics (p_det, mOPR/bOPR over K x tau, energy, Chamfer, D_sem, coverage).
 
@@ -98,7 +101,7 @@ def eval_gen(
             cfg = dataclasses.replace(cfg, ks=clipped)
         with metric_plugins(plugin or ()):
             result = evaluate_gen(task_list, w, task_ids=ids, config=cfg, checkpoint_dir=checkpoint,
-                                  progress=progress)
+                                  progress=progress, ray=ray_address)
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)

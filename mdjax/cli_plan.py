@@ -198,47 +198,12 @@ def _plan_one(i, task, points, vocab, gt_world, visible, cfg) -> dict:
 
 
 def _plan_on_ray(address: str, jobs, w, visible, cfg, *, progress: bool) -> list[dict]:
-    """``eval plan --ray``: one Ray task per planning task (retried on a lost worker), results in task order.
+    """``eval plan --ray``: one Ray task per planning task (retried on a lost worker), results in task
+    order (:func:`mdjax.raytools.run_remote`; Ray is imported only there, never without ``--ray``)."""
+    from mdjax.raytools import run_remote
 
-    ``address``: ``"auto"`` attaches to this process's Ray connection, else a running local instance, else
-    starts one for the run (shut down after); anything else is a cluster address for :func:`ray.init`.
-    Ray is imported here only, never without ``--ray``.
-    """
-    from tqdm import tqdm
-
-    if not address.strip():
-        raise ValueError(f"--ray: expected 'auto' or a Ray cluster address, got {address!r}")
-    try:
-        import ray
-    except ImportError:
-        raise ValueError("--ray: expected the ray package (pip install 'mdjax[ray]'), got not installed") from None
-    started = False
-    if not ray.is_initialized():
-        if address == "auto":
-            try:
-                ray.init(address="auto", include_dashboard=False, log_to_driver=False)
-            except ConnectionError:
-                ray.init(include_dashboard=False, log_to_driver=False)
-                started = True
-        else:
-            ray.init(address=address, log_to_driver=False)
-    try:
-        fn = ray.remote(max_retries=3)(_plan_one)
-        vis, conf = ray.put(visible), ray.put(cfg)
-        refs = [fn.remote(i, task, np.asarray(w.points[wi]), w.vocab, gt_world, vis, conf)
-                for i, task, wi, gt_world in jobs]
-        pending, bar = list(refs), tqdm(total=len(refs), desc="plan (ray)", unit="task", disable=not progress)
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            bar.update(len(done))
-        bar.close()
-        try:
-            return ray.get(refs)
-        except ray.exceptions.RayTaskError as e:
-            raise ValueError(str(e.cause) if isinstance(e.cause, ValueError) else str(e)) from None
-    finally:
-        if started:
-            ray.shutdown()
+    calls = [(i, task, np.asarray(w.points[wi]), w.vocab, gt_world) for i, task, wi, gt_world in jobs]
+    return run_remote(address, _plan_one, calls, shared=(visible, cfg), desc="plan (ray)", progress=progress)
 
 
 def format_table(summary: dict) -> list[str]:

@@ -929,7 +929,7 @@ def _semantic(tasks, presence, cfg: GenConfig, vocab: Vocabulary):
 
 def evaluate_gen(tasks: Sequence[Task], worlds: Worlds, *, task_ids: Sequence[str] | None = None,
                  config: GenConfig = GenConfig(), registry: MetricRegistry = METRICS, checkpoint_dir=None,
-                 progress: bool = True, mesh=None, presorted: bool = False) -> dict:
+                 progress: bool = True, mesh=None, presorted: bool = False, ray: str | None = None) -> dict:
     """Evaluates sampled worlds against GT tasks (SPEC §4); returns the JSON-ready report.
 
     Args:
@@ -942,7 +942,16 @@ def evaluate_gen(tasks: Sequence[Task], worlds: Worlds, *, task_ids: Sequence[st
       progress: show a progress bar.
       mesh: optional ``jax.sharding.Mesh``; the task axis is sharded over its first axis.
       presorted: worlds rows are sorted by label (faster target extraction).
+      ray: ``"auto"`` or a Ray cluster address: the per-sample statistics of each chunk of
+        ``config.task_batch`` tasks are one Ray task (:func:`mdjax.raytools.run_remote`, retried on a
+        lost worker); the summary (intervals, bootstraps) is made here from the joined arrays, so the
+        report equals the one without Ray. Not with ``checkpoint_dir`` or ``mesh``.
     """
+    if ray is not None and checkpoint_dir is not None:
+        validate.fail("checkpoint_dir (--checkpoint)", "no checkpoint with --ray (a lost Ray task is "
+                      "recomputed whole)", checkpoint_dir)
+    if ray is not None and mesh is not None:
+        validate.fail("mesh", "no mesh with --ray (each Ray worker uses its own devices)", mesh)
     if not isinstance(worlds, Worlds):
         worlds = Worlds.from_numpy(worlds)
     if worlds.points.ndim == 3:
@@ -966,8 +975,34 @@ def evaluate_gen(tasks: Sequence[Task], worlds: Worlds, *, task_ids: Sequence[st
         metrics = registry.select(cfg.metrics)
     metrics = tuple(m for m in metrics if not ("search_volume" in m.requires
                                                and all(t.search_volume is None for t in tasks)))
-    stats = per_sample_statistics(tasks, worlds, cfg, metrics, checkpoint_dir=checkpoint_dir, progress=progress,
-                                  mesh=mesh, presorted=presorted)
+    if ray is not None:
+        stats = _stats_on_ray(ray, tasks, worlds, cfg, metrics, presorted=presorted, progress=progress)
+    else:
+        stats = per_sample_statistics(tasks, worlds, cfg, metrics, checkpoint_dir=checkpoint_dir,
+                                      progress=progress, mesh=mesh, presorted=presorted)
     report = summarise(tasks, stats, cfg, metrics, worlds.vocab)
     report["run"] = {"chunks_computed": stats["_chunks_run"], "task_batch": cfg.task_batch}
     return report
+
+
+def _stats_shard(tasks, points, vocab, cfg, metrics, presorted, gt_size) -> dict:
+    """One Ray task of :func:`_stats_on_ray`: the per-sample statistics of a chunk of tasks."""
+    return per_sample_statistics(tasks, Worlds(jnp.asarray(points), vocab), cfg, metrics, progress=False,
+                                 presorted=presorted, gt_size=gt_size)
+
+
+def _stats_on_ray(address: str, tasks, worlds: Worlds, cfg: GenConfig, metrics, *, presorted: bool,
+                  progress: bool) -> dict:
+    """:func:`per_sample_statistics` with one Ray task per chunk of ``cfg.task_batch`` tasks, joined on the
+    task axis (each task's statistics depend on that task's worlds only; every chunk pads the GT clouds
+    to the whole run's size, as the run without Ray does, so Chamfer sums in the same order)."""
+    from mdjax.raytools import run_remote
+
+    pts = np.asarray(worlds.points)
+    gt_size = _gt_cloud_array(tasks, worlds.vocab).shape[1] if cfg.chamfer != "none" else None
+    calls = [(list(tasks[lo:hi]), pts[lo:hi]) for lo, hi in _chunks(len(tasks), cfg.task_batch)]
+    parts = run_remote(address, _stats_shard, calls, shared=(worlds.vocab, cfg, metrics, presorted, gt_size),
+                       desc="eval gen (ray)", progress=progress)
+    out = {k: np.concatenate([p[k] for p in parts], axis=0) for k in parts[0] if k != "_chunks_run"}
+    out["_chunks_run"] = sum(p["_chunks_run"] for p in parts)
+    return out

@@ -32,6 +32,7 @@ import os
 from pathlib import Path
 from typing import Sequence
 
+from mdjax.raytools import connect, ray_module
 from mdjax.validate import fail
 
 
@@ -46,34 +47,7 @@ class Shard:
 
 
 def _ray(field: str = "--ray"):
-    try:
-        import ray
-    except ImportError:
-        ray = None
-    if ray is None:
-        fail(field, "the ray package (pip install 'mdjax[ray]')", "not installed")
-    return ray
-
-
-def connect(address: str, *, field: str = "--ray") -> bool:
-    """Connects this process to Ray (module docstring); returns True when it started a local instance."""
-    if not isinstance(address, str) or not address.strip():
-        fail(field, "'auto' or a Ray cluster address (ray://HOST:10001, HOST:6379)", repr(address))
-    ray = _ray(field)
-    if ray.is_initialized():
-        return False
-    if address == "auto":
-        try:
-            ray.init(address="auto", include_dashboard=False, log_to_driver=False)
-            return False
-        except ConnectionError:
-            ray.init(include_dashboard=False, log_to_driver=False)
-            return True
-    try:
-        ray.init(address=address, log_to_driver=False)
-    except (ConnectionError, ValueError, RuntimeError) as e:
-        fail(field, "the address of a running Ray cluster", f"{address!r} ({e})")
-    return False
+    return ray_module(field)
 
 
 class Resident:

@@ -59,3 +59,21 @@ def test_eval_plan_on_ray_equals_the_run_without_ray(tmp_path, local_ray):
     assert timeless(on_ray) == timeless(local)
     r = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "x.json"), "--ray", " "])
     assert r.exit_code == 2 and "--ray" in r.output
+
+
+def test_eval_gen_on_ray_equals_the_run_without_ray(tmp_path, local_ray):
+    """evaluate_gen(ray="auto"): one Ray task per chunk of task_batch tasks, the summary made here; the
+    report equals the in-process one (every value, the intervals and bootstraps included)."""
+    import mdjax
+    from mdjax.example import make_example
+
+    tasks, points, ids = make_example(num_tasks=5, num_worlds=8, seed=3)
+    cfg = mdjax.GenConfig(ks=(1, 2, 8), taus=(0.5, 1.0), task_batch=2)
+    local = mdjax.evaluate_gen(tasks, mdjax.Worlds.from_numpy(points), task_ids=ids, config=cfg, progress=False)
+    on_ray = mdjax.evaluate_gen(tasks, mdjax.Worlds.from_numpy(points), task_ids=ids, config=cfg,
+                                progress=False, ray="auto")
+    assert on_ray["run"]["chunks_computed"] == 3 == local["run"]["chunks_computed"]
+    assert json.dumps(timeless(on_ray), sort_keys=True, default=str) == \
+        json.dumps(timeless(local), sort_keys=True, default=str)
+    with pytest.raises(ValueError, match="checkpoint_dir"):
+        mdjax.evaluate_gen(tasks, points, task_ids=ids, config=cfg, ray="auto", checkpoint_dir=tmp_path / "ck")
