@@ -29,6 +29,14 @@ from mdjax.reproduce import figures, tables  # the installed modules (no loading
 from mdjax.reproduce.common import ROOM_PRIOR_NAME
 
 
+
+#: Outputs of the λ sweep and of planning by sampler: the planted results here have neither the
+#: misspecified_* gen reports nor results/plan_by_sampler.json, so these skip (with their reason);
+#: they are tested on planted inputs of their own in tests/test_reproduce_lambda.py and
+#: tests/test_reproduce_plan_by_sampler.py.
+SWEEP_TABLES = {"lambda_sweep", "planning_by_sampler"}
+SWEEP_FIGURES = {"lambda_sweep"}
+
 def _maybe_none(rng, x, p=0.15):
     return None if rng.random() < p else x
 
@@ -153,8 +161,8 @@ def _mean(vals):
 
 def test_every_table_written_in_three_formats(written):
     names = {p.stem for p in written["paths"]}
-    assert written["skipped"] == []
-    assert {n for n, *_ in tables.TABLES} == names
+    assert {n for n, _ in written["skipped"]} == SWEEP_TABLES
+    assert {n for n, *_ in tables.TABLES} - SWEEP_TABLES == names
     for n in names:
         for ext in ("md", "csv", "tex"):
             assert (written["out"] / f"{n}.{ext}").stat().st_size > 0
@@ -347,14 +355,14 @@ def test_missing_inputs_skip(tmp_path, planted):
     skipped = []
     paths = tables.write_tables(res, tmp_path / "t1", skipped=skipped)
     names = {n for n, _ in skipped}
-    assert names == {"app_first_hit_scene", "app_first_hit_object", "planning_ablation_gate_split", "runtime_stages"}
+    assert names == {"app_first_hit_scene", "app_first_hit_object", "planning_ablation_gate_split", "runtime_stages"} | SWEEP_TABLES
     assert {"gen_overall", "gen_breakdown", "planning_main"} <= {p.stem for p in paths}
     _, rows = _csv(tmp_path / "t1", "gen_breakdown")
     assert all(r[7:10] == ["", "", ""] for r in rows)  # no baseline reports: their columns undefined
     skipped = []
     paths = figures.write_figures(res, None, tmp_path / "f1", skipped=skipped, dpi=40)
-    assert {n for n, _ in skipped} == {"plans", "doorway_views"}
-    assert len(paths) == len(figures.FIGURES) - 2
+    assert {n for n, _ in skipped} == {"plans", "doorway_views"} | SWEEP_FIGURES
+    assert len(paths) == len(figures.FIGURES) - 2 - len(SWEEP_FIGURES)
 
 
 def test_figures_are_pngs(planted, tmp_path):
@@ -362,8 +370,8 @@ def test_figures_are_pngs(planted, tmp_path):
 
     skipped = []
     paths = figures.write_figures(planted["results"], planted["bench"], tmp_path, skipped=skipped, dpi=60)
-    assert skipped == []
-    assert {p.stem for p in paths} == {n for n, _ in figures.FIGURES}
+    assert {n for n, _ in skipped} == SWEEP_FIGURES
+    assert {p.stem for p in paths} == {n for n, _ in figures.FIGURES} - SWEEP_FIGURES
     for p in paths:
         assert p.suffix == ".png" and p.stat().st_size > 0
         with Image.open(p) as im:
@@ -393,4 +401,5 @@ def test_cli(planted, tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "experiments" / "paper_tables.py"), "--results",
                         str(planted["results"]), "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT, check=False)
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "planning_main.csv").is_file() and "skipped: none" in r.stdout
+    assert (tmp_path / "planning_main.csv").is_file()
+    assert set(r.stdout.strip().split("skipped: ", 1)[1].split(", ")) == SWEEP_TABLES
