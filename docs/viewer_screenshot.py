@@ -3,8 +3,8 @@ recording, screenshotted by headless Chromium with software WebGL (SwiftShader).
 
 Usage::
 
-    .venv/bin/python -m mdjax.reproduce.recordings --run runs/quick --task c000_chair_0 --rrd /tmp/c000.rrd
-    .venv/bin/python docs/viewer_screenshot.py /tmp/c000.rrd docs/viewer.png
+    .venv/bin/python -m mdjax.reproduce.recordings --run runs/quick --task c000_chair_0 --rrd runs/quick/c000.rrd
+    .venv/bin/python docs/viewer_screenshot.py runs/quick/c000.rrd docs/viewer.png
 
 ``rerun --serve-web FILE.rrd`` hosts the web viewer (HTTP) and the recording (gRPC); a harness page holds
 the viewer in an iframe and one image whose server answers only after ``--wait`` seconds, so Chromium's

@@ -144,10 +144,11 @@ def _plan_shard(tasks, recs, worlds_per_task, offsets, pcfg, minimum: int = 0) -
     out = []
     for task, rec, ws, t in zip(tasks, recs, worlds_per_task, offsets):
         t0 = time.perf_counter()
-        r = plan_task(task, pack_tasks([ws], minimum)[0], task.gt_points, visible=rec["visible_points"], config=pcfg, task_index=t)
+        pts = pack_tasks([ws], minimum)[0]
+        r = plan_task(task, pts, task.gt_points, visible=rec["visible_points"], config=pcfg, task_index=t)
         r["wall_s"] = time.perf_counter() - t0
         r.update(room=task.room, object=task.object, split=task.split, context=context_of(task.task_id))
-        r["per_prior"] = _per_prior_plan(task, rec, pack_tasks([ws], minimum)[0], t, pcfg)
+        r["per_prior"] = _per_prior_plan(task, rec, pts, t, pcfg)
         out.append(r)
     return out
 
@@ -162,9 +163,7 @@ def _per_prior_plan(task, rec, worlds, t: int, pcfg) -> dict:
     cfg = dataclasses.replace(pcfg, roadmap="per_prior", holdout=0.0)
     r = plan_task(task, worlds, task.gt_points, visible=rec["visible_points"], config=cfg, task_index=t,
                   methods=("uniform", "one_sample", "gt_oracle"))
-    for m in r["methods"].values():
-        m.pop("poses", None)
-        m.pop("path", None)
+    _compact_plan(r)
     r.update(wall_s=time.perf_counter() - t0, context=context_of(task.task_id))
     return r
 
