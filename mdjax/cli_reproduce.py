@@ -23,6 +23,7 @@ def reproduce(
     max_points: Optional[int] = typer.Option(None, help="Cap on points per sampled world."),
     force: bool = typer.Option(False, help="Discard a previous run in OUT made with other settings."),
     progress: bool = typer.Option(True, help="Show progress bars."),
+    workers: int = typer.Option(0, help="Processes for the gen stage, whole sources each (0: one per CPU, at most 4, as memory allows; 1: in this process). Results do not depend on it."),
 ):
     """Generates SynthDoor, runs every sampler and baseline, the generative and planning
     evaluations and the gate study, and writes OUT/ with every table and figure, index.html
@@ -45,7 +46,7 @@ def reproduce(
         if methods is not None:
             kw["methods"] = tuple(m.strip() for m in methods.split(",") if m.strip())
         cfg = ReproduceConfig.quick(**kw) if quick else ReproduceConfig(**kw)
-        summary = run(out, cfg, force=force, progress=progress)
+        summary = run(out, cfg, force=force, progress=progress, workers=workers)
     except ValueError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)

@@ -271,3 +271,46 @@ def RP_NAMES(m):
     from mdjax.reproduce import common as C
 
     return C.GEN_NAMES.get(m, m)
+
+
+def _untimed(x):
+    """A shard's content without its wall-clock fields."""
+    if isinstance(x, dict):
+        return {k: _untimed(v) for k, v in x.items() if k not in ("seconds", "wall_s", "runtime_s")}
+    if isinstance(x, list):
+        return [_untimed(v) for v in x]
+    return x
+
+
+def test_two_workers_write_the_same_shards_as_one(tiny_run, tmp_path):
+    """The gen stage on 2 spawned workers (whole sources each, mdjax.reproduce.workers) writes the same
+    statistics and plans, shard for shard, as the in-process run of the fixture."""
+    out1, _, _ = tiny_run
+    cfg = _tiny(methods=("room_prior", "centroid"))
+    out2 = tmp_path / "w2"
+    RP.reproduce(out2, cfg, progress=False, log=lambda s: None, stages=RP.STAGES[:2], workers=2)
+    files = sorted(p.relative_to(out2) for p in (out2 / "state").rglob("*") if p.suffix in (".npz", ".json")
+                   and p.parent.name != "state")
+    assert {p.parts[2] for p in files if p.parts[1] == "gen"} == set(cfg.methods)
+    assert any(p.parts[1] == "plan" for p in files) and any(p.parts[1] == "plan_by_sampler" for p in files)
+    for rel in files:
+        a, b = out1 / rel, out2 / rel
+        if rel.suffix == ".npz":
+            za, zb = np.load(a), np.load(b)
+            assert set(za.files) == set(zb.files), rel
+            for k in za.files:
+                if k != "seconds":
+                    np.testing.assert_array_equal(za[k], zb[k], err_msg=f"{rel}:{k}")
+        else:
+            assert _untimed(json.loads(a.read_text())) == _untimed(json.loads(b.read_text())), rel
+
+
+def test_a_source_workers_cannot_import_is_refused_by_name(tiny_run):
+    """The toy source is a closure (not picklable by reference): refused before any worker starts."""
+    from mdjax.reproduce.workers import _portable_sources
+
+    with pytest.raises(ValueError, match=rf"workers: source '{TOY}'.*--workers 1"):
+        _portable_sources(("room_prior", TOY))
+    with pytest.raises(ValueError, match="workers"):
+        RP.reproduce(tiny_run[0] / "never_made", _tiny(), progress=False, log=lambda s: None, workers=-1)
+    assert not (tiny_run[0] / "never_made").exists()

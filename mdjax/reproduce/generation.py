@@ -263,67 +263,111 @@ def plan_by_sampler_shard(method: str, tasks, recs, worlds_per_task, offsets, pc
     return out
 
 
-def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: dict, *,
-              progress: bool = True) -> dict:
-    """Per source and shard: worlds → per-sample statistics (and, for :data:`PLAN_SOURCE`, plans). Returns seconds."""
-    from mdjax.sources import SOURCES
+@dataclasses.dataclass(frozen=True)
+class _GenRun:
+    """What every source's pass over the shards shares (computed once from the settings and tasks)."""
+
+    ranges: tuple
+    pcfg: object
+    qual_ids: frozenset
+    gt_size: int
+    by_sampler: frozenset
+
+
+def _gen_run(cfg: ReproduceConfig, tasks: Sequence[Task]) -> _GenRun:
     from mdjax_kernels.common import bucket_size
 
+    return _GenRun(tuple(shards(len(tasks), cfg.shard_tasks)), plan_config(cfg) if cfg.plan else None,
+                   frozenset(_qualitative_ids(tasks, cfg.qualitative)),
+                   bucket_size(max(len(t.gt_points) for t in tasks)),
+                   frozenset(set(plans_by_sampler(cfg)) - {PLAN_SOURCE}))
+
+
+def _pending(state: Path, cfg: ReproduceConfig, method: str, g: _GenRun) -> tuple[list, int]:
+    """The shards of ``method`` not yet on disk (each with what it still needs), and its shard count."""
+    from mdjax.sources import SOURCES
+
+    runs = cfg.replicates_of(method)
+    replicated = SOURCES.get(method).replicated
+    todo = []
+    for s, (lo, hi) in enumerate(g.ranges):
+        for u in runs:
+            f = gen_shard_path(state, method, s, u, replicated=replicated)
+            p = plan_shard_path(state, s)
+            need_plan = method == PLAN_SOURCE and cfg.plan and not p.is_file()
+            q = plan_by_sampler_path(state, method, s)
+            need_own = method in g.by_sampler and u == 0 and not q.is_file()   # replicate 0's worlds
+            if not f.is_file() or need_plan or need_own:
+                todo.append((s, lo, hi, u, f, p, need_plan, q, need_own))
+    return todo, len(g.ranges) * len(runs)
+
+
+def gen_method(out: Path, cfg: ReproduceConfig, method: str, tasks: Sequence[Task], contexts: dict, g: _GenRun,
+               on_shard=None) -> float:
+    """One source's pending shards, in shard order (worlds → statistics, plans), each file written
+    atomically; ``on_shard()`` after each. The padded size M is a running maximum over this source's
+    shards, so the shapes (and the numbers) do not depend on which process runs the source.
+    Drops the compiled kernels at the end (:func:`drop_compiled`). Returns seconds."""
     state = out / "state"
-    ranges = shards(len(tasks), cfg.shard_tasks)
+    todo, _ = _pending(state, cfg, method, g)
+    m_run, seconds = 0, 0.0
+    for s, lo, hi, u, f, p, need_plan, q, need_own in todo:
+        t0 = time.perf_counter()
+        sub = list(tasks[lo:hi])
+        recs = [contexts[context_of(t.task_id)] for t in sub]
+        ws = [method_worlds(method, t, r, lo + i, cfg, replicate=u) for i, (t, r) in enumerate(zip(sub, recs))]
+        t_worlds = time.perf_counter() - t0
+        pts = pack_tasks(ws, m_run)
+        m_run = pts.shape[2]
+        if not f.is_file():
+            st = stats(sub, pts, gen_config(method, cfg), cfg.samples_of(method), g.gt_size)
+            st["seconds"] = np.array([t_worlds, time.perf_counter() - t0 - t_worlds])
+            save_npz(f, st)
+        if method == PLAN_SOURCE:
+            for i, t in enumerate(sub):
+                if t.task_id in g.qual_ids:
+                    rng = np.random.default_rng(lo + i)
+                    save_npz(out / "results" / "qualitative" / f"{t.task_id}.npz",
+                             _qualitative(t, recs[i], ws[i], rng))
+        if need_plan:
+            t1 = time.perf_counter()
+            plans = _plan_shard(sub, recs, ws, range(lo, hi), g.pcfg, m_run)
+            write_json(p, {"tasks": plans, "seconds": time.perf_counter() - t1})
+        if need_own:
+            t1 = time.perf_counter()
+            plans = plan_by_sampler_shard(method, sub, recs, ws, range(lo, hi), g.pcfg)
+            write_json(q, {"tasks": plans, "seconds": time.perf_counter() - t1, "source": method})
+        seconds += time.perf_counter() - t0
+        del pts
+        if on_shard is not None:
+            on_shard()
+    if todo:
+        drop_compiled()
+    return seconds
+
+
+def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: dict, *,
+              progress: bool = True, workers: int = 1) -> dict:
+    """Per source and shard: worlds → per-sample statistics (and, for :data:`PLAN_SOURCE`, plans).
+
+    ``workers`` > 1 runs whole sources in that many spawned processes (:mod:`mdjax.reproduce.workers`),
+    the longest first; each source's shards still run in order in one process, so the files are the
+    same as with one worker. Returns seconds per source."""
+    g = _gen_run(cfg, tasks)
+    state = out / "state"
+    pending = {m: _pending(state, cfg, m, g) for m in cfg.methods}
+    todo = [m for m in cfg.methods if pending[m][0]]
+    if workers > 1 and len(todo) > 1:
+        from mdjax.reproduce.workers import run_sources
+
+        return run_sources(out, cfg, todo, pending, workers=workers, progress=progress)
     seconds: dict = {}
-    pcfg = plan_config(cfg) if cfg.plan else None
-    qual_ids = _qualitative_ids(tasks, cfg.qualitative)
-    gt_size = bucket_size(max(len(t.gt_points) for t in tasks))
-    by_sampler = set(plans_by_sampler(cfg)) - {PLAN_SOURCE}
     for method in cfg.methods:
-        m_run = 0
-        runs = cfg.replicates_of(method)
-        replicated = SOURCES.get(method).replicated
-        todo = []
-        for s, (lo, hi) in enumerate(ranges):
-            for u in runs:
-                f = gen_shard_path(state, method, s, u, replicated=replicated)
-                p = plan_shard_path(state, s)
-                need_plan = method == PLAN_SOURCE and cfg.plan and not p.is_file()
-                q = plan_by_sampler_path(state, method, s)
-                need_own = method in by_sampler and u == 0 and not q.is_file()   # replicate 0's worlds
-                if not f.is_file() or need_plan or need_own:
-                    todo.append((s, lo, hi, u, f, p, need_plan, q, need_own))
-        bar = progress_bar(len(ranges) * len(runs), f"gen {method}", progress)
-        bar.update(len(ranges) * len(runs) - len(todo))
-        for s, lo, hi, u, f, p, need_plan, q, need_own in todo:
-            t0 = time.perf_counter()
-            sub = list(tasks[lo:hi])
-            recs = [contexts[context_of(t.task_id)] for t in sub]
-            ws = [method_worlds(method, t, r, lo + i, cfg, replicate=u) for i, (t, r) in enumerate(zip(sub, recs))]
-            t_worlds = time.perf_counter() - t0
-            pts = pack_tasks(ws, m_run)
-            m_run = pts.shape[2]
-            if not f.is_file():
-                st = stats(sub, pts, gen_config(method, cfg), cfg.samples_of(method), gt_size)
-                st["seconds"] = np.array([t_worlds, time.perf_counter() - t0 - t_worlds])
-                save_npz(f, st)
-            if method == PLAN_SOURCE:
-                for i, t in enumerate(sub):
-                    if t.task_id in qual_ids:
-                        rng = np.random.default_rng(lo + i)
-                        save_npz(out / "results" / "qualitative" / f"{t.task_id}.npz",
-                                  _qualitative(t, recs[i], ws[i], rng))
-            if need_plan:
-                t1 = time.perf_counter()
-                plans = _plan_shard(sub, recs, ws, range(lo, hi), pcfg, m_run)
-                write_json(p, {"tasks": plans, "seconds": time.perf_counter() - t1})
-            if need_own:
-                t1 = time.perf_counter()
-                plans = plan_by_sampler_shard(method, sub, recs, ws, range(lo, hi), pcfg)
-                write_json(q, {"tasks": plans, "seconds": time.perf_counter() - t1, "source": method})
-            seconds[method] = seconds.get(method, 0.0) + time.perf_counter() - t0
-            del pts
-            bar.update(1)
+        todo_m, total = pending[method]
+        bar = progress_bar(total, f"gen {method}", progress)
+        bar.update(total - len(todo_m))
+        seconds[method] = gen_method(out, cfg, method, tasks, contexts, g, on_shard=lambda: bar.update(1))
         bar.close()
-        if todo:
-            drop_compiled()
     return seconds
 
 

@@ -50,6 +50,7 @@ class Run:
     contexts: dict | None = None
     gate: dict | None = None
     summary: dict | None = None
+    workers: int = 1
 
     def save_runtime(self) -> None:
         write_json(self.out / "state" / "runtime.json", self.runtime)
@@ -76,8 +77,9 @@ def _gen(run: Run) -> None:
     from mdjax.reproduce.generation import stage_gen
 
     t0 = time.perf_counter()
-    stage_gen(run.out, run.cfg, run.tasks, run.contexts, progress=run.progress)
+    stage_gen(run.out, run.cfg, run.tasks, run.contexts, progress=run.progress, workers=run.workers)
     run.runtime["gen_stage_wall_s_this_call"] = time.perf_counter() - t0
+    run.runtime["gen_workers_this_call"] = run.workers
     run.save_runtime()
 
 
@@ -122,25 +124,36 @@ STAGES: list[Stage] = [Stage("bench", _bench), Stage("gen", _gen), Stage("merge"
 
 
 def reproduce(out, cfg: ReproduceConfig = ReproduceConfig(), *, force: bool = False, progress: bool = True,
-              log: Callable[[str], None] | None = None, stages=None) -> dict:
+              log: Callable[[str], None] | None = None, stages=None, workers: int = 1) -> dict:
     """Runs :data:`STAGES` (module docstring); returns the summary (also ``OUT/summary.json``).
+
+    ``workers``: processes for the gen stage (:mod:`mdjax.reproduce.workers`; ``0``: one per CPU as
+    memory allows). Not a setting of the run: the files are the same for any count, so a run may be
+    resumed with another.
 
     ``stages`` (default :data:`STAGES`) replaces the list, e.g. to run a prefix of it. ``OUT``
     is locked for the run (:class:`mdjax.runlock.RunLock`): a second process on it is refused
     with the holder's pid, and ``OUT`` naming a file is refused before any work.
     """
+    from mdjax import validate
     from mdjax.runlock import RunLock
 
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 0:
+        validate.fail("workers", "a count >= 0 (0: one per CPU as memory allows)", workers)
     with RunLock(out, field="--out"):
-        return _reproduce(Path(out), cfg, force=force, progress=progress, log=log, stages=stages)
+        return _reproduce(Path(out), cfg, force=force, progress=progress, log=log, stages=stages, workers=workers)
 
 
-def _reproduce(out: Path, cfg: ReproduceConfig, *, force: bool, progress: bool, log, stages) -> dict:
+def _reproduce(out: Path, cfg: ReproduceConfig, *, force: bool, progress: bool, log, stages, workers: int) -> dict:
+    if workers == 0:
+        from mdjax.reproduce.workers import auto_workers
+
+        workers = auto_workers(len(cfg.methods))
     out.mkdir(parents=True, exist_ok=True)
     check_state(out, cfg, force)
     rt_path = out / "state" / "runtime.json"
     run = Run(out, cfg, progress, log or (lambda s: print(s, file=sys.stderr)),
-              json.loads(rt_path.read_text()) if rt_path.is_file() else {})
+              json.loads(rt_path.read_text()) if rt_path.is_file() else {}, workers=int(workers))
     t_all = time.perf_counter()
     stage_s = run.runtime.setdefault("stages_s_this_call", {})
     for stage in STAGES if stages is None else stages:
