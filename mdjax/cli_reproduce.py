@@ -52,7 +52,17 @@ def reproduce(
         raise typer.Exit(2)
     for c in summary["checks"]:
         typer.echo(f"[{'ok' if c['holds'] else 'FAILS'}] {c['check']}: {json.dumps(c['detail'])}")
+    typer.echo(stage_split(out))
     typer.echo(f"wrote {out / 'summary.json'} and {out / 'index.html'}")
+
+
+def stage_split(out: Path) -> str:
+    """One line: this call's seconds per stage (``state/runtime.json``) and the gen stage's workers."""
+    rt = json.loads((out / "state" / "runtime.json").read_text())
+    parts = [f"{k} {v:.0f} s" for k, v in rt.get("stages_s_this_call", {}).items()]
+    w = rt.get("gen_workers_this_call")
+    total = sum(rt.get("stages_s_this_call", {}).values())
+    return f"time this call: {', '.join(parts)} (total {total:.0f} s" + (f"; gen on {w} workers)" if w else ")")
 
 
 def register(app: typer.Typer, eval_app: typer.Typer) -> None:
