@@ -16,18 +16,23 @@ Two estimators of the same quantity:
 * ``mode="exact"``: exact nearest neighbours by a pruned blocked search
   (``search="pruned"``, the default). Each cloud is split into the leaves of
   a balanced k-d partition (``L`` rounds of median splits along the longest
-  axis of each segment, done as batched sorts; ``2^L`` leaves of ``≈ leaf``
-  rows, see :func:`_kd_side`), so leaves are spatially compact and their
+  axis of each segment, done as batched single-operand ``uint32`` sorts of
+  packed (coordinate, row) keys; ``2^L`` leaves of ``≈ leaf`` rows, see
+  :func:`_kd_side`; ``leaf`` defaults to 64 rows on CPU and 128 elsewhere,
+  :func:`default_leaf`), so leaves are spatially compact and their
   bounding boxes barely overlap. For each leaf ``Q`` of the query cloud the
   leaves ``D_j`` of the other cloud are ordered by the squared gap
   ``g_j = dist²(box(Q), box(D_j))`` and visited ``K`` at a time in that order
   (a ``lax.while_loop`` with static shapes), each visit lowering the running
   row minima ``m_i`` with one dense ``[|Q|, K·|D|]`` distance tile. The loop
   stops as soon as the next gap exceeds the largest running minimum of the
-  leaf. *Exactness*: every point ``d`` of an unvisited leaf ``D_j`` and every
+  leaf. (The order comes from one packed-integer sort, :func:`_gap_order`,
+  which may swap gaps equal to ~2⁻¹⁵ relative; the "next gap" tested is
+  therefore the minimum over all unvisited ones, a suffix minimum.)
+  *Exactness*: every point ``d`` of an unvisited leaf ``D_j`` and every
   query ``q ∈ Q`` satisfy ``‖q − d‖² ≥ g_j ≥ g_next > max_i m_i ≥ m_q``
-  (``q ∈ box(Q)``, ``d ∈ box(D_j)``, and the gaps are visited in increasing
-  order), so no unvisited point can lower any row's minimum: the result is
+  (``q ∈ box(Q)``, ``d ∈ box(D_j)``, and ``g_next`` is the least unvisited
+  gap), so no unvisited point can lower any row's minimum: the result is
   the minimum over *all* points, i.e. exactly the brute-force value. The
   float32 gaps are compared with a relative slack of 1e-5 (the loop goes on
   while ``g·(1 − 1e-5) ≤ max m``), which covers the rounding of the gap and
@@ -90,8 +95,10 @@ occupied voxels than the capacity (the jax-md neighbour-list pattern), and the
 host wrappers (:func:`chamfer`, :func:`chamfer_batch`) size it from an exact
 count (:func:`grid_capacity`, bucketed to {2^k, 1.5·2^k} so recompiles stay
 bounded) or, when a capacity is given and overflows, recount and retry once.
-The voxel keys are grouped by one packed-int32 sort when the cloud spans
-< 1024 voxels per axis, else by a three-key sort (``lax.cond``).
+The voxel keys are grouped by one single-operand sort of packed int32 codes
+(each row then finds its voxel by a binary search) when the cloud spans
+< 1024 voxels per axis, else by a three-key sort (``lax.cond``); both sum a
+voxel's rows in input order, so the centroids do not depend on the branch.
 
 Per-task aggregates (:func:`chamfer_summary`): a sample's CD is defined iff it
 emits geometry (≥ 1 valid point in the region) and the GT is non-empty. The
@@ -115,8 +122,14 @@ from mdjax_kernels.common import bucket_size, valid_mask
 
 #: Default block edge of the dense search (rows of A × rows of B per block).
 DEFAULT_BLOCK = 1024
-#: Default leaf size of the pruned search (rows per k-d leaf, within [leaf, 2·leaf)).
+#: Default leaf size of the pruned search on accelerators (rows per k-d leaf,
+#: within [leaf, 2·leaf)).
 DEFAULT_LEAF = 128
+#: Default leaf size on CPU, where the query leaves run one after another and
+#: the cost is the distance tiles: halving the leaves halves the points
+#: visited per query (≈ 1.6× faster at M = P = 20 000); on an accelerator
+#: the leaves' sequential count is the cost, so it keeps :data:`DEFAULT_LEAF`.
+CPU_LEAF = 64
 #: Leaves of the other cloud visited per step of the pruned search.
 PRUNED_STEP = 2
 #: Relative slack on the squared leaf gaps of the pruned search (covers float32 rounding).
@@ -290,12 +303,45 @@ def _nn_sq_dense(A: _Side, B: _Side, *, form):
     return rowmin, colmin
 
 
+def _split_order(x, ws):
+    """``i32[S n]``: per segment, its rows ordered along the longest live axis (dead last).
+
+    ``x: f32[S n 3]``, ``ws: f32[S n]``. One single-operand ``uint32`` sort
+    per call: each row's key packs its coordinate along the segment's longest
+    axis, quantised to the ``32 − ⌈log2 n⌉`` high bits over the segment's live
+    range (the top code reserved for dead rows), with its row index in the low
+    bits, which is read back as the permutation. A single integer operand is
+    ≈ 5× faster than a float key sorted with an index operand (argsort) on
+    CPU, and no slower elsewhere. Rows whose coordinates fall in the same
+    quantum (≤ 2⁻¹⁷ of the segment's extent at n ≤ 2¹⁵) are ordered by index;
+    any order gives a valid k-d partition, on which the search is exact.
+    """
+    n = x.shape[1]
+    ib = max(1, (n - 1).bit_length())
+    vmax = (1 << (32 - ib)) - 1  # dead rows' code; live codes are 0 … vmax − 1
+    live = (ws > 0)[..., None]
+    lo = jnp.min(jnp.where(live, x, jnp.inf), axis=1)
+    hi = jnp.max(jnp.where(live, x, -jnp.inf), axis=1)
+    ext = jnp.where(jnp.isfinite(hi - lo), hi - lo, 0.0)
+    axis = jnp.argmax(ext, axis=-1)
+    v = jnp.take_along_axis(x, axis[:, None, None], axis=2)[..., 0]
+    v0 = jnp.take_along_axis(jnp.where(jnp.isfinite(lo), lo, 0.0), axis[:, None], axis=1)
+    e = jnp.take_along_axis(ext, axis[:, None], axis=1)
+    scale = jnp.where(e > 0, (vmax - 1) / jnp.maximum(e, 1e-30), 0.0)
+    q = jnp.clip(jnp.floor((v - v0) * scale), 0, vmax - 1).astype(jnp.uint32)
+    q = jnp.where(ws > 0, q, jnp.uint32(vmax))
+    iota = lax.broadcasted_iota(jnp.uint32, x.shape[:2], 1)
+    key = lax.sort((q << ib) | iota, dimension=1)
+    return (key & jnp.uint32((1 << ib) - 1)).astype(jnp.int32)
+
+
 def _kd_side(xyz, w, *, leaf):
     """Builds a :class:`_Side` whose blocks are the leaves of a balanced k-d partition.
 
     ``L = ⌊log2(M / leaf)⌋`` rounds of median splits: at round ``l`` the rows
     form ``2^l`` equal contiguous segments; each segment is sorted along the
-    longest axis of its live rows' bounding box (dead rows last), so its two
+    longest axis of its live rows' bounding box (dead rows last;
+    :func:`_split_order`), so its two
     halves are the two children. The leaves (``2^L`` blocks of ``bs =
     ⌈M / 2^L⌉`` rounded up to 8 rows, padding rows dead) are therefore
     spatially compact with nearly disjoint boxes. All shapes are static.
@@ -310,14 +356,7 @@ def _kd_side(xyz, w, *, leaf):
         seg = 1 << lev
         x = xyz.reshape(seg, npad // seg, 3)
         ws = w.reshape(seg, npad // seg)
-        live = (ws > 0)[..., None]
-        lo = jnp.min(jnp.where(live, x, jnp.inf), axis=1)
-        hi = jnp.max(jnp.where(live, x, -jnp.inf), axis=1)
-        ext = jnp.where(jnp.isfinite(hi - lo), hi - lo, 0.0)
-        axis = jnp.argmax(ext, axis=-1)
-        v = jnp.take_along_axis(x, axis[:, None, None], axis=2)[..., 0]
-        v = jnp.where(ws > 0, v, jnp.inf)
-        order = jnp.argsort(v, axis=1)
+        order = _split_order(x, ws)
         xyz = jnp.take_along_axis(x, order[..., None], axis=1).reshape(npad, 3)
         w = jnp.take_along_axis(ws, order, axis=1).reshape(npad)
     nb = 1 << levels
@@ -336,6 +375,23 @@ def _boxes(side):
     lo = jnp.min(jnp.where(live, side.xyz, jnp.inf), axis=1)
     hi = jnp.max(jnp.where(live, side.xyz, -jnp.inf), axis=1)
     return lo, hi
+
+
+def _gap_order(g2):
+    """``i32[n]``: the blocks ordered by their squared gaps ``g2: f32[n]`` (≥ 0 or +inf).
+
+    One single-operand ``uint32`` sort (the argsort of a float key with an
+    index operand costs ≈ 4× more on CPU and was a third of the search): the
+    bits of a non-negative float order like its value, so the key is the
+    gap's bits with the low ``⌈log2 n⌉`` mantissa bits replaced by the block
+    index. Gaps within a relative ``2^(⌈log2 n⌉ − 23)`` of each other may come
+    out of order; the caller bounds the unvisited gaps by suffix minima.
+    """
+    n = g2.shape[0]
+    ib = max(1, (n - 1).bit_length())
+    bits = lax.bitcast_convert_type(g2, jnp.uint32)
+    key = lax.sort(((bits >> ib) << ib) | jnp.arange(n, dtype=jnp.uint32))
+    return (key & jnp.uint32((1 << ib) - 1)).astype(jnp.int32)
 
 
 def _nn_sq_pruned(Q: _Side, D: _Side, *, form, step=PRUNED_STEP):
@@ -357,8 +413,11 @@ def _nn_sq_pruned(Q: _Side, D: _Side, *, form, step=PRUNED_STEP):
         gap = jnp.maximum(jnp.maximum(lo[None] - dhi, dlo - hi[None]), 0.0)
         g2 = jnp.sum(gap * gap, axis=-1)
         g2 = jnp.where(jnp.isnan(g2), jnp.inf, g2)
-        order = jnp.argsort(g2)
-        g2s = jnp.concatenate([g2[order], jnp.full((step,), jnp.inf, g2.dtype)])
+        order = _gap_order(g2)
+        # Suffix minima: the loop's test bounds every unvisited gap even where
+        # the packed sort left two nearly equal gaps out of order.
+        g2s = lax.cummin(jnp.concatenate([g2[order], jnp.full((step,), jnp.inf, g2.dtype)]),
+                         reverse=True)
         order = jnp.concatenate([order, jnp.full((step,), nd, order.dtype)])
         live = pa == 0
         a = a - mu
@@ -383,10 +442,16 @@ def _nn_sq_pruned(Q: _Side, D: _Side, *, form, step=PRUNED_STEP):
     return lax.map(one, (Q.xyz, Q.pen, Q.mu, qlo, qhi))
 
 
+def default_leaf():
+    """Leaf size of the pruned search when none is given: :data:`CPU_LEAF` on CPU
+    (read from ``jax.default_backend()`` at trace time), else :data:`DEFAULT_LEAF`."""
+    return CPU_LEAF if jax.default_backend() == "cpu" else DEFAULT_LEAF
+
+
 def _make_side(xyz, w, *, block, search):
     if search == "dense":
         return _side(xyz, w, block=DEFAULT_BLOCK if block is None else block)
-    return _kd_side(xyz, w, leaf=DEFAULT_LEAF if block is None else block)
+    return _kd_side(xyz, w, leaf=default_leaf() if block is None else block)
 
 
 def _directional_mean(minsq, w):
@@ -431,32 +496,54 @@ def _voxel_keys(xyz, w, voxel):
     return jnp.where((w > 0)[:, None], key, _BIG_KEY)
 
 
-def _voxel_order(key):
-    """Sorts voxel keys ``i32[M 3]`` lexicographically (dead rows, ``_BIG_KEY``, last).
+def _voxel_slots(key):
+    """Groups voxel keys ``i32[M 3]`` (dead rows ``_BIG_KEY``) in lexicographic order.
 
-    Returns ``(sorted keys i32[M 3], permutation i32[M])``. When every live key
-    lies within 1024 voxels of the cloud's minimum per axis (204 m at
-    h = 0.2 m) the three keys are packed into one int32 and a single-key sort
-    is used (≈ 5× faster on CPU); otherwise (``lax.cond``) a three-key sort.
-    Both give the same order.
+    Returns ``(slot i32[M], skeys i32[M 3], first bool[M])``: ``slot[i]`` is
+    the rank of row ``i``'s voxel among the occupied voxels in lexicographic
+    key order (rows stay in their input order; dead rows get arbitrary slots
+    and must be masked by the caller), ``skeys`` the keys sorted, and
+    ``first`` marks the first sorted row of each occupied voxel, so
+    ``skeys[first]`` are the occupied voxels in slot order.
+
+    When every live key lies within 1024 voxels of the cloud's minimum per
+    axis (204 m at h = 0.2 m) the three keys are packed into one int32 code
+    and sorted alone (a single-operand sort, ≈ 7× faster on CPU than the
+    code with an index operand), and each row finds its voxel's rank by a
+    binary search of its code in the sorted codes; otherwise (``lax.cond``) a
+    three-key sort with an index operand, its ranks scattered back to the rows.
+    Both give the same slots.
     """
+    m = key.shape[0]
     live = key[:, 0] != _BIG_KEY
     lo = jnp.min(jnp.where(live[:, None], key, _BIG_KEY), axis=0)
     rel = key - lo
     packable = jnp.all(jnp.where(live[:, None], rel < 1024, True))
-    iota = jnp.arange(key.shape[0], dtype=jnp.int32)
+
+    def firsts(sk):
+        return jnp.concatenate([jnp.ones((1,), bool), jnp.any(sk[1:] != sk[:-1], axis=-1)]) & (
+            sk[:, 0] != _BIG_KEY)
 
     def packed(_):
         r = jnp.clip(rel, 0, 1023)
-        code = (r[:, 0] << 20) | (r[:, 1] << 10) | r[:, 2]
-        code = jnp.where(live, code, _BIG_KEY)
-        return lax.sort((code, iota), num_keys=1)[1]
+        code = jnp.where(live, (r[:, 0] << 20) | (r[:, 1] << 10) | r[:, 2], _BIG_KEY)
+        sc = lax.sort(code)
+        sk = jnp.stack([(sc >> 20) & 1023, (sc >> 10) & 1023, sc & 1023], axis=-1) + lo
+        sk = jnp.where((sc != _BIG_KEY)[:, None], sk, _BIG_KEY)
+        first = firsts(sk)
+        rank = jnp.cumsum(first) - 1
+        pos = jnp.searchsorted(sc, code, side="left", method="scan")
+        return rank[jnp.minimum(pos, m - 1)].astype(jnp.int32), sk, first
 
     def lexi(_):
-        return lax.sort((key[:, 0], key[:, 1], key[:, 2], iota), num_keys=3)[3]
+        iota = jnp.arange(m, dtype=jnp.int32)
+        order = lax.sort((key[:, 0], key[:, 1], key[:, 2], iota), num_keys=3)[3]
+        sk = key[order]
+        first = firsts(sk)
+        rank = (jnp.cumsum(first) - 1).astype(jnp.int32)
+        return jnp.zeros(m, jnp.int32).at[order].set(rank), sk, first
 
-    order = lax.cond(packable, packed, lexi, None)
-    return key[order], order
+    return lax.cond(packable, packed, lexi, None)
 
 
 def voxelise(xyz, w, voxel, *, capacity, rep="centroid"):
@@ -476,20 +563,20 @@ def voxelise(xyz, w, voxel, *, capacity, rep="centroid"):
       voxel ``v`` has count ``Σ_{x ∈ v} w(x)``.
     """
     voxel = jnp.asarray(voxel, xyz.dtype)
-    k, order = _voxel_order(_voxel_keys(xyz, w, voxel))
-    ws = w[order]
-    live = ws > 0
-    new = jnp.concatenate([jnp.ones((1,), bool), jnp.any(k[1:] != k[:-1], axis=-1)]) & live
-    seg = jnp.cumsum(new) - 1
-    num = jnp.sum(new).astype(jnp.int32)
-    seg = jnp.where(live & (seg < capacity), seg, capacity)  # slot C = dropped
-    counts = jnp.zeros(capacity + 1, ws.dtype).at[seg].add(ws)[:capacity]
+    slot, sk, first = _voxel_slots(_voxel_keys(xyz, w, voxel))
+    live = w > 0
+    num = jnp.sum(first).astype(jnp.int32)
+    seg = jnp.where(live & (slot < capacity), slot, capacity)  # slot C = dropped
+    # Rows are summed in input order (within a voxel: the order of the
+    # former stable key sort, so the sums are unchanged).
+    counts = jnp.zeros(capacity + 1, w.dtype).at[seg].add(w)[:capacity]
     if rep == "centre":
-        first = jnp.where(new, seg, capacity)
-        keys = jnp.zeros((capacity + 1, 3), jnp.int32).at[first].set(k)[:capacity]
+        rank = jnp.cumsum(first) - 1
+        at = jnp.where(first & (rank < capacity), rank, capacity)
+        keys = jnp.zeros((capacity + 1, 3), jnp.int32).at[at].set(sk)[:capacity]
         centres = (keys.astype(xyz.dtype) + 0.5) * voxel
     else:
-        pts = xyz[order] * ws[:, None]
+        pts = xyz * w[:, None]
         sums = jnp.zeros((capacity + 1, 3), xyz.dtype).at[seg].add(pts)[:capacity]
         centres = sums / jnp.maximum(counts, 1e-30)[:, None]
     centres = jnp.where((counts > 0)[:, None], centres, 0.0)
@@ -498,9 +585,7 @@ def voxelise(xyz, w, voxel, *, capacity, rep="centroid"):
 
 def _count_voxels(xyz, w, voxel):
     """``i32[]`` number of occupied voxels of a weighted cloud (no capacity)."""
-    k, order = _voxel_order(_voxel_keys(xyz, w, jnp.asarray(voxel, xyz.dtype)))
-    new = jnp.concatenate([jnp.ones((1,), bool), jnp.any(k[1:] != k[:-1], axis=-1)]) & (w[order] > 0)
-    return jnp.sum(new).astype(jnp.int32)
+    return jnp.sum(_voxel_slots(_voxel_keys(xyz, w, jnp.asarray(voxel, xyz.dtype)))[2]).astype(jnp.int32)
 
 
 # ---------------------------------------------------------------------------
@@ -565,7 +650,7 @@ def chamfer_task(points, gt, region=None, voxel=DEFAULT_VOXEL, *, mode="exact", 
       capacity: static voxel capacity per cloud (grid mode); ``None`` means
         ``max(M, P)``, which can never overflow.
       block: static rows per block: the k-d leaf size of the pruned search
-        (``None``: :data:`DEFAULT_LEAF`) or the block edge of the dense scan
+        (``None``: :func:`default_leaf`) or the block edge of the dense scan
         (``None``: :data:`DEFAULT_BLOCK`).
       form: ``"dot"`` (``|a|² + |b|² − 2a·b`` about the block mean, clamped
         at 0; default) or ``"diff"`` (coordinate differences).
