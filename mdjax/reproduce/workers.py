@@ -39,22 +39,23 @@ def auto_workers(num_sources: int) -> int:
 
 
 def cost(cfg, method: str) -> float:
-    """A rough relative cost of a source's pass, to start the longest first (N × replicates, planning ×3,
-    the planner's source ×3 more: it plans four priors and re-plans three on their own roadmaps)."""
+    """A rough relative cost of a source's pass, to start the longest first. Shaped on the synthdoor-3
+    full run's seconds per source (perception 1156, room prior 985, an N = 100 scene source 600-900,
+    uniform 565, a one-world baseline 100-500): N worlds (30 for a one-world source), replicates at
+    0.3 each beyond the first (statistics only), x2 if planned on, x1.5 for the planner's source (four
+    priors, three re-planned), x20 for perception (rendering and lifting each world)."""
     from mdjax.reproduce.config import PLAN_SOURCE, plans_by_sampler
-
-    c = max(1, cfg.samples_of(method)) * len(cfg.replicates_of(method))
     from mdjax.sources import SOURCES
 
-    if SOURCES.get(method).deterministic:
-        c = len(cfg.replicates_of(method))
+    c = 30.0 if SOURCES.get(method).deterministic else float(max(1, cfg.samples_of(method)))
+    c *= 1.0 + 0.3 * (len(cfg.replicates_of(method)) - 1)
     if method in plans_by_sampler(cfg):
-        c *= 3
+        c *= 2.0
     if method == PLAN_SOURCE:
-        c *= 3
+        c *= 1.5
     if method == "perception":
-        c *= 40          # rendering and lifting each world: ~0.4 s CPU
-    return float(c)
+        c *= 20.0
+    return c
 
 
 def _import_registered(fn) -> bool:
