@@ -347,20 +347,13 @@ def gen_method(out: Path, cfg: ReproduceConfig, method: str, tasks: Sequence[Tas
 
 
 def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: dict, *,
-              progress: bool = True, workers: int = 1) -> dict:
-    """Per source and shard: worlds → per-sample statistics (and, for :data:`PLAN_SOURCE`, plans).
-
-    ``workers`` > 1 runs whole sources in that many spawned processes (:mod:`mdjax.reproduce.workers`),
-    the longest first; each source's shards still run in order in one process, so the files are the
-    same as with one worker. Returns seconds per source."""
+              progress: bool = True) -> dict:
+    """Per source and shard: worlds → per-sample statistics (and, for :data:`PLAN_SOURCE`, plans), in
+    this process (:func:`mdjax.reproduce.workers.run_sources` spreads whole sources over processes).
+    Returns seconds per source."""
     g = _gen_run(cfg, tasks)
     state = out / "state"
     pending = {m: _pending(state, cfg, m, g) for m in cfg.methods}
-    todo = [m for m in cfg.methods if pending[m][0]]
-    if workers > 1 and len(todo) > 1:
-        from mdjax.reproduce.workers import run_sources
-
-        return run_sources(out, cfg, todo, pending, workers=workers, progress=progress)
     seconds: dict = {}
     for method in cfg.methods:
         todo_m, total = pending[method]

@@ -74,10 +74,10 @@ def _bench(run: Run) -> None:
 
 
 def _gen(run: Run) -> None:
-    from mdjax.reproduce.generation import stage_gen
+    from mdjax.reproduce.workers import run_sources
 
     t0 = time.perf_counter()
-    stage_gen(run.out, run.cfg, run.tasks, run.contexts, progress=run.progress, workers=run.workers)
+    run_sources(run.out, run.cfg, run.tasks, run.contexts, workers=run.workers, progress=run.progress)
     run.runtime["gen_stage_wall_s_this_call"] = time.perf_counter() - t0
     run.runtime["gen_workers_this_call"] = run.workers
     run.save_runtime()

@@ -114,12 +114,20 @@ def _run_source(out: str, cfg, method: str) -> tuple[str, float]:
     return method, s
 
 
-def run_sources(out: Path, cfg, methods: Sequence[str], pending: dict, *, workers: int, progress: bool) -> dict:
-    """Runs :func:`.generation.gen_method` for each of ``methods`` on ``workers`` spawned processes.
-    ``pending``: per method (its pending shards, its shard count), for the progress bar. Returns seconds."""
+def run_sources(out: Path, cfg, tasks, contexts, *, workers: int, progress: bool) -> dict:
+    """The gen stage with whole sources on ``workers`` spawned processes (:func:`.generation.gen_method`
+    each); in this process (:func:`.generation.stage_gen`) when ``workers`` <= 1 or at most one source
+    has work left. Returns seconds per source."""
     import jax
 
     from mdjax.reproduce.config import progress_bar
+    from mdjax.reproduce.generation import _gen_run, _pending, stage_gen
+
+    g = _gen_run(cfg, tasks)
+    pending = {m: _pending(out / "state", cfg, m, g) for m in cfg.methods}
+    methods = [m for m in cfg.methods if pending[m][0]]
+    if workers <= 1 or len(methods) <= 1:
+        return stage_gen(out, cfg, tasks, contexts, progress=progress)
 
     blob = _portable_sources(methods)
     order = sorted(methods, key=lambda m: -cost(cfg, m))
