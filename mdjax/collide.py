@@ -379,10 +379,11 @@ def check_grid_size(shape: tuple[int, int], num_worlds: int, grid: GridConfig, v
 
 
 def _pad_polygon(poly: np.ndarray) -> np.ndarray:
-    """The polygon padded to a multiple of 8 vertices (>= 8) by :func:`mdjax_kernels.events.pad_polygon`."""
-    from mdjax_kernels.events import pad_polygon
-
-    return np.asarray(pad_polygon(poly, size=max(8, -(-poly.shape[0] // 8) * 8)))
+    """The polygon padded to a multiple of 8 vertices (>= 8) by repeating its last vertex: the values of
+    :func:`mdjax_kernels.events.pad_polygon`, on the host (an eager jnp call costs ~8 ms per C-space)."""
+    poly = np.asarray(poly, np.float32).reshape(-1, 2)
+    size = max(8, -(-poly.shape[0] // 8) * 8)
+    return np.concatenate([poly, np.repeat(poly[-1:], size - poly.shape[0], 0)], 0)
 
 
 #: Point rows per occupancy scatter call: worlds of any size reuse one compiled scatter.
@@ -470,18 +471,19 @@ def build_cspace(worlds, volume: SearchVolume | dict | None = None, *, label: in
     else:
         table, levels, ext = np.zeros((1, 1, 3), np.int32), 1, 0
     n = pts.shape[0]
+    poly = _pad_polygon(vol.polygon)
     occ, flo, tgt = _occupancy_chunked(np.asarray(pts, np.float32), origin, np.int32(vocab.floor), np.int32(lab),
                                        np.float32(robot.clearance), np.float32(robot.height), shape=shape,
                                        voxel=float(grid.voxel))
     bits, runs, occ_w, flo_w, tgt_w, free_floor = _build_cspace_jit(
-        occ, flo, tgt, jnp.asarray(origin), jnp.asarray(_pad_polygon(vol.polygon)), jnp.asarray(table),
+        occ, flo, tgt, jnp.asarray(origin), jnp.asarray(poly), jnp.asarray(table),
         shape=shape, voxel=float(grid.voxel), subdiv=int(grid.subdiv), ext=ext, levels=levels,
         run_levels=_run_params(robot, grid)[1], cspace=grid.method == "cspace")
     if require_floor and not bool(np.asarray(free_floor).any()):
         validate.fail("worlds (C_F)", "floor-labelled points (label "
                       f"{vocab.floor}) in cells inside the search polygon", "an empty free floor")
     return CSpace(bits=bits, runs=runs, occupied=occ_w, floor=flo_w, target=tgt_w, free_floor=free_floor,
-                  origin=jnp.asarray(origin), polygon=jnp.asarray(_pad_polygon(vol.polygon)),
+                  origin=jnp.asarray(origin), polygon=jnp.asarray(poly),
                   z=jnp.asarray(vol.z), num_worlds=n, robot=robot, grid=grid, label=jnp.int32(lab))
 
 
@@ -565,8 +567,9 @@ SUPER_BLOCK = 8 * CHUNK_BLOCK
 
 
 @functools.partial(jax.jit, static_argnames=("chunk", "block"))
-def _chunk_hits_jit(nodes, chunk_a, chunk_b, chunk_start, cs, trans_step, rot_step, *, chunk, block):
-    return kr.chunk_hit_words(nodes, chunk_a, chunk_b, chunk_start, check=cs.check_words, chunk=chunk,
+def _chunk_hits_jit(nodes, cols, cs, trans_step, rot_step, *, chunk, block):
+    """``cols: i32[3 C]``: the chunks' end nodes a, b and first pose index (one host→device copy per call)."""
+    return kr.chunk_hit_words(nodes, cols[0], cols[1], cols[2], check=cs.check_words, chunk=chunk,
                               trans_step=trans_step, rot_step=rot_step, block=block)
 
 
@@ -607,7 +610,7 @@ def check_edges(nodes, edges, edge_mask, steps, cs: "CSpace", *, trans_step: flo
     if total:
         cols[:2, total:] = cols[:2, :1]
     nodes_j = jnp.asarray(nodes)
-    parts = [_chunk_hits_jit(nodes_j, *(jax.device_put(c) for c in cols[:, lo: lo + SUPER_BLOCK]), cs, trans_step,
+    parts = [_chunk_hits_jit(nodes_j, np.ascontiguousarray(cols[:, lo: lo + SUPER_BLOCK]), cs, trans_step,
                              rot_step, chunk=CHUNK, block=CHUNK_BLOCK) for lo in range(0, cp, SUPER_BLOCK)]
     window = int(math.ceil(radius / cs.grid.voxel)) + 1
     goal = _goal_jit(nodes_j, cs.target, cs.origin, radius, voxel=cs.grid.voxel, window=window)

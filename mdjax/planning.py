@@ -82,6 +82,7 @@ from mdjax import bounds, validate
 from mdjax import collide as C
 from mdjax.tasks import SearchVolume, Task
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
+from mdjax.worlds import Worlds
 
 METHODS = ("uniform", "one_sample", "ours", "gt_oracle")
 BASELINES = ("uniform", "one_sample")
@@ -425,6 +426,12 @@ def _interval_json(est: bounds.Estimate, covers: str) -> dict:
     return {**est.to_json(), "covers": covers}
 
 
+def _checked(points: np.ndarray, kw: dict) -> Worlds:
+    """Worlds that :func:`plan_task` has validated (or built itself), handed to ``build_cspace`` as
+    :class:`Worlds`, which it does not check again (~9 ms per C-space at N = 100)."""
+    return Worlds(points=np.asarray(points, np.float32), vocab=kw["vocab"])
+
+
 def _heldout(task: Task, pts: np.ndarray, split, *, config: PlanConfig, kw: dict) -> tuple[dict, dict]:
     """Plans Ours on the planning part only and checks the path on the held-out part.
 
@@ -435,7 +442,7 @@ def _heldout(task: Task, pts: np.ndarray, split, *, config: PlanConfig, kw: dict
     vol, label = task.search_volume, task.label
     tm: dict = {}
     t0 = time.perf_counter()
-    cs_p = _sync(C.build_cspace(pts[plan_idx], vol, label=label, require_floor=False, **kw))
+    cs_p = _sync(C.build_cspace(_checked(pts[plan_idx], kw), vol, label=label, require_floor=False, **kw))
     tm["occupancy_cspace"] = time.perf_counter() - t0
     rm_p, reason = own_roadmap(cs_p, task.start, config=config, timings=tm)
     res, nodes = None, np.zeros(0, np.int32)
@@ -452,7 +459,7 @@ def _heldout(task: Task, pts: np.ndarray, split, *, config: PlanConfig, kw: dict
     n_h = len(hold_idx)
     t0 = time.perf_counter()
     if len(nodes):
-        cs_h = _sync(C.build_cspace(pts[hold_idx], vol, label=label, require_floor=False, **kw))
+        cs_h = _sync(C.build_cspace(_checked(pts[hold_idx], kw), vol, label=label, require_floor=False, **kw))
         succ = path_success(rm_p, nodes, cs_h, radius=config.goal_radius)
     else:
         succ = np.zeros(n_h, bool)
@@ -493,7 +500,7 @@ def _joint_recheck(rm: C.Roadmap, singles: Sequence[str], world_of: dict, vol, l
     stack[..., 3] = PAD_LABEL  # pad rows: dropped by every kernel, as the unpadded world's
     for i, c in enumerate(clouds):
         stack[i, : len(c)] = c
-    cs = C.build_cspace(stack, vol, label=label, require_floor=False, **kw)
+    cs = C.build_cspace(_checked(stack, kw), vol, label=label, require_floor=False, **kw)
     both = _sync(C.recheck_roadmap(rm, cs, radius=config.goal_radius))
     free, goal = np.asarray(both.edge_free), np.asarray(both.goal)
     share = (time.perf_counter() - t0) / len(singles)
@@ -553,7 +560,7 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     timings["roadmap_build"] = 0.0
     if "ours" in methods:
         t0 = time.perf_counter()
-        cs_ours = _sync(C.build_cspace(pts, vol, label=label, **kw))
+        cs_ours = _sync(C.build_cspace(_checked(pts, kw), vol, label=label, **kw))
         t_ours_cs = time.perf_counter() - t0
         rm_t: dict = {}
         rm = C.build_roadmap(cs_ours, task.start, **_roadmap_kwargs(config), timings=rm_t)
@@ -567,7 +574,7 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     joint = _joint_recheck(rm, singles, world_of, vol, label, config, kw) if config.roadmap == "shared" else {}
     for m in singles:
         t0 = time.perf_counter()
-        cs = _sync(C.build_cspace(world_of[m], vol, label=label, require_floor=False, **kw))
+        cs = _sync(C.build_cspace(_checked(world_of[m], kw), vol, label=label, require_floor=False, **kw))
         tm = {"occupancy_cspace": time.perf_counter() - t0}
         if config.roadmap == "shared":
             rmm, reason = joint[m][0], None
