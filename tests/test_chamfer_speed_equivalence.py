@@ -172,7 +172,10 @@ def test_pruned_cpu_leaf_equals_dense_and_ckdtree(name):
     for q, d, vq, vd in ((a, b, va, vb), (b, a, vb, va)):
         ref = cKDTree(vd[:, :3].astype(np.float64)).query(vq[:, :3].astype(np.float64))[0]
         dense = _per_point(q, d, leaf=256, search="dense")[q[:, 3] >= 0]
-        for leaf in (None, C.CPU_LEAF, C.DEFAULT_LEAF, 16):  # None: default_leaf()
+        # None is default_leaf() (CPU_LEAF on CPU, DEFAULT_LEAF on accelerators); the other size explicitly,
+        # so both leaf sizes and the default path are covered (tests/test_chamfer.py covers leaves 8-128).
+        other = C.DEFAULT_LEAF if C.default_leaf() == C.CPU_LEAF else C.CPU_LEAF
+        for leaf in (None, other):
             got = _per_point(q, d, leaf=leaf, search="pruned")[q[:, 3] >= 0]
             np.testing.assert_allclose(np.sqrt(got), ref, rtol=1e-5, atol=1e-6, err_msg=f"{name} {leaf}")
             np.testing.assert_allclose(got, dense, rtol=1e-5, atol=1e-9, err_msg=f"{name} {leaf}")
