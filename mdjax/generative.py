@@ -265,8 +265,11 @@ _PLACEMENT_SIZES: dict[int, tuple[int, tuple[int, int, int], int]] = {}
 #: Process-wide grid-Chamfer voxel capacities ``{(M, P, voxel): capacity}`` (same reasoning).
 _CHAMFER_CAPACITY: dict[tuple[int, int, float], int] = {}
 MAX_LOSERS = 256
-#: Hash-grid cells per placement slot chosen up front (larger tables cost memory traffic per world).
-CELLS_PER_SLOT = 32
+#: Hash-grid cells per placement slot chosen up front (larger tables cost memory traffic per world, a
+#: smaller one sends wrapped voxels to the dense loser list, whose [P, losers] tests run every round).
+#: 128: at capacity 512 on bench_metrics' rooms, grid (64, 64, 16) with 64 losers ran a chunk in 0.30 s
+#: where 32 (grid (32, 32, 16), grown to 256 losers) took 0.54-0.72 s, same results (session 6).
+CELLS_PER_SLOT = 128
 
 
 def _grid_for(extent, capacity: int) -> tuple[int, int, int]:
