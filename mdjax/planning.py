@@ -548,6 +548,8 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     pts = np.asarray(getattr(worlds, "points", worlds), np.float32)
     pts = validate.as_points(pts, field=f"task {task.task_id!r} worlds", ranks=(3,), vocab=vocab)
     gt = validate.as_points(gt_points, field=f"task {task.task_id!r} gt_points", ranks=(2,), vocab=vocab)
+    if visible is not None and len(np.asarray(visible)) > 0:  # fused into the Uniform prior's world
+        visible = validate.as_points(visible, field=f"task {task.task_id!r} visible", ranks=(2,), vocab=vocab)
     n = pts.shape[0]
     vol, label = task.search_volume, task.label
     region, region_name = uniform_region(vol, task.hidden_polygon, field=f"task {task.task_id!r}.hidden_polygon")

@@ -142,6 +142,10 @@ def test_bad_input_errors():
         P.plan_task(parse_task(_task_obj(gt, start=(9.0, 9.0, 0.0))), w, gt, config=CFG)
     with pytest.raises(ValueError, match="search_volume"):
         P.plan_task(parse_task({k: v for k, v in _task_obj(gt).items() if k != "search_volume"}), w, gt)
+    bad = gt[:10].copy()
+    bad[3, 0] = np.nan  # the visible cloud is fused into the Uniform prior's world: checked by name
+    with pytest.raises(ValueError, match="visible"):
+        P.plan_task(task, w, gt, visible=bad, config=CFG)
     with pytest.raises(ValueError, match="holdout"):
         P.PlanConfig(holdout=1.0)
     with pytest.raises(ValueError, match="search"):
