@@ -21,7 +21,9 @@ For one world and a queried label:
    instances wrapping onto the same cells) go to a dense list of
    ``losers`` slots whose edges are Chebyshev tests against every point (no
    hashing); the host's growth (a recompile: first the list, then the grid)
-   is needed only when more points than that lose their cell.
+   is needed only when more points than that lose their cell; the ``[P, losers]``
+   tests run only in a batch of worlds where some point lost its cell (one
+   ``lax.cond`` per batch; nearly every batch has none).
    Components come from min-label propagation over the 26 neighbour cells
    with hooking (each node also pushes the smallest label it sees to its
    current root, as in Shiloach–Vishkin) and pointer jumping, until a fixed
@@ -40,6 +42,7 @@ results never depend on the buffer sizes.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -144,37 +147,35 @@ def _log2(g: int) -> int:
     return int(g).bit_length() - 1
 
 
-def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAULT_GRID,
-                         losers: int = LOSER_SLOTS):
-    """26-connected components of points on a voxel grid.
+class VoxelGraph(NamedTuple):
+    """The 26-neighbour graph of one world's target points (see :func:`connected_components`).
 
-    Args:
-      xyz: f32[P 3] points in metres.
+    Fields:
+      rep: i32[P] the slot of each point's voxel winner (a loser is its own node): the initial labels.
+      nbr: i32[P 26] the winner slot of each neighbour voxel (``rep`` where the voxel is empty or dead).
+      rel: i32[P 3] voxel index relative to the world's minimum voxel.
       live: bool[P] which slots hold points.
-      voxel: f32[] voxel edge in metres (traced).
-      grid: static local hash-grid shape, powers of two.
-      losers: static size of the dense list of voxels that lose their cell.
-
-    Returns:
-      ``(comp i32[P], extent i32[3], aliased bool[])``: for live slots
-      ``comp[p]`` is a slot of p's component, the same for all its points and
-      equal to its own index for exactly one point per component; valid unless
-      ``aliased`` (more than ``losers`` points lost their hash cell: the host
-      re-runs with a larger ``grid``); ``extent`` is the number of voxels
-      spanned per axis.
-
-    Every voxel goes to the cell ``(rel + 1) mod grid`` of one table (``rel``
-    relative to the world's minimum voxel). Where the slot index and the
-    quotient ``(rel + 1) // grid`` fit 32 bits together the table holds both
-    packed (one gather per neighbour lookup, the quotient verifies the voxel),
-    else two gathers (slot, then the slot's key). Points whose voxel lost the
-    cell to another voxel (far-apart instances wrapping onto the same cells)
-    go to a dense list of ``losers`` slots whose edges to every point are
-    Chebyshev tests (``[P, losers]`` elementwise, no hashing), pulled and
-    pushed in each round. Labels then follow min-label propagation with
-    hooking (each node also pushes the smallest label it sees to its current
-    root, as in Shiloach–Vishkin) and pointer jumping, until a fixed point.
+      lslot: i32[L] the slots of the points that lost their hash cell (slot order).
+      lok: bool[L] which of ``lslot`` are real.
+      num_losers: i32[] how many points lost their cell.
+      extent: i32[3] voxels spanned per axis.
+      aliased: bool[] more than ``L`` losers, or an extent beyond the packed range.
     """
+
+    rep: jax.Array
+    nbr: jax.Array
+    rel: jax.Array
+    live: jax.Array
+    lslot: jax.Array
+    lok: jax.Array
+    num_losers: jax.Array
+    extent: jax.Array
+    aliased: jax.Array
+
+
+def voxel_graph(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAULT_GRID,
+                losers: int = LOSER_SLOTS) -> VoxelGraph:
+    """The hashed voxel graph of :func:`connected_components` (its arguments), before propagation."""
     p = xyz.shape[0]
     ar = jnp.arange(p, dtype=jnp.int32)
     v = jnp.floor(xyz / voxel).astype(jnp.int32)
@@ -228,26 +229,89 @@ def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAU
     lslot = jnp.minimum(jnp.searchsorted(csum, k + 1, side="left", method="scan").astype(jnp.int32), p - 1)
     lok = k < csum[-1]
     aliased = (csum[-1] > losers) | jnp.any(extent > _MAX_EXTENT)
-    lrel = rel[lslot]
-    adj = jnp.all(jnp.abs(rel[:, None, :] - lrel[None, :, :]) <= 1, axis=-1) & lok[None, :] & live[:, None]
     rep = jnp.where(win, own, ar)  # a voxel's winner slot; a loser is its own node
     nrep = lookup(nr)  # [P 26]
     nbr = jnp.where((nrep >= 0) & live[:, None], nrep, rep[:, None])
+    return VoxelGraph(rep, nbr, rel, live, lslot, lok, csum[-1], extent, aliased)
+
+
+def propagate(g: VoxelGraph, *, with_losers: bool = True):
+    """Component labels ``i32[P]`` of :func:`voxel_graph`'s graph: min-label propagation with hooking and
+    pointer jumping until a fixed point. ``with_losers=False`` (static) leaves out the dense loser
+    edges: the same labels exactly when ``g.num_losers == 0`` (every loser term is then the identity)."""
+    p = g.rep.shape[0]
     big = jnp.int32(p)
+    if with_losers:
+        lrel = g.rel[g.lslot]
+        adj = (jnp.all(jnp.abs(g.rel[:, None, :] - lrel[None, :, :]) <= 1, axis=-1)
+               & g.lok[None, :] & g.live[:, None])
 
     def step(state):
         lab, _ = state
-        pull = jnp.min(jnp.where(adj, lab[lslot][None, :], big), axis=1)   # losers -> every point
-        push = jnp.min(jnp.where(adj, lab[:, None], big), axis=0)           # every point -> losers
-        best = jnp.minimum(jnp.minimum(lab, jnp.min(lab[nbr], axis=1)), pull)
-        best = best.at[lslot].min(jnp.where(lok, push, big))
+        best = jnp.minimum(lab, jnp.min(lab[g.nbr], axis=1))
+        if with_losers:
+            pull = jnp.min(jnp.where(adj, lab[g.lslot][None, :], big), axis=1)   # losers -> every point
+            push = jnp.min(jnp.where(adj, lab[:, None], big), axis=0)             # every point -> losers
+            best = jnp.minimum(best, pull).at[g.lslot].min(jnp.where(g.lok, push, big))
         new = jnp.minimum(lab.at[lab].min(best), best)  # hook: push it to the current root too
         new = new[new]  # shortcut (pointer jumping)
         new = new[new]
         return new, jnp.any(new != lab)
 
-    lab, _ = jax.lax.while_loop(lambda s: s[1], step, (rep, jnp.array(True)))
-    return lab, extent, aliased
+    lab, _ = jax.lax.while_loop(lambda s: s[1], step, (g.rep, jnp.array(True)))
+    return lab
+
+
+def _propagate_any(g: VoxelGraph):
+    """:func:`propagate`, with the dense loser edges only when some world of ``g`` (one world, or a batch
+    of them: leading axes) has a loser; one ``lax.cond`` on an unbatched predicate, so the loser-free
+    branch (nearly every world: losers only appear where far-apart instances wrap the grid) skips the
+    ``[P, losers]`` tests of every round."""
+    batch = g.rep.ndim - 1
+
+    def run(with_losers):
+        fn = functools.partial(propagate, with_losers=with_losers)
+        for _ in range(batch):
+            fn = jax.vmap(fn)
+        return fn
+
+    return jax.lax.cond(jnp.any(g.num_losers > 0), run(True), run(False), g)
+
+
+def connected_components(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAULT_GRID,
+                         losers: int = LOSER_SLOTS):
+    """26-connected components of points on a voxel grid.
+
+    Args:
+      xyz: f32[P 3] points in metres.
+      live: bool[P] which slots hold points.
+      voxel: f32[] voxel edge in metres (traced).
+      grid: static local hash-grid shape, powers of two.
+      losers: static size of the dense list of voxels that lose their cell.
+
+    Returns:
+      ``(comp i32[P], extent i32[3], aliased bool[])``: for live slots
+      ``comp[p]`` is a slot of p's component, the same for all its points and
+      equal to its own index for exactly one point per component; valid unless
+      ``aliased`` (more than ``losers`` points lost their hash cell: the host
+      re-runs with a larger ``grid``); ``extent`` is the number of voxels
+      spanned per axis.
+
+    Every voxel goes to the cell ``(rel + 1) mod grid`` of one table (``rel``
+    relative to the world's minimum voxel). Where the slot index and the
+    quotient ``(rel + 1) // grid`` fit 32 bits together the table holds both
+    packed (one gather per neighbour lookup, the quotient verifies the voxel),
+    else two gathers (slot, then the slot's key). Points whose voxel lost the
+    cell to another voxel (far-apart instances wrapping onto the same cells)
+    go to a dense list of ``losers`` slots whose edges to every point are
+    Chebyshev tests (``[P, losers]`` elementwise, no hashing), pulled and
+    pushed in each round (only when there is a loser: :func:`_propagate_any`).
+    Labels then follow min-label propagation with
+    hooking (each node also pushes the smallest label it sees to its current
+    root, as in Shiloach–Vishkin) and pointer jumping, until a fixed point.
+    """
+    g = voxel_graph(xyz, live, voxel, grid=grid, losers=losers)
+    return _propagate_any(g), g.extent, g.aliased
 
 
 def target_extent(points, label, voxel):
@@ -281,9 +345,19 @@ def placement(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presort
       grid: static hash-grid shape for the components.
       losers: static size of the components' dense fallback list.
     """
+    xyz, live, count, g = _placement_graph(points, label, voxel=voxel, capacity=capacity, presorted=presorted,
+                                           grid=grid, losers=losers)
+    return _placement_finish(xyz, live, count, _propagate_any(g), g, gt_boxes, gt_mask)
+
+
+def _placement_graph(points, label, *, voxel, capacity, presorted, grid, losers):
     idx, live, count = target_slots(points, label, capacity=capacity, presorted=presorted)
     xyz = points[idx, :3]
-    comp, extent, aliased = connected_components(xyz, live, voxel, grid=grid, losers=losers)
+    return xyz, live, count, voxel_graph(xyz, live, voxel, grid=grid, losers=losers)
+
+
+def _placement_finish(xyz, live, count, comp, g: VoxelGraph, gt_boxes, gt_mask) -> Placement:
+    capacity = xyz.shape[0]
     seg = jnp.where(live, comp, capacity)  # dead slots go to an extra segment
     big = jnp.float32(jnp.inf)
     lo = jax.ops.segment_min(jnp.where(live[:, None], xyz, big), seg, num_segments=capacity + 1)[:capacity]
@@ -299,7 +373,7 @@ def placement(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, presort
     best = jnp.argmin(jnp.where(root & (dcomp == d), cdist, jnp.inf))
     detected = count > 0
     centre = jnp.where(detected, centres[best], jnp.nan)
-    return Placement(d, centre, detected, jnp.sum(root).astype(jnp.int32), count, extent, aliased)
+    return Placement(d, centre, detected, jnp.sum(root).astype(jnp.int32), count, g.extent, g.aliased)
 
 
 #: Worlds per step of the sequential map in :func:`placement_batch` on CPU.
@@ -321,8 +395,9 @@ def placement_batch(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, p
         :data:`CPU_MAP_BATCH` on CPU, where one vmap over every world
         batches the while loop and the scatters of the components into one
         slow program (≈ 3× slower, measured by ``experiments/bench_metrics.py``),
-        and a single vmap over all worlds on accelerators. The results do not
-        depend on it.
+        and a single vmap over all worlds on accelerators. Each group takes the
+        loser-free propagation (one ``lax.cond``) unless one of its worlds has a
+        loser. The results do not depend on it.
 
     Returns:
       :class:`Placement` with leading axes ``[T N]``.
@@ -331,15 +406,22 @@ def placement_batch(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, p
     if map_batch is None:
         map_batch = CPU_MAP_BATCH if jax.default_backend() == "cpu" else t * n
 
-    def per_world(x):
+    def per_group(x):  # a batch of worlds: vmapped graph, one loser cond for the batch, vmapped finish
         pts, lab, gb, gm = x
-        return placement(pts, lab, gb, gm, voxel=voxel, capacity=capacity, presorted=presorted, grid=grid,
-                         losers=losers)
+        xyz, live, count, g = jax.vmap(functools.partial(
+            _placement_graph, voxel=voxel, capacity=capacity, presorted=presorted, grid=grid, losers=losers))(pts, lab)
+        return jax.vmap(_placement_finish)(xyz, live, count, _propagate_any(g), g, gb, gm)
 
     rep = lambda a: jnp.repeat(a, n, axis=0)
     flat = (points.reshape(t * n, *points.shape[2:]), rep(label), rep(gt_boxes), rep(gt_mask))
-    if map_batch >= t * n:
-        out = jax.vmap(per_world)(flat)
-    else:
-        out = jax.lax.map(per_world, flat, batch_size=int(map_batch))
+    size = t * n
+    b = int(min(map_batch, size))
+    q = size // b * b
+    head = jax.tree_util.tree_map(lambda a: a[:q].reshape(q // b, b, *a.shape[1:]), flat)
+    out = jax.lax.map(per_group, head) if q > b else jax.tree_util.tree_map(lambda a: a[None], per_group(
+        jax.tree_util.tree_map(lambda a: a[0], head)))
+    out = jax.tree_util.tree_map(lambda a: a.reshape(q, *a.shape[2:]), out)
+    if q < size:  # the remainder: one smaller group
+        tail = per_group(jax.tree_util.tree_map(lambda a: a[q:], flat))
+        out = jax.tree_util.tree_map(lambda a, r: jnp.concatenate([a, r]), out, tail)
     return jax.tree_util.tree_map(lambda a: a.reshape((t, n) + a.shape[1:]), out)

@@ -189,3 +189,37 @@ def test_jit_equals_eager():
     np.testing.assert_allclose(float(jitted.d), float(eager.d))
     np.testing.assert_allclose(np.asarray(jitted.centre), np.asarray(eager.centre))
     assert int(jitted.num_instances) == int(eager.num_instances) == 2
+
+
+@pytest.mark.parametrize("map_batch", [1, 2, 5])
+def test_batches_with_and_without_losers_match_scipy(map_batch):
+    """A batch takes the loser-free propagation unless one of its worlds has a loser: mixed batches
+    (worlds wrapping the grid next to worlds that do not) must each match scipy."""
+    from mdjax_kernels.instances import voxel_graph, target_slots
+
+    rng = np.random.default_rng(3)
+    worlds = []
+    for i in range(5):
+        if i in (1, 4):  # instances 3.2 m apart along x and y: on a (32, 32, 16) grid some voxels lose their cell
+            parts = [blob(rng, (0.3, 0.3, 0.3), (0.3, 0.3, 0.3), 60, 3), blob(rng, (3.5, 3.5, 0.3), (0.3, 0.3, 0.3), 60, 3)]
+        else:
+            parts = [blob(rng, (1 + 0.5 * i, 1, 0.4), (0.3, 0.3, 0.3), 80, 3), blob(rng, (2.5, 2, 0.4), (0.2,) * 3, 40, 3)]
+        w = np.full((256, 4), 0, np.float32)
+        w[:, 3] = -1
+        pts = np.concatenate(parts)
+        w[: len(pts)] = pts
+        worlds.append(w)
+    pts = np.stack(worlds)[None]
+    losers = []
+    for w in worlds:
+        idx, live, _ = target_slots(jnp.asarray(w), 3, capacity=256, presorted=False)
+        losers.append(int(voxel_graph(jnp.asarray(w)[idx, :3], live, VOXEL, grid=(32, 32, 16)).num_losers))
+    assert [n > 0 for n in losers] == [False, True, False, False, True]  # the planted layout
+    fn = jax.jit(placement_batch, static_argnames=("capacity", "presorted", "grid", "map_batch"))
+    out = fn(jnp.asarray(pts), jnp.array([3], jnp.int32), jnp.asarray(GT)[None], jnp.ones((1, 2), bool), voxel=VOXEL,
+             capacity=256, grid=(32, 32, 16), map_batch=map_batch)
+    for i, w in enumerate(worlds):
+        d_ref, _, n_ref = reference_placement(w, 3, GT)
+        assert not bool(out.aliased[0, i])
+        assert int(out.num_instances[0, i]) == n_ref
+        np.testing.assert_allclose(float(out.d[0, i]), d_ref, atol=1e-5)
