@@ -457,6 +457,18 @@ def _stage_table(calls: list[dict]) -> str:
     return table(head, rows)
 
 
+def _git_state() -> tuple[str | None, list[str] | None]:
+    """``(HEAD commit, tracked paths modified in the working tree)``, or Nones without git."""
+    try:
+        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True).stdout.splitlines()
+    except (OSError, subprocess.CalledProcessError):
+        return None, None
+    return head, [line[3:] for line in dirty]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", type=int, default=42)
@@ -477,6 +489,7 @@ def main(argv=None):
     if args.repeats < 1:
         ap.error("--repeats: expected >= 1")
     load0 = os.getloadavg()
+    git_state = _git_state()   # read before anything runs: the code measured (others commit in this repo)
     t0 = time.perf_counter()
     import jax  # noqa: F401  (the one-off imports, timed apart from the command)
 
@@ -519,9 +532,7 @@ def main(argv=None):
             "drop_frac_max": DROP_FRAC_MAX, "yaw_sd_rad": float(YAW_SD), "shift_sd": SHIFT_SD,
             "jitter_sd": JITTER_SD, "task_ids": [t["task_id"] for t in info["tasks"]]},
     }
-    with contextlib.suppress(Exception):
-        out["git_commit"] = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
-                                           text=True).stdout.strip()
+    out["git_commit"], out["git_dirty_paths"] = git_state
     print(cli_output.rstrip())
     print()
     print(_stage_table(res["calls"]))
