@@ -48,6 +48,7 @@ from scipy import ndimage  # noqa: E402
 
 from mdjax_kernels.energy import placement_energy  # noqa: E402
 from mdjax_kernels.opr import opr_grid  # noqa: E402
+from mdjax import devices  # noqa: E402  (importing mdjax gives one host device per core)
 from mdjax.generative import _Buffers  # noqa: E402
 
 
@@ -184,22 +185,26 @@ def main(argv=None):
     buffers = None
     recompiles, growth_s = 0, 0.0
     t_transfer = 0.0
+    mesh = devices.task_mesh() if args.chunk % max(len(jax.local_devices()), 1) == 0 else None
+    ndev = devices.num_devices(mesh)
+    t_one_place = 0.0  # the same chunks on one device (the pre-mesh layout), timed in the same run
     for lo in range(0, args.tasks, args.chunk):
         t = min(args.chunk, args.tasks - lo)
         pts, labels, gt = make_chunk(rng, args.chunk, args.samples, args.points)  # full chunk: fixed shapes
         if presorted:  # the storage layout, built when worlds are written (not timed); both sides read it
             pts = np.take_along_axis(pts, np.argsort(pts[..., 3], axis=-1, kind="stable")[..., None], axis=2)
         t0 = time.perf_counter()
-        jp, ctx = jax.block_until_ready(jnp.asarray(pts)), ctx_for(labels, gt)  # host -> device, timed apart
+        # host -> device (the task axis split over the host devices), timed apart
+        jp, ctx = jax.block_until_ready(devices.put((pts, ctx_for(labels, gt)), mesh))
         t_transfer += (time.perf_counter() - t0) * t / args.chunk
         if buffers is None:  # size the buffers on the first chunk (growing on overflow), then keep them
             buffers = _Buffers(jp, ctx.label, jnp.float32(VOXEL))
             t0 = time.perf_counter()
-            jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted))
+            jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted, mesh))
             first = time.perf_counter() - t0
         sizes = (buffers.capacity, buffers.grid, buffers.losers)
         t0 = time.perf_counter()
-        out = buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted)  # re-runs a chunk that overflows
+        out = buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted, mesh)  # re-runs a chunk that overflows
         jax.block_until_ready(out)
         dt = time.perf_counter() - t0
         if (buffers.capacity, buffers.grid, buffers.losers) != sizes:
@@ -207,9 +212,20 @@ def main(argv=None):
             recompiles += 1
             growth_s += dt
             t0 = time.perf_counter()
-            out = jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted))
+            out = jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted, mesh))
             dt = time.perf_counter() - t0
             growth_s -= dt
+        if mesh is not None:  # the same chunk on one device: first a warm call, then the timed one
+            one = jax.block_until_ready(devices.put((pts, ctx_for(labels, gt)), None))
+            jax.block_until_ready(buffers.placement(*one, jnp.float32(VOXEL), presorted))
+            t0 = time.perf_counter()
+            out1 = jax.block_until_ready(buffers.placement(*one, jnp.float32(VOXEL), presorted))
+            t_one_place += (time.perf_counter() - t0) * t / args.chunk
+            if not np.array_equal(np.asarray(out1.d), np.asarray(out.d)):
+                raise SystemExit(f"chunk {lo // args.chunk}: one device and {ndev} devices differ")
+            del one, out1
+        else:
+            t_one_place += dt * t / args.chunk
         if compile_s is None:
             compile_s = max(first - dt, 0.0)
         t_ours_place += dt * t / args.chunk
@@ -219,11 +235,12 @@ def main(argv=None):
         tgt_all.append((0.5 * (gt[:, 0, :3] + gt[:, 0, 3:]))[:t])
         if ref_done < ref_tasks:
             n_ref = min(t, ref_tasks - ref_done)
+            d_ours = np.asarray(out.d)  # one host copy (indexing a sharded array per sample is slow)
             t0 = time.perf_counter()
             for i in range(n_ref):
                 for s in range(args.samples):
                     d_ref, _ = ref_sample(pts[i, s], labels[i], gt[i, 0])
-                    ours = float(out.d[i, s])
+                    ours = float(d_ours[i, s])
                     if not (math.isinf(d_ref) and math.isinf(ours)) and abs(d_ref - ours) > 1e-5:
                         raise SystemExit(f"mismatch task {lo + i} sample {s}: ours {ours} ref {d_ref}")
             t_ref_place += time.perf_counter() - t0
@@ -265,6 +282,10 @@ def main(argv=None):
         "ours_seconds_end_to_end": ours_e2e, "ref_seconds_end_to_end": ref_e2e,
         "ref_tasks_timed": ref_done,
         "speedup_vs_numpy": ref_e2e / ours_e2e,
+        "host_devices": ndev,
+        "ours_seconds_end_to_end_one_device": t_one_place + t_ours_stats,
+        "speedup_vs_numpy_one_device": ref_e2e / (t_one_place + t_ours_stats),
+        "ours_us_per_sample_placement_one_device": t_one_place / (args.tasks * args.samples) * 1e6,
         "host_to_device_seconds": t_transfer,
         "speedup_vs_numpy_with_transfer": ref_e2e / (ours_e2e + t_transfer),
         "ours_seconds_from_d": t_ours_stats, "ref_seconds_from_d": t_ref_stats,
@@ -286,6 +307,8 @@ def main(argv=None):
           f"{t_ref_stats / t_ours_stats:>9.1f}x")
     print(f"host -> device copy of the worlds (not in the end-to-end time): {t_transfer:.2f} s; "
           f"speedup with it: {fig['speedup_vs_numpy_with_transfer']:.2f}x")
+    print(f"one device (the same chunks): end to end {fig['ours_seconds_end_to_end_one_device']:.3f} s, "
+          f"speedup {fig['speedup_vs_numpy_one_device']:.2f}x; ours on {ndev} host device(s) above")
     print(f"placement per sample: ours {fig['ours_us_per_sample_placement']:.0f} us, "
           f"ref {fig['ref_us_per_sample_placement']:.0f} us; compile: placement {compile_s:.1f} s, "
           f"grid+energy {compile_stats:.2f} s")

@@ -1,11 +1,15 @@
 """Chamfer timing: ms/sample of kernels.chamfer (exact, grid) vs scipy cKDTree.
 
-One task: N generated room-like worlds of M points against one GT room of P
-points (synthetic, fixed seed; see :func:`room_cloud`). Our kernels build the
-GT-side structure once per task; so does the cKDTree baseline (one GT tree
-per task, then per sample: build the sample's tree and query both
-directions). Our figures are the host entry point ``chamfer_batch`` end to
-end, so grid mode includes its voxel-count pass that sizes the capacity.
+N generated room-like worlds of M points against one GT room of P points
+(synthetic, fixed seed; see :func:`room_cloud`), grouped as one task per JAX
+host device (:mod:`mdjax.devices`; two on the 2-core machine), each task
+with the same GT. Our kernels build the GT-side structure once per task; so
+does the cKDTree baseline (one GT tree per task, then per sample: build the
+sample's tree and query both directions). Our main figures are ``eval gen``'s
+chunk function (:func:`mdjax.generative.chamfer_chunk`: the task axis split
+over the host devices) end to end, so grid mode includes its voxel-count pass
+that sizes the capacity; ``*_one_device`` figures are the kernel's host entry
+point ``chamfer_batch`` on one device (the layout before the host devices).
 Compile time is measured separately from run time (first call minus the best
 later call). The timed rounds interleave cKDTree and each of our modes, and
 each figure is its best over ``repeats`` rounds, so all figures see the same
@@ -27,11 +31,19 @@ import time
 
 import numpy as np
 
-import jax
-import jax.numpy as jnp
-from scipy.spatial import cKDTree
+import sys
+from pathlib import Path
 
-from mdjax_kernels import chamfer as C
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import mdjax  # noqa: E402,F401  (one JAX host device per core: mdjax.devices)
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
+
+from mdjax import devices  # noqa: E402
+from mdjax.generative import GenConfig, chamfer_chunk  # noqa: E402
+from mdjax_kernels import chamfer as C  # noqa: E402
 
 
 def room_cloud(rng, n, *, size=(6.0, 5.0, 2.7), jitter=0.01, objects=6):
@@ -67,36 +79,34 @@ def room_cloud(rng, n, *, size=(6.0, 5.0, 2.7), jitter=0.01, objects=6):
     return np.c_[xyz, np.zeros(n)].astype(np.float32)
 
 
-def _ckdtree_ms(samples, gt, workers, repeats):
+def _ckdtree_ms(samples, gt, workers, repeats, tasks=1):
+    """cKDTree: per task one GT tree, then per sample its own tree and both queries."""
     g = gt[:, :3].astype(np.float64)
     best = np.inf
     out = None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        gtree = cKDTree(g)
         out = []
-        for s in samples:
-            a = s[:, :3].astype(np.float64)
-            atree = cKDTree(a)
-            out.append(gtree.query(a, workers=workers)[0].mean() + atree.query(g, workers=workers)[0].mean())
+        for part in np.array_split(np.arange(len(samples)), tasks):
+            gtree = cKDTree(g)
+            for s in samples[part]:
+                a = s[:, :3].astype(np.float64)
+                atree = cKDTree(a)
+                out.append(gtree.query(a, workers=workers)[0].mean() + atree.query(g, workers=workers)[0].mean())
         best = min(best, time.perf_counter() - t0)
     return 1e3 * best / len(samples), np.asarray(out)
 
 
-def _ours_ms(points, gt, repeats, **kw):
-    """``(best ms/sample, first-call ms, cd)``: the first call includes the compile."""
-    t0 = time.perf_counter()
-    cd = jax.block_until_ready(C.chamfer_batch(points, gt, **kw))
-    first = time.perf_counter() - t0
-    if repeats == 0:
-        return np.nan, 1e3 * first, np.asarray(cd)
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        cd = jax.block_until_ready(C.chamfer_batch(points, gt, **kw))
-        best = min(best, time.perf_counter() - t0)
-    n = points.shape[0]
-    return 1e3 * best / n, 1e3 * max(first - best, 0.0), np.asarray(cd)
+def _eval_gen_path(pts, g, mesh, *, mode, voxel, form):
+    """``f32[N]``: the samples as ``tasks`` tasks of the same GT through ``eval gen``'s chunk function
+    (:func:`mdjax.generative.chamfer_chunk`, the task axis split over the host devices)."""
+    t = devices.num_devices(mesh)
+    n = pts.shape[0]
+    pts_t = pts.reshape(t, n // t, *pts.shape[1:])
+    gt_t = jnp.broadcast_to(g, (t, *g.shape))
+    region = jnp.tile(jnp.array([-np.inf] * 3 + [np.inf] * 3, jnp.float32), (t, 1))
+    cfg = GenConfig(chamfer=mode, chamfer_voxel=voxel, chamfer_form=form)
+    return chamfer_chunk(*devices.put((pts_t, gt_t, region), mesh), cfg, mesh).reshape(-1)
 
 
 def measure(num_samples=4, m=20000, p=20000, seed=0, *, voxel=C.DEFAULT_VOXEL, repeats=2,
@@ -125,34 +135,48 @@ def measure(num_samples=4, m=20000, p=20000, seed=0, *, voxel=C.DEFAULT_VOXEL, r
       used), and the sizes.
     """
     rng = np.random.default_rng(seed)
+    mesh = devices.task_mesh()
+    if mesh is not None and num_samples % devices.num_devices(mesh):
+        mesh = None
+    tasks = devices.num_devices(mesh)
     gt = room_cloud(rng, p)
     samples = np.stack([room_cloud(rng, m, jitter=0.03) for _ in range(num_samples)])
     res = dict(num_samples=num_samples, m=m, p=p, seed=seed, voxel=voxel, form=form,
                search="pruned", device=str(jax.devices()[0]), grid_bound_m=C.grid_bound(voxel),
                grid_capacity=C.grid_capacity(jnp.asarray(samples), jnp.asarray(gt), voxel=voxel),
                timing="best of `repeats` rounds; each round times cKDTree and every mode back to back",
+               host_devices=tasks,
+               layout=(f"the samples as {tasks} task(s) of the same GT (one GT-side structure per task, "
+                       "cKDTree too); ours = eval gen's chunk function, the task axis over the host devices; "
+                       "'*_one_device' = the kernel's host entry point chamfer_batch on one device, one task"),
                chamfer_ratio_vs_ckdtree={},
                chamfer_ratio_vs_ckdtree_1thread={})
     pts, g = jnp.asarray(samples), jnp.asarray(gt)
-    runs = [(mode, dict(mode=mode)) for mode in modes]
+    calls = {}
+    for mode in modes:
+        calls[mode] = lambda mode=mode: _eval_gen_path(pts, g, mesh, mode=mode, voxel=voxel, form=form)
+        if mesh is not None:
+            calls[f"{mode}_one_device"] = lambda mode=mode: C.chamfer_batch(pts, g, voxel=voxel, form=form, mode=mode)
     if dense:
-        runs.append(("exact_dense", dict(mode="exact", search="dense")))
+        calls["exact_dense"] = lambda: C.chamfer_batch(pts, g, voxel=voxel, form=form, mode="exact", search="dense")
     first = {}
-    for mode, kw in runs:  # compile (and the first run)
-        first[mode] = _ours_ms(pts, g, 0, voxel=voxel, form=form, **kw)[1]
+    for mode, call in calls.items():  # compile (and the first run)
+        t0 = time.perf_counter()
+        jax.block_until_ready(call())
+        first[mode] = 1e3 * (time.perf_counter() - t0)
     ck_ms = ck1_ms = np.inf
-    best = {mode: np.inf for mode, _ in runs}
+    best = {mode: np.inf for mode in calls}
     out = {}
     for _ in range(repeats):  # interleaved, so that every figure sees the same load
-        t, ref = _ckdtree_ms(samples, gt, -1, 1)
+        t, ref = _ckdtree_ms(samples, gt, -1, 1, tasks)
         ck_ms = min(ck_ms, t)
-        ck1_ms = min(ck1_ms, _ckdtree_ms(samples, gt, 1, 1)[0])
-        for mode, kw in runs:
+        ck1_ms = min(ck1_ms, _ckdtree_ms(samples, gt, 1, 1, tasks)[0])
+        for mode, call in calls.items():
             t0 = time.perf_counter()
-            out[mode] = np.asarray(jax.block_until_ready(C.chamfer_batch(pts, g, voxel=voxel, form=form, **kw)))
+            out[mode] = np.asarray(jax.block_until_ready(call()))
             best[mode] = min(best[mode], 1e3 * (time.perf_counter() - t0) / num_samples)
     res.update(ckdtree_ms=ck_ms, ckdtree_1thread_ms=ck1_ms)
-    for mode, _ in runs:
+    for mode in calls:
         ms = best[mode]
         res[f"{mode}_ms"] = ms
         res[f"{mode}_compile_ms"] = max(first[mode] - ms * num_samples, 0.0)

@@ -11,16 +11,20 @@ The public facade; modules hold the implementations:
 * baselines: :mod:`mdjax.baselines`
 """
 
-from mdjax import baselines
-from mdjax.provenance import mdjax_version as _mdjax_version
-from mdjax.bounds import Estimate, hoeffding_eps, hoeffding_n, interval
-from mdjax.estimators import empirical_prior, p_det, p_det_reg
-from mdjax.generative import GenConfig, evaluate_gen
-from mdjax.io import load_worlds, save_worlds
-from mdjax.registry import METRICS, Metric, MetricRegistry, TaskContext
-from mdjax.tasks import SearchVolume, Task, read_tasks, write_tasks
-from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
-from mdjax.worlds import Worlds, bucket_size, pad_clouds
+from mdjax import devices as _devices
+
+_devices.configure_host_devices()  # one JAX host device per core, before the backend starts
+
+from mdjax import baselines  # noqa: E402
+from mdjax.provenance import mdjax_version as _mdjax_version  # noqa: E402
+from mdjax.bounds import Estimate, hoeffding_eps, hoeffding_n, interval  # noqa: E402
+from mdjax.estimators import empirical_prior, p_det, p_det_reg  # noqa: E402
+from mdjax.generative import GenConfig, evaluate_gen  # noqa: E402
+from mdjax.io import load_worlds, save_worlds  # noqa: E402
+from mdjax.registry import METRICS, Metric, MetricRegistry, TaskContext  # noqa: E402
+from mdjax.tasks import SearchVolume, Task, read_tasks, write_tasks  # noqa: E402
+from mdjax.vocab import DEFAULT_VOCAB, Vocabulary  # noqa: E402
+from mdjax.worlds import Worlds, bucket_size, pad_clouds  # noqa: E402
 
 __version__ = _mdjax_version()
 

@@ -63,7 +63,7 @@ from mdjax_kernels import opr as opr_k
 from mdjax_kernels import semantic as semantic_k
 from mdjax_kernels.events import pad_polygon
 from mdjax_kernels.instances import DEFAULT_GRID, LOSER_SLOTS, placement_batch, target_extent
-from mdjax import bounds, validate
+from mdjax import bounds, devices, validate
 from mdjax.registry import METRICS, Metric, MetricRegistry, TaskContext, metric_values
 from mdjax.tasks import ROOMS, Task
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
@@ -308,10 +308,12 @@ class _Buffers:
     def _remember(self):
         _PLACEMENT_SIZES[self.m] = (self.capacity, self.grid, self.losers)
 
-    def placement(self, points, ctx, voxel, presorted):
+    def placement(self, points, ctx, voxel, presorted, mesh=None):
+        """The chunk's :class:`Placement`; with ``mesh``, the task axis (already placed by
+        :func:`mdjax.devices.put`) is split over its devices."""
         while True:
-            out = _placement(points, ctx, voxel, capacity=self.capacity, grid=self.grid, presorted=presorted,
-                             losers=self.losers)
+            out = devices.over_tasks(_placement, mesh, (points, ctx), (voxel,), capacity=self.capacity,
+                                     grid=self.grid, presorted=presorted, losers=self.losers)
             count = int(jnp.max(out.count))
             if count > self.capacity:
                 self.capacity = _pow2(count, 64)
@@ -332,25 +334,61 @@ class _Buffers:
             return out
 
 
-def _chamfer(pts, gt, ctx, cfg: "GenConfig"):
-    """Per-sample Chamfer of one chunk; in grid mode the voxel capacity is reused across chunks and calls
-    (counted only the first time and after an overflow)."""
+@functools.partial(jax.jit, static_argnames=("mode", "capacity", "form"))
+def _chamfer_chunk(pts, gt, region, voxel, *, mode, capacity, form):
+    """``(f32[T N], bool[T])``: per-sample Chamfer and a per-task copy of the overflow flag (so that
+    every output has the task axis first, as :func:`mdjax.devices.over_tasks` needs)."""
+    cd, over = chamfer_k.chamfer_tasks(pts, gt, region, voxel, mode=mode, capacity=capacity, form=form)
+    return cd, jnp.broadcast_to(over, pts.shape[:1])
+
+
+def chamfer_chunk(pts, gt, region, cfg: "GenConfig", mesh=None):
+    """Per-sample Chamfer ``f32[T N]`` of one chunk, as ``eval gen`` computes it.
+
+    Args:
+      pts: f32[T N M 4] worlds; gt: f32[T P 4] GT clouds; region: f32[T 6] score regions
+        (each placed by :func:`mdjax.devices.put` when ``mesh`` is given).
+      cfg: :class:`GenConfig` (``chamfer``, ``chamfer_voxel``, ``chamfer_form``).
+      mesh: the task axis is split over its devices (T a multiple of its size).
+
+    In grid mode the voxel capacity is reused across chunks and calls (counted only the first time
+    and after an overflow).
+    """
+    voxel = jnp.float32(cfg.chamfer_voxel)
     if cfg.chamfer != "grid":
-        return chamfer_k.chamfer_batch(pts, gt, region=ctx.score_region, mode=cfg.chamfer, voxel=cfg.chamfer_voxel,
-                                       form=cfg.chamfer_form)
+        return devices.over_tasks(_chamfer_chunk, mesh, (pts, gt, region), (voxel,), mode=cfg.chamfer,
+                                  capacity=None, form=cfg.chamfer_form)[0]
     key = (int(pts.shape[-2]), int(gt.shape[-2]), float(cfg.chamfer_voxel))
     cap = _CHAMFER_CAPACITY.get(key)
     for _ in range(3):
         if cap is None:
-            cap = chamfer_k.grid_capacity(pts, gt, region=ctx.score_region, voxel=cfg.chamfer_voxel)
-        cd, overflow = chamfer_k.chamfer_tasks(pts, gt, ctx.score_region, cfg.chamfer_voxel, mode="grid",
-                                               capacity=int(cap), form=cfg.chamfer_form)
-        if not bool(overflow):
+            cap = chamfer_k.grid_capacity(pts, gt, region=region, voxel=cfg.chamfer_voxel)
+        cd, overflow = devices.over_tasks(_chamfer_chunk, mesh, (pts, gt, region), (voxel,), mode="grid",
+                                          capacity=int(cap), form=cfg.chamfer_form)
+        if not bool(jnp.any(overflow)):
             _CHAMFER_CAPACITY[key] = int(cap)
             return cd
         old, cap = cap, None
-        cap = max(chamfer_k.grid_capacity(pts, gt, region=ctx.score_region, voxel=cfg.chamfer_voxel), old)
+        cap = max(chamfer_k.grid_capacity(pts, gt, region=region, voxel=cfg.chamfer_voxel), old)
     raise RuntimeError(f"grid Chamfer: voxel capacity {cap} still overflows")
+
+
+def balanced_chunk(num: int, size: int, multiple: int = 1) -> int:
+    """The chunk size, at most ``size`` and a multiple of ``multiple``, for which ``num`` tasks in
+    equal padded chunks waste the fewest padded tasks, with at most one chunk more than the fewest
+    (ties: fewer chunks)."""
+    if num <= 0:
+        return size
+    best = None
+    first = math.ceil(num / size)
+    for chunks in (first, first + 1):  # one chunk more at most
+        c = int(math.ceil(num / (chunks * multiple)) * multiple)
+        if c > size:
+            continue
+        waste = math.ceil(num / c) * c - num
+        if best is None or waste < best[0]:
+            best = (waste, c)
+    return size if best is None else best[1]
 
 
 def _chunks(num: int, size: int):
@@ -399,7 +437,11 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
     gt_all = _gt_cloud_array(tasks, vocab, gt_size) if cfg.chamfer != "none" else None
     object_labels = vocab.object_labels
     size = cfg.task_batch
-    ndev = 1 if mesh is None else mesh.devices.size
+    if mesh is None:  # both cores on CPU: the task axis over one host device per core (mdjax.devices),
+        mesh = devices.task_mesh()  # when the chunk splits evenly over them (else one device: as asked)
+        if mesh is not None and size % devices.num_devices(mesh):
+            mesh = None
+    ndev = devices.num_devices(mesh)
     size = int(math.ceil(size / ndev) * ndev)
     # the memory a chunk needs, estimated before it runs: a smaller chunk when it would not fit
     from mdjax.resources import fit_gen_chunk
@@ -431,44 +473,40 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
             print(f"resuming from checkpoint {ckpt.dir}: {start_task} tasks done", file=sys.stderr)
     buffers = _Buffers(points_all, ctx_all.label, jnp.float32(cfg.voxel))
     fixed = gt_size is not None
+    if not fixed:  # balanced chunks, all of one size: the last chunk is no smaller shape (no second compile)
+        size = balanced_chunk(t_total - start_task, size, ndev)
     chunks = [(start_task + lo, start_task + hi) for lo, hi in _chunks(t_total - start_task, size)]
-    sharding = None
-    if mesh is not None:
-        from jax.sharding import NamedSharding, PartitionSpec
-
-        sharding = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
+    voxel = jnp.float32(cfg.voxel)
     bar = tqdm(total=len(chunks), desc="eval gen", unit="chunk", disable=not progress, leave=False)
     for lo, hi in chunks:
-        # the last chunk is padded only to a multiple of the device count, except for callers that
-        # evaluate many shards (gt_size given): there every chunk has the full size, so one shape
-        idx = _pad_index(lo, hi, size if fixed else int(math.ceil((hi - lo) / ndev) * ndev))
-        pts = points_all[idx]
-        ctx = jax.tree_util.tree_map(lambda a: a[idx], ctx_all)
-        if sharding is not None:
-            pts = jax.device_put(pts, sharding)
-            ctx = jax.tree_util.tree_map(lambda a: jax.device_put(a, sharding), ctx)
+        # every chunk has the full size (the padding repeats the last task; its rows are dropped)
+        idx = _pad_index(lo, hi, size)
+        pts = devices.put(points_all[idx], mesh)
+        ctx = devices.put(jax.tree_util.tree_map(lambda a: a[idx], ctx_all), mesh)
         k = hi - lo
-        pl = buffers.placement(pts, placement_context(ctx, cfg.d_target), jnp.float32(cfg.voxel), presorted)
+        pl = buffers.placement(pts, placement_context(ctx, cfg.d_target), voxel, presorted, mesh)
         state["d"][lo:hi] = np.asarray(pl.d)[:k]
         # the energy's sample centre: the component nearest box 0, the box whose centre is the GT centre
         pl0 = pl if cfg.d_target == "instance" else buffers.placement(
-            pts, placement_context(ctx, "instance"), jnp.float32(cfg.voxel), presorted)
+            pts, placement_context(ctx, "instance"), voxel, presorted, mesh)
         state["centre"][lo:hi] = np.asarray(pl0.centre)[:k]
         state["detected"][lo:hi] = np.asarray(pl.detected)[:k]
         state["num_instances"][lo:hi] = np.asarray(pl.num_instances)[:k]
-        state["presence"][lo:hi] = np.asarray(_presence(pts, object_labels=object_labels))[:k]
+        state["presence"][lo:hi] = np.asarray(devices.over_tasks(_presence, mesh, (pts,),
+                                                                 object_labels=object_labels))[:k]
         if metrics:
-            vals = metric_values(pts, ctx, metrics=metrics)
+            vals = devices.over_tasks(metric_values, mesh, (pts, ctx), metrics=metrics)
             for m in metrics:
                 state[f"metric/{m.name}"][lo:hi] = np.asarray(vals[m.name])[:k]
         if gt_all is not None:
-            gt = jnp.asarray(gt_all[idx])
-            state["chamfer"][lo:hi] = np.asarray(_chamfer(pts, gt, ctx, cfg))[:k]
+            gt = devices.put(gt_all[idx], mesh)
+            state["chamfer"][lo:hi] = np.asarray(chamfer_chunk(pts, gt, ctx.score_region, cfg, mesh))[:k]
         if ckpt is not None:
             ckpt.save(hi, state)
         bar.update(1)
     bar.close()
     state["_chunks_run"] = len(chunks)
+    state["_devices"] = ndev
     if ckpt is not None:
         ckpt.close()
     return state
@@ -984,7 +1022,8 @@ def evaluate_gen(tasks: Sequence[Task], worlds: Worlds, *, task_ids: Sequence[st
         stats = per_sample_statistics(tasks, worlds, cfg, metrics, checkpoint_dir=checkpoint_dir,
                                       progress=progress, mesh=mesh, presorted=presorted)
     report = summarise(tasks, stats, cfg, metrics, worlds.vocab)
-    report["run"] = {"chunks_computed": stats["_chunks_run"], "task_batch": cfg.task_batch}
+    report["run"] = {"chunks_computed": stats["_chunks_run"], "task_batch": cfg.task_batch,
+                     "host_devices": stats.get("_devices", 1)}
     return report
 
 
@@ -1006,6 +1045,7 @@ def _stats_on_ray(address: str, tasks, worlds: Worlds, cfg: GenConfig, metrics, 
     calls = [(list(tasks[lo:hi]), pts[lo:hi]) for lo, hi in _chunks(len(tasks), cfg.task_batch)]
     parts = run_remote(address, _stats_shard, calls, shared=(worlds.vocab, cfg, metrics, presorted, gt_size),
                        desc="eval gen (ray)", progress=progress)
-    out = {k: np.concatenate([p[k] for p in parts], axis=0) for k in parts[0] if k != "_chunks_run"}
+    out = {k: np.concatenate([p[k] for p in parts], axis=0) for k in parts[0] if not k.startswith("_")}
     out["_chunks_run"] = sum(p["_chunks_run"] for p in parts)
+    out["_devices"] = max(p.get("_devices", 1) for p in parts)
     return out

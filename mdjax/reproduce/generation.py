@@ -117,6 +117,7 @@ def stats(tasks: Sequence[Task], points: np.ndarray, gcfg, num_samples: int, gt_
     st = per_sample_statistics(tasks, Worlds.from_numpy(points), dataclasses.replace(gcfg, ks=(1,)) if one
                                else gcfg.validated(points.shape[1]), metrics, progress=False, gt_size=gt_size)
     st.pop("_chunks_run", None)
+    st.pop("_devices", None)
     if one and num_samples > 1:
         st = {k: np.repeat(v, num_samples, axis=1) if v.ndim >= 2 else v for k, v in st.items()}
     return st

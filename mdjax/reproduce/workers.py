@@ -157,8 +157,11 @@ def run_sources(out: Path, cfg, tasks, contexts, *, workers: int, progress: bool
         except queue_mod.Empty:
             return
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init,
-                             initargs=(str(out), cache_dir, min_s, blob, q)) as pool:
+    from mdjax.devices import one_device_children
+
+    # the worker processes fill the cores already: one host device each (mdjax.devices)
+    with one_device_children(), ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init,
+                                                    initargs=(str(out), cache_dir, min_s, blob, q)) as pool:
         futures = {pool.submit(_run_source, str(out), cfg, m): m for m in order}
         left = set(futures)
         try:

@@ -1,0 +1,93 @@
+"""One host device per core (mdjax.devices): the split over devices changes no number."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mdjax import devices
+from mdjax.example import write_example
+from mdjax.generative import balanced_chunk
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_balanced_chunk_is_the_least_padding_among_one_or_one_more_chunk():
+    for num in range(1, 60):
+        for size in (1, 2, 3, 8, 16):
+            for mult in (1, 2, 4):
+                if size % mult:
+                    continue
+                c = balanced_chunk(num, size, mult)
+                assert 1 <= c <= size and c % mult == 0
+                first = math.ceil(num / size)
+                # brute force: every chunk size allowed, with ceil(num / c) in {first, first + 1}
+                options = [x for x in range(mult, size + 1, mult) if math.ceil(num / x) in (first, first + 1)]
+                waste = {x: math.ceil(num / x) * x - num for x in options}
+                assert waste[c] == min(waste.values())
+
+
+def test_bad_device_count_is_named(monkeypatch):
+    monkeypatch.setenv(devices.ENV, "two")
+    with pytest.raises(ValueError, match=devices.ENV):
+        devices.requested_devices()
+    monkeypatch.setenv(devices.ENV, "0")
+    with pytest.raises(ValueError, match=devices.ENV):
+        devices.requested_devices()
+
+
+def test_flags_already_naming_a_count_are_left_alone(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=3")
+    assert devices.configure_host_devices() is None
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=3"
+
+
+def test_children_get_one_device():
+    code = "import mdjax, jax; print(len(jax.devices()))"
+    env = {**os.environ, devices.ENV: "2"}
+    env.pop("XLA_FLAGS", None)
+    two = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=ROOT)
+    assert two.stdout.strip() == "2", two.stderr
+    saved = dict(os.environ)
+    try:
+        os.environ.update(env)
+        os.environ["XLA_FLAGS"] = "--xla_cpu_enable_fast_math=false --xla_force_host_platform_device_count=2"
+        with devices.one_device_children():
+            one = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+            assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false"
+        assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false --xla_force_host_platform_device_count=2"
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    assert one.stdout.strip() == "1", one.stderr
+
+
+def _eval(data, out, n, *extra):
+    env = {**os.environ, devices.ENV: str(n), "JAX_PLATFORMS": "cpu"}
+    env.pop("XLA_FLAGS", None)
+    cmd = [sys.executable, "-m", "mdjax.cli", "eval", "gen", "--tasks", str(data / "tasks.jsonl"), "--worlds",
+           str(data / "worlds.npz"), "--out", str(out), "--no-progress", *extra]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(Path(out).read_text())
+    rep.pop("run", None)
+    rep.pop("provenance", None)
+    return rep
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("extra", [(), ("--chamfer", "grid", "--d-target", "class")])
+def test_two_devices_give_the_one_device_report(tmp_path, extra):
+    """Tasks split over two host devices (a last chunk that needs padding, grid and exact Chamfer,
+    both placement calls) against the same run on one device: the same report, number for number."""
+    data = tmp_path / "data"
+    write_example(data, num_tasks=11, num_worlds=6, seed=5, density=20.0)
+    one = _eval(data, tmp_path / "one.json", 1, *extra)
+    two = _eval(data, tmp_path / "two.json", 2, *extra)
+    assert json.dumps(one, sort_keys=True) == json.dumps(two, sort_keys=True)
