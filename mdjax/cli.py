@@ -14,6 +14,19 @@ eval_app = typer.Typer(add_completion=False, no_args_is_help=True, help="Evaluat
 app.add_typer(eval_app, name="eval")
 
 
+@app.callback()
+def _main(compile_cache: str = typer.Option(
+        None, "--compile-cache", envvar="MDJAX_COMPILE_CACHE", show_default="~/.cache/mdjax/jax",
+        help="Directory of JAX's persistent compilation cache ('off': none): a later run of the same shapes "
+             "loads its compiled kernels instead of compiling them. Results do not depend on it.")) -> None:
+    from mdjax import compile_cache as cc
+
+    try:
+        cc.configure(compile_cache)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--compile-cache") from None
+
+
 def _register_all() -> None:
     import importlib
 

@@ -30,9 +30,11 @@ def reproduce(
     and summary.json."""
     import jax
 
+    from mdjax import compile_cache
     from mdjax.reproduce import ReproduceConfig, reproduce as run
 
-    if not jax.config.jax_compilation_cache_dir:    # a resumed or repeated run reuses its compiled kernels
+    # a resumed or repeated run reuses its compiled kernels from its own directory (unless one was named)
+    if not compile_cache.explicit() or not jax.config.jax_compilation_cache_dir:
         jax.config.update("jax_compilation_cache_dir", str(out / "state" / "jax_cache"))
         # every kernel, not only those compiling >= 1 s: reproduce drops the in-process executables after
         # each source (mdjax.reproduce.generation.drop_compiled) and the next source reloads them from here

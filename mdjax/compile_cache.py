@@ -1,0 +1,57 @@
+"""JAX's persistent compilation cache for the ``mdjax`` command line, on by default.
+
+A fresh ``mdjax eval gen`` spends about half of its wall time compiling (on the real-scan
+benchmark of ``experiments/bench_eval_gen.py``); with the cache, a later run of the same shapes
+loads the compiled kernels from disk instead. Results do not depend on it (the cache stores
+XLA executables keyed on the program, the shapes, the devices and the JAX/XLA versions).
+
+* ``--compile-cache DIR`` or ``MDJAX_COMPILE_CACHE=DIR`` picks the directory; ``off`` turns it off.
+* Default: ``$XDG_CACHE_HOME/mdjax/jax`` (``~/.cache/mdjax/jax``), at most :data:`MAX_BYTES`
+  (least recently used entries go first); kernels compiling in at least
+  :data:`MIN_COMPILE_SECONDS` are stored.
+* ``mdjax reproduce`` keeps its own cache inside the run directory unless a directory was named.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+ENV = "MDJAX_COMPILE_CACHE"
+MAX_BYTES = 2 * 1024 ** 3
+MIN_COMPILE_SECONDS = 0.1
+_OFF = {"off", "none", "0", "false", "no"}
+_state = {"explicit": False}
+
+
+def default_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "mdjax" / "jax"
+
+
+def configure(value: str | None) -> Path | None:
+    """Turns the cache on at ``value`` (None: the default directory; ``off``: no cache) unless a
+    cache directory is already configured in JAX. Returns the directory in use, or None."""
+    import jax
+
+    _state["explicit"] = value is not None
+    if value is not None and value.strip().lower() in _OFF:
+        return None
+    if jax.config.jax_compilation_cache_dir:
+        return Path(jax.config.jax_compilation_cache_dir)
+    path = default_dir() if value is None else Path(value).expanduser()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        if _state["explicit"]:
+            raise ValueError(f"--compile-cache ({ENV}): cannot create {str(path)!r}: {e}") from None
+        return None  # an unwritable home: run without the cache rather than fail
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
+    jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
+    return path
+
+
+def explicit() -> bool:
+    """Whether the user named the cache (``--compile-cache`` or ``MDJAX_COMPILE_CACHE``)."""
+    return _state["explicit"]
