@@ -92,24 +92,40 @@ def select_nodes(start, candidates, coll_words, *, num_nodes, num_worlds):
     return jnp.concatenate([start[None, :], candidates[order]], 0)
 
 
+def pair_distances(nodes, *, rot_weight=ROT_WEIGHT):
+    """f32[V V] :func:`se2_distance` between all node pairs, ``inf`` on the diagonal.
+
+    ``nodes: f32[V 3]`` with headings in ``[−π, π)`` (so ``|Δθ| < 2π`` and
+    ``|wrap(Δθ)| = min(|Δθ|, 2π − |Δθ|)``, cheaper than a modulo). One
+    elementwise pass (a sum over a minor axis of 2 was ~6× slower on XLA:CPU).
+    XLA fuses a product that feeds an addition into an FMA, which rounds
+    differently; ``max(p, 0) = p`` for these products (all ≥ 0) keeps each
+    one rounded on its own, so the values are bit-identical to numpy's
+    ``sqrt(dx*dx + dy*dy) + w*min(dth, 2π − dth)`` in float32.
+    """
+    v = nodes.shape[0]
+    x, y, th = nodes[:, 0], nodes[:, 1], nodes[:, 2]
+    dx = x[:, None] - x[None, :]
+    dy = y[:, None] - y[None, :]
+    dth = jnp.abs(th[:, None] - th[None, :])
+    sq = jnp.maximum(dx * dx, 0.0) + jnp.maximum(dy * dy, 0.0)
+    d = jnp.sqrt(sq) + jnp.maximum(rot_weight * jnp.minimum(dth, 2 * math.pi - dth), 0.0)
+    ar = jnp.arange(v)
+    return jnp.where(ar[:, None] == ar[None, :], jnp.inf, d)
+
+
 def knn(nodes, *, k, rot_weight=ROT_WEIGHT):
-    """k nearest neighbours under :func:`se2_distance` (self excluded).
+    """k nearest neighbours under :func:`se2_distance` (self excluded; ties: the lower index first).
 
     Args:
-      nodes: f32[V 3] with headings in ``[−π, π)`` (so ``|Δθ| < 2π`` and
-        ``|wrap(Δθ)| = min(|Δθ|, 2π − |Δθ|)``, cheaper than a modulo).
+      nodes: f32[V 3] with headings in ``[−π, π)``.
       k: static number of neighbours.
       rot_weight: metres per radian (traced).
 
     Returns:
       i32[V k] neighbour indices, nearest first.
     """
-    v = nodes.shape[0]
-    dxy = nodes[:, None, :2] - nodes[None, :, :2]
-    dth = jnp.abs(nodes[:, None, 2] - nodes[None, :, 2])
-    d = jnp.sqrt(jnp.sum(dxy * dxy, -1)) + rot_weight * jnp.minimum(dth, 2 * math.pi - dth)
-    d = jnp.where(jnp.eye(v, dtype=bool), jnp.inf, d)
-    _, idx = jax.lax.top_k(-d, k)
+    _, idx = jax.lax.top_k(-pair_distances(nodes, rot_weight=rot_weight), k)
     return idx.astype(jnp.int32)
 
 

@@ -261,3 +261,30 @@ def test_solvable_where_ompl_solves():
     assert all(ours for _, _, ompl, ours in rows if ompl)
     assert sum(ompl for _, _, ompl, _ in rows) >= 2
     assert not any(ours for _, gap, _, ours in rows if gap < 0.33)  # a closed door stays closed
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_knn_equals_numpy_bruteforce_bit_for_bit(seed):
+    """k nearest under the SE(2) distance: the same neighbours, in the same order, as a numpy float32
+    loop (products rounded one by one, ties by the lower index, as lax.top_k), also with exact ties."""
+    import jax
+    import jax.numpy as jnp
+
+    from mdjax_kernels.roadmap import knn, pair_distances
+
+    rng = np.random.default_rng(seed)
+    v, k = 700, 15
+    nodes = np.c_[rng.uniform(0, 6, v), rng.uniform(0, 5, v), rng.uniform(-math.pi, math.pi, v)].astype(np.float32)
+    nodes[v // 2:v // 2 + 40] = nodes[:40]  # duplicated poses: exact distance ties
+    w = np.float32([0.5, 0.0, 1.3][seed])
+    got = np.asarray(jax.jit(knn, static_argnames="k")(jnp.asarray(nodes), k=k, rot_weight=w))
+    dist = np.asarray(jax.jit(pair_distances)(jnp.asarray(nodes), rot_weight=w))
+    x, y, th = nodes[:, 0], nodes[:, 1], nodes[:, 2]
+    for i in range(v):
+        dx, dy = x[i] - x, y[i] - y
+        dth = np.abs(th[i] - th)
+        d = np.sqrt(dx * dx + dy * dy) + w * np.minimum(dth, np.float32(2 * math.pi) - dth)
+        d[i] = np.inf
+        assert np.array_equal(dist[i].view(np.uint32), d.view(np.uint32)), i  # no fused multiply-add
+        ref = np.lexsort((np.arange(v), d))[:k]
+        assert np.array_equal(got[i], ref), i
