@@ -35,7 +35,7 @@ from mdjax_kernels import bitset
 from mdjax_kernels import collision as kc
 from mdjax_kernels import occupancy as ko
 from mdjax_kernels import roadmap as kr
-from mdjax import validate
+from mdjax import devices, validate
 from mdjax.tasks import SearchVolume
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 from mdjax.worlds import Worlds, bucket_size
@@ -406,8 +406,14 @@ def _occupancy_chunked(pts: np.ndarray, origin, floor_label, target_label, z_lo,
     from mdjax_kernels.common import PAD_LABEL
 
     n, m = pts.shape[0], pts.shape[1]
-    grids = tuple(jnp.zeros((n,) + tuple(shape), bool) for _ in range(3))
+    # the worlds split over the host devices (mdjax.devices), each slice scattered on its own device
+    devs = devices.cpu_devices() if n > 1 else []
+    slices = np.array_split(np.arange(n), len(devs)) if devs else [np.arange(n)]
+    slices = [sl for sl in slices if len(sl)]
     args = (jnp.asarray(origin), floor_label, target_label, z_lo, z_hi)
+    reps = devices.replicas(args, devs[:len(slices)])
+    grids = [devices.replicas(tuple(jnp.zeros((len(sl),) + tuple(shape), bool) for _ in range(3)),
+                              [devs[i]] if devs else [])[0] for i, sl in enumerate(slices)]
     for lo in range(0, max(m, 1), POINT_CHUNK):
         part = pts[:, lo: lo + POINT_CHUNK]
         if part.shape[1] < POINT_CHUNK:
@@ -415,8 +421,14 @@ def _occupancy_chunked(pts: np.ndarray, origin, floor_label, target_label, z_lo,
             full[..., 3] = PAD_LABEL
             full[:, : part.shape[1]] = part
             part = full
-        grids = _scatter_chunk_jit(*grids, jnp.asarray(part), *args, shape=shape, voxel=voxel)
-    return grids
+        for i, sl in enumerate(slices):
+            chunk = part[sl[0]: sl[-1] + 1]
+            chunk = jax.device_put(chunk, devs[i]) if devs else jnp.asarray(chunk)
+            grids[i] = _scatter_chunk_jit(*grids[i], chunk, *reps[i], shape=shape, voxel=voxel)
+    if len(grids) == 1:
+        return grids[0]
+    home = devs[0]
+    return tuple(jnp.concatenate([jax.device_put(g[k], home) for g in grids], 0) for k in range(3))
 
 
 @functools.partial(jax.jit, static_argnames=("shape", "voxel", "subdiv", "ext", "levels", "run_levels",
@@ -567,7 +579,7 @@ SUPER_BLOCK = 8 * CHUNK_BLOCK
 
 
 @functools.partial(jax.jit, static_argnames=("chunk", "block"))
-def _chunk_hits_jit(nodes, cols, cs, trans_step, rot_step, *, chunk, block):
+def _chunk_hits_jit(nodes, cs, cols, trans_step, rot_step, *, chunk, block):
     """``cols: i32[3 C]``: the chunks' end nodes a, b and first pose index (one host→device copy per call)."""
     return kr.chunk_hit_words(nodes, cols[0], cols[1], cols[2], check=cs.check_words, chunk=chunk,
                               trans_step=trans_step, rot_step=rot_step, block=block)
@@ -610,8 +622,11 @@ def check_edges(nodes, edges, edge_mask, steps, cs: "CSpace", *, trans_step: flo
     if total:
         cols[:2, total:] = cols[:2, :1]
     nodes_j = jnp.asarray(nodes)
-    parts = [_chunk_hits_jit(nodes_j, np.ascontiguousarray(cols[:, lo: lo + SUPER_BLOCK]), cs, trans_step,
-                             rot_step, chunk=CHUNK, block=CHUNK_BLOCK) for lo in range(0, cp, SUPER_BLOCK)]
+    # the super-blocks are independent calls: dealt out over the host devices (mdjax.devices), side by side
+    reps = devices.replicas((nodes_j, cs), devices.cpu_devices() if cp > SUPER_BLOCK else [])
+    parts = [_chunk_hits_jit(*reps[i % len(reps)], np.ascontiguousarray(cols[:, lo: lo + SUPER_BLOCK]),
+                             trans_step, rot_step, chunk=CHUNK, block=CHUNK_BLOCK)
+             for i, lo in enumerate(range(0, cp, SUPER_BLOCK))]
     window = int(math.ceil(radius / cs.grid.voxel)) + 1
     goal = _goal_jit(nodes_j, cs.target, cs.origin, radius, voxel=cs.grid.voxel, window=window)
     hits = np.concatenate([np.asarray(h) for h in parts], 0)[:total]

@@ -15,7 +15,10 @@ bit for bit (each task's arithmetic is unchanged).
   device count is left alone, and so is a process whose JAX backend has
   already started (the count is then whatever it got).
 * Only the CPU backend is split this way; on an accelerator :func:`task_mesh`
-  returns ``None`` and every kernel runs as before on the default device.
+  returns ``None`` (and :func:`cpu_devices` ``[]``) and every kernel runs as
+  before on the default device.
+* Independent calls of one kernel (the roadmap's edge-check blocks) are dealt
+  out round-robin over the devices (:func:`replicas`) instead of split by a mesh.
 * Worker processes that themselves run beside each other (``reproduce
   --workers``) are started with ``MDJAX_CPU_DEVICES=1``: the processes
   already fill the cores.
@@ -87,6 +90,26 @@ def _mesh(devs):
     from jax.sharding import Mesh
 
     return Mesh(np.array(devs), ("tasks",))
+
+
+def cpu_devices() -> list:
+    """The local CPU devices when the backend is the CPU and has more than one, else ``[]``."""
+    import jax
+
+    if jax.default_backend() != "cpu":
+        return []
+    devs = jax.local_devices()
+    return list(devs) if len(devs) > 1 else []
+
+
+def replicas(tree, devs: list) -> list:
+    """``tree`` placed on each of ``devs`` (``[tree]`` when ``devs`` is empty): inputs of independent
+    calls dealt out round-robin, which JAX's asynchronous dispatch then runs side by side."""
+    import jax
+
+    if not devs:
+        return [tree]
+    return [jax.device_put(tree, d) for d in devs]
 
 
 def num_devices(mesh) -> int:

@@ -437,10 +437,6 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
     gt_all = _gt_cloud_array(tasks, vocab, gt_size) if cfg.chamfer != "none" else None
     object_labels = vocab.object_labels
     size = cfg.task_batch
-    if mesh is None:  # both cores on CPU: the task axis over one host device per core (mdjax.devices),
-        mesh = devices.task_mesh()  # when the chunk splits evenly over them (else one device: as asked)
-        if mesh is not None and size % devices.num_devices(mesh):
-            mesh = None
     ndev = devices.num_devices(mesh)
     size = int(math.ceil(size / ndev) * ndev)
     # the memory a chunk needs, estimated before it runs: a smaller chunk when it would not fit
@@ -450,6 +446,11 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
     if fitted < size:
         print(f"eval gen: chunks of {fitted} tasks instead of {size} (estimated memory)", file=sys.stderr)
         size = fitted
+    if mesh is None:  # both cores on CPU: the task axis over one host device per core (mdjax.devices),
+        mesh = devices.task_mesh()  # when the chunk splits evenly over them (else one device: as asked)
+        if mesh is not None and size % devices.num_devices(mesh):
+            mesh = None
+        ndev = devices.num_devices(mesh)
     state = {
         "d": np.full((t_total, n), np.inf, np.float32),
         "centre": np.full((t_total, n, 3), np.nan, np.float32),

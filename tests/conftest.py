@@ -9,6 +9,9 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+# pytest-xdist already runs one test process per core: one JAX host device each (mdjax.devices), and
+# the same for the command-line processes the tests start; tests/test_devices.py asks for two.
+os.environ.setdefault("MDJAX_CPU_DEVICES", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"
