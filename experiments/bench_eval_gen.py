@@ -351,8 +351,8 @@ def instrumented():
     targets = [(mdjax.tasks, "read_tasks", "read_tasks", False), (mdjax.io, "load_worlds", "load_worlds", False),
                (G, "per_sample_statistics", "per_sample_statistics", False),
                (G._Buffers, "__init__", "buffer_sizing", True), (G._Buffers, "placement", "placement", True),
-               (G, "_presence", "presence", True), (G, "metric_values", "metrics", True),
-               (G, "_chamfer", "chamfer", True), (G, "summarise", "summarise", False),
+               (G, "presence_chunk", "presence", True), (G, "metrics_chunk", "metrics", True),
+               (G, "chamfer_chunk", "chamfer", True), (G, "summarise", "summarise", False),
                (G, "_summaries", "opr_energy", True), (G, "_semantic", "semantic", False),
                (mdjax.bounds, "cluster_bootstrap", "task_bootstrap", False),
                (mdjax.provenance, "stamp", "provenance", False), (mdjax.io, "write_json", "write_json", False),
@@ -388,16 +388,24 @@ def time_eval_gen(info: dict, work: Path, *, repeats: int = 2, subprocess_run: b
     """Runs ``mdjax eval gen`` ``repeats`` times in this process (the first compiles) and optionally once
     as a fresh process; returns the figures (see the module docstring)."""
     res: dict = {}
+    sub_digests = set()
     if subprocess_run:
+        # two fresh processes on a new, empty compilation cache (the CLI's default is on): the first
+        # compiles and fills it (a first-ever run), the second loads the kernels (every later run)
         exe = Path(sys.executable).with_name("mdjax")
-        cmd = ([str(exe)] if exe.is_file() else [sys.executable, "-m", "mdjax.cli"]) + cli_args(info, work / "sub.json")
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        res["eval_gen_subprocess_seconds"] = time.perf_counter() - t0
-        if proc.returncode != 0:
-            raise RuntimeError(f"mdjax eval gen (subprocess) exited {proc.returncode}: {proc.stderr[-2000:]}")
-        res["subprocess_sha256"] = report_digest(work / "sub.json")[0]
-        echo(f"fresh process: {res['eval_gen_subprocess_seconds']:.1f} s")
+        cache = work / "jax_cache"
+        for key, label in (("eval_gen_subprocess_seconds", "fresh process, empty compilation cache"),
+                           ("eval_gen_subprocess_seconds_cached", "fresh process, warm compilation cache")):
+            cmd = (([str(exe)] if exe.is_file() else [sys.executable, "-m", "mdjax.cli"])
+                   + ["--compile-cache", str(cache)] + cli_args(info, work / "sub.json"))
+            t0 = time.perf_counter()
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            res[key] = time.perf_counter() - t0
+            if proc.returncode != 0:
+                raise RuntimeError(f"mdjax eval gen (subprocess) exited {proc.returncode}: {proc.stderr[-2000:]}")
+            sub_digests.add(report_digest(work / "sub.json")[0])
+            echo(f"{label}: {res[key]:.1f} s")
+        res["subprocess_sha256"] = sorted(sub_digests)[0]
     from typer.testing import CliRunner
 
     import jax
@@ -409,7 +417,7 @@ def time_eval_gen(info: dict, work: Path, *, repeats: int = 2, subprocess_run: b
         out = work / f"report{r}.json"
         with instrumented() as st:
             t0 = time.perf_counter()
-            result = runner.invoke(app, cli_args(info, out), catch_exceptions=True)
+            result = runner.invoke(app, ["--compile-cache", "off"] + cli_args(info, out), catch_exceptions=True)
             wall = time.perf_counter() - t0
         if result.exit_code != 0:
             raise RuntimeError(f"mdjax eval gen exited {result.exit_code}: {result.output[-3000:]}"
@@ -427,8 +435,7 @@ def time_eval_gen(info: dict, work: Path, *, repeats: int = 2, subprocess_run: b
     res["calls"] = calls
     res["eval_gen_seconds"] = calls[0]["seconds"]
     res["eval_gen_seconds_steady"] = min(c["seconds"] for c in calls[1:]) if repeats > 1 else None
-    res["reports_identical"] = len({c["sha256"] for c in calls} | ({res["subprocess_sha256"]} if subprocess_run
-                                                                     else set())) == 1
+    res["reports_identical"] = len({c["sha256"] for c in calls} | sub_digests) == 1
     res["report_sha256"] = calls[0]["sha256"]
     res["devices"] = [str(d) for d in jax.devices()]
     return res

@@ -7,8 +7,9 @@ XLA executables keyed on the program, the shapes, the devices and the JAX/XLA ve
 
 * ``--compile-cache DIR`` or ``MDJAX_COMPILE_CACHE=DIR`` picks the directory; ``off`` turns it off.
 * Default: ``$XDG_CACHE_HOME/mdjax/jax`` (``~/.cache/mdjax/jax``), at most :data:`MAX_BYTES`
-  (least recently used entries go first); kernels compiling in at least
-  :data:`MIN_COMPILE_SECONDS` are stored.
+  (least recently used entries go first). Every compiled program is stored
+  (:data:`MIN_COMPILE_SECONDS` = 0): ``eval gen``'s summary alone compiles ~100 small eager
+  operations (about 8 s on the real-scan benchmark), each well under JAX's default 1 s threshold.
 * ``mdjax reproduce`` keeps its own cache inside the run directory unless a directory was named.
 """
 
@@ -19,7 +20,7 @@ from pathlib import Path
 
 ENV = "MDJAX_COMPILE_CACHE"
 MAX_BYTES = 2 * 1024 ** 3
-MIN_COMPILE_SECONDS = 0.1
+MIN_COMPILE_SECONDS = 0.0
 _OFF = {"off", "none", "0", "false", "no"}
 _state = {"explicit": False}
 

@@ -373,6 +373,17 @@ def chamfer_chunk(pts, gt, region, cfg: "GenConfig", mesh=None):
     raise RuntimeError(f"grid Chamfer: voxel capacity {cap} still overflows")
 
 
+def presence_chunk(pts, object_labels: tuple, mesh=None):
+    """bool[T N L]: which object classes each world of the chunk holds (task axis split over ``mesh``)."""
+    return devices.over_tasks(_presence, mesh, (pts,), object_labels=object_labels)
+
+
+def metrics_chunk(pts, ctx: TaskContext, metrics: tuple, mesh=None) -> dict:
+    """The registered metrics' statistics of one chunk (:func:`mdjax.registry.metric_values`), task axis
+    split over ``mesh``."""
+    return devices.over_tasks(metric_values, mesh, (pts, ctx), metrics=metrics)
+
+
 def balanced_chunk(num: int, size: int, multiple: int = 1) -> int:
     """The chunk size, at most ``size`` and a multiple of ``multiple``, for which ``num`` tasks in
     equal padded chunks waste the fewest padded tasks, with at most one chunk more than the fewest
@@ -493,10 +504,9 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
         state["centre"][lo:hi] = np.asarray(pl0.centre)[:k]
         state["detected"][lo:hi] = np.asarray(pl.detected)[:k]
         state["num_instances"][lo:hi] = np.asarray(pl.num_instances)[:k]
-        state["presence"][lo:hi] = np.asarray(devices.over_tasks(_presence, mesh, (pts,),
-                                                                 object_labels=object_labels))[:k]
+        state["presence"][lo:hi] = np.asarray(presence_chunk(pts, object_labels, mesh))[:k]
         if metrics:
-            vals = devices.over_tasks(metric_values, mesh, (pts, ctx), metrics=metrics)
+            vals = metrics_chunk(pts, ctx, metrics, mesh)
             for m in metrics:
                 state[f"metric/{m.name}"][lo:hi] = np.asarray(vals[m.name])[:k]
         if gt_all is not None:
