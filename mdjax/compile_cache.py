@@ -6,8 +6,10 @@ loads the compiled kernels from disk instead. Results do not depend on it (the c
 XLA executables keyed on the program, the shapes, the devices and the JAX/XLA versions).
 
 * ``--compile-cache DIR`` or ``MDJAX_COMPILE_CACHE=DIR`` picks the directory; ``off`` turns it off.
-* Default: ``$XDG_CACHE_HOME/mdjax/jax`` (``~/.cache/mdjax/jax``), at most :data:`MAX_BYTES`
-  (least recently used entries go first). Every compiled program is stored
+* Default: ``$XDG_CACHE_HOME/mdjax/jax`` (``~/.cache/mdjax/jax``), without a size bound (JAX's
+  least-recently-used eviction keeps access-time files that processes sharing the directory race
+  on, e.g. ``reproduce``'s workers: delete the directory to reclaim the space; a run of
+  ``experiments/bench_eval_gen.py`` adds a few MB). Every compiled program is stored
   (:data:`MIN_COMPILE_SECONDS` = 0): ``eval gen``'s summary alone compiles ~100 small eager
   operations (about 8 s on the real-scan benchmark), each well under JAX's default 1 s threshold.
 * ``mdjax reproduce`` keeps its own cache inside the run directory unless a directory was named.
@@ -19,7 +21,6 @@ import os
 from pathlib import Path
 
 ENV = "MDJAX_COMPILE_CACHE"
-MAX_BYTES = 2 * 1024 ** 3
 MIN_COMPILE_SECONDS = 0.0
 _OFF = {"off", "none", "0", "false", "no"}
 _state = {"explicit": False}
@@ -49,7 +50,6 @@ def configure(value: str | None) -> Path | None:
         return None  # an unwritable home: run without the cache rather than fail
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
-    jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
     return path
 
 

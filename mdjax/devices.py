@@ -20,8 +20,8 @@ bit for bit (each task's arithmetic is unchanged).
 * Independent calls of one kernel (the roadmap's edge-check blocks) are dealt
   out round-robin over the devices (:func:`replicas`) instead of split by a mesh.
 * Worker processes that themselves run beside each other (``reproduce
-  --workers``) are started with ``MDJAX_CPU_DEVICES=1``: the processes
-  already fill the cores.
+  --workers``, Ray workers) are started with ``MDJAX_CPU_DEVICES=1``: the
+  processes already fill the cores.
 """
 
 from __future__ import annotations
@@ -147,6 +147,12 @@ def over_tasks(fn, mesh, mapped: tuple, shared: tuple = (), **static):
     if mesh is None:
         return fn(*mapped, *shared, **static)
     return _sharded(fn, mesh, len(mapped), len(shared), tuple(sorted(static.items())))(*mapped, *shared)
+
+
+def one_device_env() -> dict:
+    """The environment variables that give a child process one host device (for Ray's runtime_env)."""
+    flags = re.sub(rf"\s*{_FLAG}=\d+", "", os.environ.get("XLA_FLAGS", "")).strip()
+    return {ENV: "1", "XLA_FLAGS": flags}
 
 
 @contextlib.contextmanager

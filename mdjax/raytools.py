@@ -33,15 +33,19 @@ def connect(address: str, *, field: str = "--ray") -> bool:
     ray = ray_module(field)
     if ray.is_initialized():
         return False
+    from mdjax.devices import one_device_env
+
+    # Ray runs a worker per core: one JAX host device each (mdjax.devices)
+    env = {"env_vars": one_device_env()}
     if address == "auto":
         try:
-            ray.init(address="auto", include_dashboard=False, log_to_driver=False)
+            ray.init(address="auto", include_dashboard=False, log_to_driver=False, runtime_env=env)
             return False
         except ConnectionError:
-            ray.init(include_dashboard=False, log_to_driver=False)
+            ray.init(include_dashboard=False, log_to_driver=False, runtime_env=env)
             return True
     try:
-        ray.init(address=address, log_to_driver=False)
+        ray.init(address=address, log_to_driver=False, runtime_env=env)
     except (ConnectionError, ValueError, RuntimeError) as e:
         fail(field, "the address of a running Ray cluster", f"{address!r} ({e})")
     return False

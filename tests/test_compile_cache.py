@@ -9,53 +9,51 @@ import sys
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
 from mdjax import compile_cache
+from mdjax.cli import app
 from mdjax.example import write_example
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _gen(data, out, *extra, env=None):
-    cmd = [sys.executable, "-m", "mdjax.cli", *extra, "eval", "gen", "--tasks", str(data / "tasks.jsonl"),
-           "--worlds", str(data / "worlds.npz"), "--out", str(out), "--no-progress", "--chamfer", "none"]
-    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600, env=env)
+def _args(data, out):
+    return ["eval", "gen", "--tasks", str(data / "tasks.jsonl"), "--worlds", str(data / "worlds.npz"), "--out",
+            str(out), "--no-progress", "--chamfer", "none"]
 
 
-def test_off_and_unwritable(tmp_path):
+def test_off_and_unwritable(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "home-cache"))
     assert compile_cache.configure("off") is None
+    assert not (tmp_path / "home-cache").exists()  # 'off': nothing made in the default place
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(ValueError, match="--compile-cache"):
         compile_cache.configure(str(blocker / "sub"))
+    data = tmp_path / "data"
+    write_example(data, num_tasks=1, num_worlds=2, seed=2)
+    r = CliRunner().invoke(app, ["--compile-cache", str(blocker / "sub"), *_args(data, tmp_path / "a.json")])
+    assert r.exit_code == 2 and "--compile-cache" in r.output
+    assert not (tmp_path / "a.json").exists()
 
 
-def test_a_named_cache_fills_and_a_second_run_gives_the_same_report(tmp_path):
+def test_a_named_cache_fills_and_a_second_process_gives_the_same_report(tmp_path):
     data = tmp_path / "data"
     write_example(data, num_tasks=2, num_worlds=3, seed=2)
     cache = tmp_path / "cache"
-    first = _gen(data, tmp_path / "a.json", "--compile-cache", str(cache))
+    base = [sys.executable, "-m", "mdjax.cli"]
+    first = subprocess.run(base + ["--compile-cache", str(cache), *_args(data, tmp_path / "a.json")],
+                           capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert first.returncode == 0, first.stderr
-    entries = [p for p in cache.rglob("*") if p.is_file()]
+    entries = {p.name for p in cache.rglob("*") if p.is_file()}
     assert entries, "no compiled kernel was stored"
-    env = {**os.environ, compile_cache.ENV: str(cache)}
-    second = _gen(data, tmp_path / "b.json", env=env)
+    env = {**os.environ, compile_cache.ENV: str(cache)}  # the same cache named by the environment
+    second = subprocess.run(base + _args(data, tmp_path / "b.json"), capture_output=True, text=True, cwd=ROOT,
+                            timeout=600, env=env)
     assert second.returncode == 0, second.stderr
+    assert entries <= {p.name for p in cache.rglob("*") if p.is_file()}  # the same programs, read back
     a, b = (json.loads((tmp_path / n).read_text()) for n in ("a.json", "b.json"))
     for r in (a, b):
         r.pop("provenance", None)
     assert a == b
-    off = tmp_path / "off-cache"
-    third = _gen(data, tmp_path / "c.json", "--compile-cache", "off", env={**os.environ, "XDG_CACHE_HOME": str(off)})
-    assert third.returncode == 0, third.stderr
-    assert not off.exists()  # 'off': nothing written to the default place either
-
-
-def test_bad_cache_dir_is_a_usage_error(tmp_path):
-    data = tmp_path / "data"
-    write_example(data, num_tasks=1, num_worlds=2, seed=2)
-    blocker = tmp_path / "file"
-    blocker.write_text("x")
-    r = _gen(data, tmp_path / "a.json", "--compile-cache", str(blocker / "sub"))
-    assert r.returncode == 2 and "--compile-cache" in r.stderr
-    assert not (tmp_path / "a.json").exists()

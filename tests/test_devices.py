@@ -68,26 +68,41 @@ def test_children_get_one_device():
     assert one.stdout.strip() == "1", one.stderr
 
 
-def _eval(data, out, n, *extra):
+_SCRIPT = """
+import json, sys
+import mdjax, jax
+from mdjax import GenConfig, evaluate_gen, load_worlds, read_tasks
+data = sys.argv[1]
+tasks = read_tasks(data + "/tasks.jsonl")
+worlds, ids, _ = load_worlds(data + "/worlds.npz")
+out = {"devices": len(jax.devices())}
+for name, cfg in (("exact", GenConfig(task_batch=4, ks=(1, 2, 4))),
+                  ("grid_class", GenConfig(task_batch=4, ks=(1, 2, 4), chamfer="grid", d_target="class"))):
+    rep = evaluate_gen(tasks, worlds, task_ids=ids, config=cfg, progress=False)
+    out[name] = rep
+print(json.dumps(out, sort_keys=True, default=str))
+"""
+
+
+def _reports(data, n):
     env = {**os.environ, devices.ENV: str(n), "JAX_PLATFORMS": "cpu"}
     env.pop("XLA_FLAGS", None)
-    cmd = [sys.executable, "-m", "mdjax.cli", "eval", "gen", "--tasks", str(data / "tasks.jsonl"), "--worlds",
-           str(data / "worlds.npz"), "--out", str(out), "--no-progress", *extra]
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT, timeout=900)
+    r = subprocess.run([sys.executable, "-c", _SCRIPT, str(data)], env=env, capture_output=True, text=True,
+                       cwd=ROOT, timeout=900)
     assert r.returncode == 0, r.stderr
-    rep = json.loads(Path(out).read_text())
-    rep.pop("run", None)
-    rep.pop("provenance", None)
-    return rep
+    return json.loads(r.stdout.strip().splitlines()[-1])
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("extra", [(), ("--chamfer", "grid", "--d-target", "class")])
-def test_two_devices_give_the_one_device_report(tmp_path, extra):
-    """Tasks split over two host devices (a last chunk that needs padding, grid and exact Chamfer,
-    both placement calls) against the same run on one device: the same report, number for number."""
+def test_two_devices_give_the_one_device_report(tmp_path):
+    """Tasks split over two host devices (11 tasks in chunks of 4: a padded last chunk; exact and grid
+    Chamfer; d_target class, so both placement calls) against the same runs on one device: the same
+    reports, number for number."""
     data = tmp_path / "data"
     write_example(data, num_tasks=11, num_worlds=6, seed=5, density=20.0)
-    one = _eval(data, tmp_path / "one.json", 1, *extra)
-    two = _eval(data, tmp_path / "two.json", 2, *extra)
+    one, two = _reports(data, 1), _reports(data, 2)
+    assert (one.pop("devices"), two.pop("devices")) == (1, 2)
+    for name in ("exact", "grid_class"):
+        assert one[name].pop("run")["host_devices"] == 1
+        assert two[name].pop("run")["host_devices"] == 2
     assert json.dumps(one, sort_keys=True) == json.dumps(two, sort_keys=True)
