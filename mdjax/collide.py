@@ -402,7 +402,9 @@ def _occupancy_chunked(pts: np.ndarray, origin, floor_label, target_label, z_lo,
     """The three bool[N H W] grids of :func:`kernels.occupancy.occupancy_grids`, scattered
     :data:`POINT_CHUNK` rows at a time (the last chunk padded with label -1 rows, which every kernel
     drops): each cell is the OR over all rows either way, so the grids equal one call's, and the
-    compiled shapes depend on N and the grid only, not on the worlds' point count."""
+    compiled shapes depend on N and the grid only, not on the worlds' point count. With several host
+    devices (:mod:`mdjax.devices`) the worlds are split into one contiguous slice per device, each
+    scattered there; the grids are joined on the first device (per-world values: the same grids)."""
     from mdjax_kernels.common import PAD_LABEL
 
     n, m = pts.shape[0], pts.shape[1]

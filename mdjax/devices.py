@@ -72,16 +72,8 @@ def configure_host_devices() -> int | None:
 
 def task_mesh():
     """A 1-D ``Mesh`` (axis ``"tasks"``) over the local CPU devices, or None (one device, or an accelerator)."""
-    import jax
-    import numpy as np
-    from jax.sharding import Mesh
-
-    if jax.default_backend() != "cpu":
-        return None
-    devs = jax.local_devices()
-    if len(devs) <= 1:
-        return None
-    return _mesh(tuple(devs))
+    devs = cpu_devices()
+    return _mesh(tuple(devs)) if devs else None
 
 
 @functools.lru_cache(maxsize=None)
@@ -160,10 +152,10 @@ def one_device_children():
     """Processes started inside get one host device each (``MDJAX_CPU_DEVICES=1``, and the host device
     count this module added to ``XLA_FLAGS`` taken out): for workers that run beside each other."""
     saved = {k: os.environ.get(k) for k in (ENV, "XLA_FLAGS")}
-    os.environ[ENV] = "1"
-    flags = re.sub(rf"\s*{_FLAG}=\d+", "", os.environ.get("XLA_FLAGS", "")).strip()
-    if flags:
-        os.environ["XLA_FLAGS"] = flags
+    env = one_device_env()
+    os.environ[ENV] = env[ENV]
+    if env["XLA_FLAGS"]:
+        os.environ["XLA_FLAGS"] = env["XLA_FLAGS"]
     else:
         os.environ.pop("XLA_FLAGS", None)
     try:
