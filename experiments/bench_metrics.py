@@ -20,6 +20,12 @@ Two comparisons, both printed, side by side, in one run:
 * ``from d``: the K × τ grid + energy + p_det from the per-sample statistics
   (d, centres, detections), ours one jitted call vs the reference loops.
 
+Ours runs as ``eval gen`` does: each chunk's task axis split over the JAX host devices (one per core,
+:mod:`mdjax.devices`; ``host_devices`` in the JSON), and the same chunk is timed again on one device
+(``speedup_vs_numpy_one_device``). The reference reads our per-sample ``d`` from one numpy copy made
+before its timed loop (until 28c6351 it read a jax array per sample inside the loop, 0.1–0.4 ms a read,
+which inflated the reference and every speedup published before).
+
 Compile time is measured separately (first call minus a steady call); a later chunk that grows
 a buffer (a recompile) is counted in ``placement_recompiles_after_first_chunk`` and re-timed at
 steady state (its growth time is reported, not timed).
