@@ -32,14 +32,14 @@ def default_dir() -> Path:
 
 
 def configure(value: str | None) -> Path | None:
-    """Turns the cache on at ``value`` (None: the default directory; ``off``: no cache) unless a
-    cache directory is already configured in JAX. Returns the directory in use, or None."""
+    """Turns the cache on at ``value`` (a directory, created if missing; ``off``: no cache; None: the
+    default directory, unless JAX already has one configured). Returns the directory in use, or None."""
     import jax
 
     _state["explicit"] = value is not None
     if value is not None and value.strip().lower() in _OFF:
         return None
-    if jax.config.jax_compilation_cache_dir:
+    if value is None and jax.config.jax_compilation_cache_dir:  # the default never replaces a set one
         return Path(jax.config.jax_compilation_cache_dir)
     path = default_dir() if value is None else Path(value).expanduser()
     try:

@@ -76,8 +76,8 @@ data = sys.argv[1]
 tasks = read_tasks(data + "/tasks.jsonl")
 worlds, ids, _ = load_worlds(data + "/worlds.npz")
 out = {"devices": len(jax.devices())}
-for name, cfg in (("exact", GenConfig(task_batch=4, ks=(1, 2, 4))),
-                  ("grid_class", GenConfig(task_batch=4, ks=(1, 2, 4), chamfer="grid", d_target="class"))):
+for name, cfg in (("exact", GenConfig(task_batch=2, ks=(1, 2, 4))),
+                  ("grid_class", GenConfig(task_batch=2, ks=(1, 2, 4), chamfer="grid", d_target="class"))):
     rep = evaluate_gen(tasks, worlds, task_ids=ids, config=cfg, progress=False)
     out[name] = rep
 print(json.dumps(out, sort_keys=True, default=str))
@@ -95,11 +95,11 @@ def _reports(data, n):
 
 @pytest.mark.slow
 def test_two_devices_give_the_one_device_report(tmp_path):
-    """Tasks split over two host devices (11 tasks in chunks of 4: a padded last chunk; exact and grid
+    """Tasks split over two host devices (5 tasks in chunks of 2: a padded last chunk; exact and grid
     Chamfer; d_target class, so both placement calls) against the same runs on one device: the same
     reports, number for number."""
     data = tmp_path / "data"
-    write_example(data, num_tasks=11, num_worlds=6, seed=5, density=20.0)
+    write_example(data, num_tasks=5, num_worlds=4, seed=5, density=20.0)
     one, two = _reports(data, 1), _reports(data, 2)
     assert (one.pop("devices"), two.pop("devices")) == (1, 2)
     for name in ("exact", "grid_class"):

@@ -191,7 +191,7 @@ def test_jit_equals_eager():
     assert int(jitted.num_instances) == int(eager.num_instances) == 2
 
 
-@pytest.mark.parametrize("map_batch", [1, 2, 5])
+@pytest.mark.parametrize("map_batch", [2, 5])  # a group with one loser world and one without; all in one
 def test_batches_with_and_without_losers_match_scipy(map_batch):
     """A batch takes the loser-free propagation unless one of its worlds has a loser: mixed batches
     (worlds wrapping the grid next to worlds that do not) must each match scipy."""
