@@ -25,8 +25,6 @@ reference, its single-threaded default (``workers=1``).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import time
 
 import numpy as np
@@ -203,10 +201,9 @@ def main(argv=None):
     for k, v in res.items():
         print(f"{k}: {v}")
     if args.json:
-        tmp = f"{args.json}.tmp"
-        with open(tmp, "w") as f:
-            json.dump(res, f, indent=2)
-        os.replace(tmp, args.json)
+        from mdjax.io import write_json
+
+        write_json(args.json, res)
 
 
 if __name__ == "__main__":

@@ -408,29 +408,27 @@ def _occupancy_chunked(pts: np.ndarray, origin, floor_label, target_label, z_lo,
     from mdjax_kernels.common import PAD_LABEL
 
     n, m = pts.shape[0], pts.shape[1]
-    # the worlds split over the host devices (mdjax.devices), each slice scattered on its own device
-    devs = devices.cpu_devices() if n > 1 else []
-    slices = np.array_split(np.arange(n), len(devs)) if devs else [np.arange(n)]
-    slices = [sl for sl in slices if len(sl)]
-    args = (jnp.asarray(origin), floor_label, target_label, z_lo, z_hi)
-    reps = devices.replicas(args, devs[:len(slices)])
-    grids = [devices.replicas(tuple(jnp.zeros((len(sl),) + tuple(shape), bool) for _ in range(3)),
-                              [devs[i]] if devs else [])[0] for i, sl in enumerate(slices)]
-    for lo in range(0, max(m, 1), POINT_CHUNK):
-        part = pts[:, lo: lo + POINT_CHUNK]
+    # the worlds split over the host devices (mdjax.devices), one contiguous slice scattered on each
+    # (device None: the default device, as with one device)
+    devs = (devices.cpu_devices() if n > 1 else []) or [None]
+    bounds = [(int(sl[0]), int(sl[-1]) + 1) for sl in np.array_split(np.arange(n), len(devs)) if len(sl)]
+    devs = devs[:len(bounds)]
+    args = [jax.device_put((np.asarray(origin), floor_label, target_label, z_lo, z_hi), d) for d in devs]
+    grids = [jax.device_put(tuple(np.zeros((hi - lo,) + tuple(shape), bool) for _ in range(3)), d)
+             for (lo, hi), d in zip(bounds, devs)]
+    for start in range(0, max(m, 1), POINT_CHUNK):
+        part = pts[:, start: start + POINT_CHUNK]
         if part.shape[1] < POINT_CHUNK:
             full = np.zeros((n, POINT_CHUNK, 4), np.float32)
             full[..., 3] = PAD_LABEL
             full[:, : part.shape[1]] = part
             part = full
-        for i, sl in enumerate(slices):
-            chunk = part[sl[0]: sl[-1] + 1]
-            chunk = jax.device_put(chunk, devs[i]) if devs else jnp.asarray(chunk)
-            grids[i] = _scatter_chunk_jit(*grids[i], chunk, *reps[i], shape=shape, voxel=voxel)
+        for i, ((lo, hi), d) in enumerate(zip(bounds, devs)):
+            grids[i] = _scatter_chunk_jit(*grids[i], jax.device_put(part[lo:hi], d), *args[i], shape=shape,
+                                          voxel=voxel)
     if len(grids) == 1:
         return grids[0]
-    home = devs[0]
-    return tuple(jnp.concatenate([jax.device_put(g[k], home) for g in grids], 0) for k in range(3))
+    return tuple(jnp.concatenate([jax.device_put(g[k], devs[0]) for g in grids], 0) for k in range(3))
 
 
 @functools.partial(jax.jit, static_argnames=("shape", "voxel", "subdiv", "ext", "levels", "run_levels",
