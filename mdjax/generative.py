@@ -50,6 +50,7 @@ import dataclasses
 import functools
 import math
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 
 import jax
@@ -253,7 +254,7 @@ def placement_context(ctx: TaskContext, d_target: str) -> TaskContext:
     """The context the placement kernel sees: ``"instance"`` keeps only GT box 0 in ``gt_mask``."""
     if d_target == "class":
         return ctx
-    keep = jnp.arange(ctx.gt_mask.shape[-1]) == 0
+    keep = np.arange(ctx.gt_mask.shape[-1]) == 0   # numpy: a host context stays on the host
     return dataclasses.replace(ctx, gt_mask=ctx.gt_mask & keep)
 
 
@@ -441,10 +442,12 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
     """
     from tqdm.auto import tqdm
 
-    points_all = worlds.points
+    # host copies: each chunk is gathered here and placed once (a gather of a device array compiled
+    # one small program per shape and leaf)
+    points_all = np.asarray(worlds.points)
     t_total, n = points_all.shape[0], points_all.shape[1]
     vocab = worlds.vocab
-    ctx_all = task_context(tasks, vocab)
+    ctx_all = jax.tree_util.tree_map(np.asarray, task_context(tasks, vocab))
     gt_all = _gt_cloud_array(tasks, vocab, gt_size) if cfg.chamfer != "none" else None
     object_labels = vocab.object_labels
     size = cfg.task_batch
@@ -490,37 +493,61 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
     chunks = [(start_task + lo, start_task + hi) for lo, hi in _chunks(t_total - start_task, size)]
     voxel = jnp.float32(cfg.voxel)
     bar = tqdm(total=len(chunks), desc="eval gen", unit="chunk", disable=not progress, leave=False)
-    for lo, hi in chunks:
-        # every chunk has the full size (the padding repeats the last task; its rows are dropped)
-        idx = _pad_index(lo, hi, size)
-        pts = devices.put(points_all[idx], mesh)
-        ctx = devices.put(jax.tree_util.tree_map(lambda a: a[idx], ctx_all), mesh)
-        k = hi - lo
-        pl = buffers.placement(pts, placement_context(ctx, cfg.d_target), voxel, presorted, mesh)
-        state["d"][lo:hi] = np.asarray(pl.d)[:k]
-        # the energy's sample centre: the component nearest box 0, the box whose centre is the GT centre
-        pl0 = pl if cfg.d_target == "instance" else buffers.placement(
-            pts, placement_context(ctx, "instance"), voxel, presorted, mesh)
-        state["centre"][lo:hi] = np.asarray(pl0.centre)[:k]
-        state["detected"][lo:hi] = np.asarray(pl.detected)[:k]
-        state["num_instances"][lo:hi] = np.asarray(pl.num_instances)[:k]
-        state["presence"][lo:hi] = np.asarray(presence_chunk(pts, object_labels, mesh))[:k]
-        if metrics:
-            vals = metrics_chunk(pts, ctx, metrics, mesh)
-            for m in metrics:
-                state[f"metric/{m.name}"][lo:hi] = np.asarray(vals[m.name])[:k]
-        if gt_all is not None:
-            gt = devices.put(gt_all[idx], mesh)
-            state["chamfer"][lo:hi] = np.asarray(chamfer_chunk(pts, gt, ctx.score_region, cfg, mesh))[:k]
-        if ckpt is not None:
-            ckpt.save(hi, state)
-        bar.update(1)
+    # Chamfer reads only the worlds and the GT clouds: each chunk's is started first, on a side
+    # thread, so its compile (eval gen's largest, ~3 s) runs beside the placement's on the other core
+    # (compiles release the GIL); the same programs on the same inputs, so the same numbers
+    side = ThreadPoolExecutor(1, thread_name_prefix="mdjax-chamfer") if gt_all is not None else None
+    try:
+        for lo, hi in chunks:
+            _chunk_statistics(lo, hi, size, points_all, ctx_all, gt_all, buffers, cfg, metrics, object_labels,
+                              voxel, presorted, mesh, side, state)
+            if ckpt is not None:
+                ckpt.save(hi, state)
+            bar.update(1)
+    finally:
+        if side is not None:
+            side.shutdown(wait=True, cancel_futures=True)
     bar.close()
     state["_chunks_run"] = len(chunks)
     state["_devices"] = ndev
     if ckpt is not None:
         ckpt.close()
     return state
+
+
+def _chunk_statistics(lo, hi, size, points_all, ctx_all, gt_all, buffers, cfg, metrics, object_labels, voxel,
+                      presorted, mesh, side, state) -> None:
+    """Tasks ``lo:hi`` of :func:`per_sample_statistics` (padded to ``size`` tasks), into ``state``."""
+    # every chunk has the full size (the padding repeats the last task; its rows are dropped)
+    idx = _pad_index(lo, hi, size)
+    pts = devices.put(points_all[idx], mesh)
+    ctx_host = jax.tree_util.tree_map(lambda a: a[idx], ctx_all)
+    ctx = devices.put(ctx_host, mesh)
+    k = hi - lo
+    cham = None
+    if gt_all is not None:
+        gt = devices.put(gt_all[idx], mesh)
+        cham = side.submit(_chamfer_host, pts, gt, ctx.score_region, cfg, mesh)
+    pl = buffers.placement(pts, devices.put(placement_context(ctx_host, cfg.d_target), mesh), voxel,
+                           presorted, mesh)
+    state["d"][lo:hi] = np.asarray(pl.d)[:k]
+    # the energy's sample centre: the component nearest box 0, the box whose centre is the GT centre
+    pl0 = pl if cfg.d_target == "instance" else buffers.placement(
+        pts, devices.put(placement_context(ctx_host, "instance"), mesh), voxel, presorted, mesh)
+    state["centre"][lo:hi] = np.asarray(pl0.centre)[:k]
+    state["detected"][lo:hi] = np.asarray(pl.detected)[:k]
+    state["num_instances"][lo:hi] = np.asarray(pl.num_instances)[:k]
+    state["presence"][lo:hi] = np.asarray(presence_chunk(pts, object_labels, mesh))[:k]
+    if metrics:
+        vals = metrics_chunk(pts, ctx, metrics, mesh)
+        for m in metrics:
+            state[f"metric/{m.name}"][lo:hi] = np.asarray(vals[m.name])[:k]
+    if cham is not None:
+        state["chamfer"][lo:hi] = cham.result()[:k]
+
+
+def _chamfer_host(pts, gt, region, cfg, mesh) -> np.ndarray:
+    return np.asarray(chamfer_chunk(pts, gt, region, cfg, mesh))
 
 
 @functools.partial(jax.jit, static_argnames=())
@@ -698,7 +725,7 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
     vol = np.array([t.search_volume is not None for t in tasks])
     if hit_key in stats and vol.any():
         hits = stats[hit_key][vol] > 0.5
-        cov = coverage_k.first_hit_coverage(jnp.asarray(hits), ks)
+        cov = _first_hit_coverage(jnp.asarray(hits), ks)
         aggregate["coverage"] = {"num_tasks": int(vol.sum()), "C_K": np.asarray(cov.coverage).tolist(),
                                  "median_first": _num(cov.median_first), "p90_first": _num(cov.p90_first),
                                  "mean_hits": _num(cov.mean_hits), "num_with_hit": int(cov.num_with_hit)}
@@ -944,6 +971,33 @@ def _reduce_np(vals, reduction):
     return {"mean": np.mean, "sum": np.sum, "min": np.min, "max": np.max}[reduction](vals, axis=1)
 
 
+@functools.partial(jax.jit, static_argnames=("num_rooms",))
+def _semantic_point(gt, model, room, alpha, *, num_rooms: int):
+    """``(D_sem, per-room KL, D_sem_uniform, one-hot rooms f32[T R])`` of the presence rates ``gt``,
+    ``model`` f32[T O] (rows of unknown rooms, -1, count nowhere): one compiled program (op by op,
+    the summary once spent ~2 s compiling some thirty small programs)."""
+    gt_c = semantic_k.room_counts(gt, room, num_rooms=num_rooms)
+    model_c = semantic_k.room_counts(model, room, num_rooms=num_rooms)
+    mask = semantic_k.rooms_present(room, num_rooms=num_rooms)
+    d, per_room = semantic_k.d_sem(gt_c, model_c, mask, alpha=alpha)
+    du, _ = semantic_k.d_sem_uniform(gt_c, mask, alpha=alpha)
+    return d, per_room, du, jax.nn.one_hot(room, num_rooms, dtype=jnp.float32)
+
+
+@jax.jit
+def _semantic_resampled(w, onehot, gt, model, alpha):
+    """``D_sem`` f32[B] for task weights ``w`` f32[B T] (a resample of tasks: each task's contribution
+    to the room counts scaled by its weight), for the task bootstrap."""
+    wr = w[:, :, None] * onehot[None]                                            # [B T R]
+    g = jnp.einsum("btr,to->bro", wr, gt)
+    mo = jnp.einsum("btr,to->bro", wr, model)
+    present = jnp.sum(wr, axis=1) > 0                                            # [B R]
+    return jax.vmap(lambda a, b, c: semantic_k.d_sem(a, b, c, alpha=alpha)[0])(g, mo, present)
+
+
+_first_hit_coverage = jax.jit(coverage_k.first_hit_coverage)
+
+
 def _semantic(tasks, presence, cfg: GenConfig, vocab: Vocabulary):
     """``(D_sem report, weighted statistic for the task bootstrap or None)``."""
     rooms = [ROOMS.index(t.room) if t.room in ROOMS else -1 for t in tasks]
@@ -958,22 +1012,12 @@ def _semantic(tasks, presence, cfg: GenConfig, vocab: Vocabulary):
             lab = np.round(t.gt_points[:, 3]).astype(int)
             gt[i] = [float((lab == l).any()) for l in labels]
         gt[i, labels.index(t.label)] = 1.0  # the queried object is present in its room
-    nr = len(ROOMS)
-    gt_c = semantic_k.room_counts(jnp.asarray(gt), room, num_rooms=nr)
-    model_c = semantic_k.room_counts(jnp.asarray(model), room, num_rooms=nr)
-    mask = semantic_k.rooms_present(room, num_rooms=nr)
-    d, per_room = semantic_k.d_sem(gt_c, model_c, mask, alpha=cfg.alpha)
-    du, _ = semantic_k.d_sem_uniform(gt_c, mask, alpha=cfg.alpha)
-    onehot = np.asarray(jax.nn.one_hot(room, nr, dtype=jnp.float32))   # [T R]; rows of unknown rooms are 0
+    d, per_room, du, onehot = _semantic_point(jnp.asarray(gt), jnp.asarray(model), room,
+                                              jnp.float32(cfg.alpha), num_rooms=len(ROOMS))
+    gt_j, model_j, alpha = jnp.asarray(gt), jnp.asarray(model), jnp.float32(cfg.alpha)
 
     def statistic(w):
-        # task weights w [B T] scale each task's contribution to the room counts (a resample of tasks)
-        wr = jnp.asarray(w, jnp.float32)[:, :, None] * jnp.asarray(onehot)[None]        # [B T R]
-        g = jnp.einsum("btr,to->bro", wr, jnp.asarray(gt))
-        mo = jnp.einsum("btr,to->bro", wr, jnp.asarray(model))
-        present = jnp.sum(wr, axis=1) > 0                                             # [B R]
-        one = jax.vmap(lambda a, b, c: semantic_k.d_sem(a, b, c, alpha=cfg.alpha)[0])
-        return np.asarray(one(g, mo, present))
+        return np.asarray(_semantic_resampled(jnp.asarray(w, jnp.float32), onehot, gt_j, model_j, alpha))
 
     return ({"D_sem": _num(d), "D_sem_uniform": _num(du),
              "D_sem_by_room": {r: _num(v) for r, v in zip(ROOMS, np.asarray(per_room))}}, statistic)
