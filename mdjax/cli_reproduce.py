@@ -36,8 +36,8 @@ def reproduce(
     # a resumed or repeated run reuses its compiled kernels from its own directory (unless one was named)
     if not compile_cache.explicit() or not jax.config.jax_compilation_cache_dir:
         jax.config.update("jax_compilation_cache_dir", str(out / "state" / "jax_cache"))
-        # every kernel, not only those compiling >= 1 s: reproduce drops the in-process executables after
-        # each source (mdjax.reproduce.generation.drop_compiled) and the next source reloads them from here
+        # every kernel, not only those compiling >= 1 s: reproduce drops the in-process executables once
+        # enough have accumulated (mdjax.reproduce.generation.drop_compiled); later sources reload from here
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
     try:

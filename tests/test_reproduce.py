@@ -152,16 +152,29 @@ def test_bad_config_names_the_field():
         RP.ReproduceConfig(methods=("ours",))           # the old name is not an alias
 
 
-def test_compiled_kernels_are_dropped_after_each_source():
-    """Executables live for one source at a time (generation.drop_compiled after each)."""
+def test_compiled_kernels_are_dropped_past_the_bound(monkeypatch):
+    """Executables accumulate across sources until more than MAX_LIVE_EXECUTABLES were compiled or
+    loaded since the last drop; then the next drop_compiled (after a source) drops them all."""
     import jax
     import jax.numpy as jnp
 
-    f = jax.jit(lambda x: x * 2 + 1)
-    f(jnp.ones(3))
-    assert f._cache_size() == 1
-    GEN.drop_compiled()
-    assert f._cache_size() == 0
+    GEN.drop_compiled(force=True)
+    x = jnp.ones(3)
+    base = GEN.live_executables()
+    monkeypatch.setattr(GEN, "MAX_LIVE_EXECUTABLES", base + 3)
+    fs = [jax.jit(lambda x, i=i: x * 2 + i) for i in range(4)]
+    for f in fs[:3]:
+        f(x)
+    assert GEN.live_executables() == base + 3      # each compile counted by the jax.monitoring listener
+    fs[0](x)                                       # a cached executable is no new one
+    assert GEN.live_executables() == base + 3
+    assert not GEN.drop_compiled()                 # at the bound: kept for the next source
+    assert all(f._cache_size() == 1 for f in fs[:3])
+    fs[3](x)
+    assert GEN.drop_compiled()                     # past it: all dropped, the counter reset
+    assert all(f._cache_size() == 0 for f in fs)
+    assert GEN.live_executables() == 0
+    assert not GEN.drop_compiled()
 
 
 def test_toy_source_runs_through_every_stage(tiny_run):

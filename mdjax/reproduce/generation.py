@@ -308,7 +308,7 @@ def gen_method(out: Path, cfg: ReproduceConfig, method: str, tasks: Sequence[Tas
     """One source's pending shards, in shard order (worlds → statistics, plans), each file written
     atomically; ``on_shard()`` after each. The padded size M is a running maximum over this source's
     shards, so the shapes (and the numbers) do not depend on which process runs the source.
-    Drops the compiled kernels at the end (:func:`drop_compiled`). Returns seconds."""
+    Then drops the compiled kernels if enough have accumulated (:func:`drop_compiled`). Returns seconds."""
     state = out / "state"
     todo, _ = _pending(state, cfg, method, g)
     m_run, seconds = 0, 0.0
@@ -365,25 +365,59 @@ def stage_gen(out: Path, cfg: ReproduceConfig, tasks: Sequence[Task], contexts: 
     return seconds
 
 
-def drop_compiled() -> None:
-    """Drops jax's in-process executables; called once after each source.
+#: Executables compiled or loaded (from the persistent cache) since the last drop, above which a
+#: finished source drops them all (:func:`drop_compiled`). XLA:CPU maps ~3-10 memory regions per
+#: executable (3.3 measured for small ones), so the live set (at most this many plus one source's,
+#: ~100-150) stays far below the kernel's 65 530 maps.
+MAX_LIVE_EXECUTABLES = 1000
+
+_LIVE = {"count": 0}
+
+
+def _count_compile(event: str, duration: float, **_) -> None:
+    if event == "/jax/core/compile/backend_compile_duration":   # a compile or a persistent-cache load
+        _LIVE["count"] += 1
+
+
+def live_executables() -> int:
+    """Executables compiled or loaded in this process since the last :func:`drop_compiled` that dropped."""
+    return _LIVE["count"]
+
+
+def drop_compiled(*, force: bool = False) -> bool:
+    """Drops jax's in-process executables when more than :data:`MAX_LIVE_EXECUTABLES` were compiled or
+    loaded since the last drop (or ``force``); called after each source. Returns whether it dropped.
 
     Why: a 45-minute full run once accumulated enough XLA:CPU executables (each with its own LLVM
-    code mappings) to reach the kernel's 65 530 memory-map limit and segfault. The count is now
-    bounded by design: within one source, the generative kernels compile once per bucketed shape
-    (task batch, N, M bucket, power-of-two placement / grid / loser capacities that only grow; one
+    code mappings) to reach the kernel's 65 530 memory-map limit and segfault. The count is bounded
+    by design: within one source, the generative kernels compile once per bucketed shape (task
+    batch, N, M bucket, power-of-two placement / grid / loser capacities that only grow; one
     grid-Chamfer capacity per (M, P, voxel): :mod:`mdjax.generative`) and the planner's per bucketed
-    grid and chunk shape (:mod:`mdjax.planning`); across sources the executables of a finished
-    source are dropped here, so the live set never exceeds one source's plus the planner's. The
-    next source reloads what it shares from the persistent compilation cache (``state/jax_cache``)
-    instead of compiling it again. (It replaced a threshold on ``/proc/self/maps``.)
+    grid and chunk shape (:mod:`mdjax.planning`); across sources, the executables are dropped once
+    the bound is passed, so the live set never exceeds it plus one source's. Until then a source
+    reuses what earlier sources compiled: dropping after every source made each source reload ~100
+    executables from the persistent cache (``state/jax_cache``), 4-5 s of a ~15-20 s quick source.
+    (It replaced a threshold on ``/proc/self/maps``.)
     """
     import gc
 
     import jax
 
+    if not force and _LIVE["count"] <= MAX_LIVE_EXECUTABLES:
+        return False
     jax.clear_caches()
     gc.collect()
+    _LIVE["count"] = 0
+    return True
+
+
+def _register_counter() -> None:
+    from jax import monitoring
+
+    monitoring.register_event_duration_secs_listener(_count_compile)
+
+
+_register_counter()
 
 
 def _qualitative_ids(tasks: Sequence[Task], count: int) -> set[str]:
