@@ -217,8 +217,17 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, fl
     # Only settled nodes store their label (one row written per iteration);
     # a tentative label is implied by (parent, parent_edge) and rebuilt when
     # the node is settled, so the loop never scatters D label rows.
+    # The next node is chosen from per-block bests (blocks of ~sqrt(V) nodes,
+    # :func:`_blocks`) instead of a scan of all V nodes per iteration (75 % of
+    # the loop's time at V = 3000): keys only improve, so an improved
+    # neighbour is merged into its block's best, and only the settled node's
+    # block is rescanned. The order (count max, then length min, then the
+    # lowest node id, as ``jnp.argmin`` breaks ties) is the same, so every
+    # output is the same as the full scan's.
     v_count, _ = nbr.shape
     w = edge_bits.shape[1]
+    bsize, nblk = _blocks(v_count)
+    iota_b = jnp.arange(bsize, dtype=jnp.int32)
     labels = jnp.zeros((v_count, w), jnp.uint32)
     count = jnp.full((v_count,), -1, jnp.int32).at[start].set(popcount(init_bits))
     dist = jnp.full((v_count,), jnp.inf, jnp.float32).at[start].set(0.0)
@@ -231,22 +240,31 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, fl
         from_parent = labels[jnp.maximum(p, 0)] & edge_bits[jnp.maximum(pedge[v], 0)]
         return jnp.where(p >= 0, from_parent, init_bits)
 
-    def select(count, dist, done):
-        score = jnp.where(done, -1, count)
-        best = jnp.max(score)
-        v = jnp.argmin(jnp.where(score == best, dist, jnp.inf))
-        return v, best
+    def best_of(score, d, idx):
+        """(score, dist, index) of the lexicographic best along the last axis: score max, then dist min,
+        then index min (jnp.argmin's first-index rule)."""
+        s = jnp.max(score, axis=-1)
+        dd = jnp.where(score == s[..., None], d, jnp.inf)
+        m = jnp.min(dd, axis=-1)
+        i = jnp.min(jnp.where(dd == m[..., None], idx, jnp.int32(v_count)), axis=-1)
+        return s, m, i
+
+    def block_best(count, dist, done, b):
+        lo = b * bsize
+        sc = jnp.where(jax.lax.dynamic_slice(done, (lo,), (bsize,)), -1,
+                       jax.lax.dynamic_slice(count, (lo,), (bsize,)))
+        return best_of(sc, jax.lax.dynamic_slice(dist, (lo,), (bsize,)), lo + iota_b)
+
+    def select(blk):
+        bc, bd, bi = blk
+        s, _, v = best_of(bc, bd, bi)
+        return v, s
 
     def cond(state):
-        # stop when no open label can reach the incumbent: a label's count
-        # bounds every success below it (strict, so length ties are kept)
         return (state[-2] > 0) & (state[-2] >= state[-1]) & (state[-2] > floor)
 
     def body(state):
-        # ``lv`` (the label of ``v``) was read at the end of the previous
-        # iteration, after its writes: every buffer here is written before it
-        # is read, so XLA updates the loop carries in place (no copies).
-        labels, count, dist, parent, pedge, done, v, lv, _, inc = state
+        labels, count, dist, parent, pedge, done, blk, v, lv, _, inc = state
         labels = jax.lax.dynamic_update_slice(labels, lv[None], (v, jnp.int32(0)))
         done = done.at[v].set(True)
         inc = jnp.maximum(inc, popcount(lv & goal_bits[v]))
@@ -262,17 +280,42 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, fl
         dist = dist.at[idx].set(d, mode="drop")
         parent = parent.at[idx].set(v.astype(jnp.int32), mode="drop")
         pedge = pedge.at[idx].set(ei, mode="drop")
-        v2, best = select(count, dist, done)
-        return labels, count, dist, parent, pedge, done, v2, label_of(v2, labels, parent, pedge), best, inc
+        # block bests: an improved node only betters its block's best (merged in); the settled node's
+        # block is rescanned (its best may have been v)
+        bc, bd, bi = blk
+        nb = jnp.where(better, ui // bsize, nblk)
+        cs, ds = count[ui], dist[ui]                   # the stored keys (one per node, whichever write won)
+        bc2 = bc.at[nb].max(jnp.where(better, cs, -1), mode="drop")
+        top = better & (cs == bc2[jnp.minimum(nb, nblk - 1)])
+        md = jnp.full((nblk,), jnp.inf, jnp.float32).at[nb].min(jnp.where(top, ds, jnp.inf), mode="drop")
+        raised = bc2 > bc
+        bd2 = jnp.where(raised, md, jnp.minimum(bd, md))
+        top2 = top & (ds == bd2[jnp.minimum(nb, nblk - 1)])
+        mi = jnp.full((nblk,), v_count, jnp.int32).at[nb].min(jnp.where(top2, ui, v_count), mode="drop")
+        bi2 = jnp.where(raised | (bd2 < bd), mi, jnp.minimum(bi, mi))
+        b = v // bsize
+        s0, d0, i0 = block_best(count, dist, done, b)
+        blk = (bc2.at[b].set(s0), bd2.at[b].set(d0), bi2.at[b].set(i0))
+        v2, best = select(blk)
+        return labels, count, dist, parent, pedge, done, blk, v2, label_of(v2, labels, parent, pedge), best, inc
 
-    v0, best0 = select(count, dist, done)
-    state = (labels, count, dist, parent, pedge, done, v0, init_bits, best0, jnp.int32(0))
+    sc0 = jnp.where(done, -1, count).reshape(nblk, bsize)
+    blk0 = best_of(sc0, dist.reshape(nblk, bsize), jnp.arange(v_count, dtype=jnp.int32).reshape(nblk, bsize))
+    v0, best0 = select(blk0)
+    state = (labels, count, dist, parent, pedge, done, blk0, v0, init_bits, best0, jnp.int32(0))
     labels, count, dist, parent, pedge, done, *_ = jax.lax.while_loop(cond, body, state)
-    # tentative nodes: rebuild their label from the (settled) parent
     rebuilt = labels[jnp.maximum(parent, 0)] & edge_bits[jnp.maximum(pedge, 0)]
     rebuilt = jnp.where((parent >= 0)[:, None], rebuilt, init_bits[None])
     labels = jnp.where((done | (count < 0))[:, None], labels, rebuilt)
     return GreedyLabels(labels, count, dist, parent, pedge)
+
+
+def _blocks(v: int):
+    """(block size, blocks): about sqrt(V) each, powers of two when V is one."""
+    b = 1 << ((max(int(v), 1).bit_length()) // 2)
+    while v % b:
+        b //= 2
+    return b, v // b
 
 
 def _candidate_inits(goal_bits: np.ndarray, init_bits: np.ndarray, refine: int) -> np.ndarray:

@@ -158,6 +158,25 @@ def test_host_twin_matches_jit():
         assert a.length == pytest.approx(b.length, rel=1e-5)
 
 
+def test_host_twin_same_path_with_length_ties():
+    """The jitted greedy settles nodes in the twin's heap order, (count max, length min, node id min),
+    also through its per-block selection (graphs of up to 300 nodes: several blocks) and with many
+    equal lengths (integer edge lengths): the same path, count and length as the heap twin."""
+    rng = np.random.default_rng(11)
+    for i in range(40):
+        v = int(rng.integers(2, 300))
+        n = int(rng.integers(1, 70))
+        edges, eb, gb, _ = random_graph(rng, v, 3 * v, n, p_goal=0.05)
+        el = rng.integers(1, 4, len(edges)).astype(np.float32)
+        init = S.full_bits_np(n)
+        nbr, eid = S.adjacency(edges, num_nodes=v)
+        start = int(rng.integers(0, v))
+        a = S.greedy_search(nbr, eid, eb, el, gb, init, start=start, refine=1)
+        b = greedy_search_host(nbr, eid, eb, el, gb, init, start=start, refine=1)
+        assert (a.count, a.length) == (b.count, b.length), i
+        np.testing.assert_array_equal(a.nodes, b.nodes, err_msg=str(i))
+
+
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), v=st.integers(1, 9), n=st.integers(1, 40),
        p_edge=st.floats(0.3, 1.0), p_goal=st.floats(0.0, 0.6), p_start=st.floats(0.0, 1.0))
