@@ -538,3 +538,40 @@ def test_fuzzed_worlds_files_load_or_fail_naming_the_field(tmp_path_factory, t, 
     with pytest.raises(ValueError) as e:
         load_worlds(d / "bad.npz")
     assert str(e.value).startswith(_CORRUPT[how][1]), str(e.value)
+
+
+_BAD_VALUES = [np.nan, np.inf, -np.inf, 2.0e4, -1.5e4, 0.5, 7.5, -2.0, 12.0, 99.0, -1.0, 3.0, 11.0]
+
+
+@given(seed=st.integers(0, 2**31 - 1), plants=st.lists(
+    st.tuples(st.integers(0, 10_000), st.integers(0, 3), st.sampled_from(_BAD_VALUES)), max_size=3),
+    pad_far=st.booleans())
+def test_points_fast_path_accepts_exactly_what_the_full_checks_accept(seed, plants, pad_far):
+    """validate.as_points' fast path (a few reductions) never accepts an array that its full checks
+    refuse, and a refused array gets the full checks' error (the first offending entry, by name)."""
+    rng = np.random.default_rng(seed)
+    from mdjax.vocab import DEFAULT_VOCAB
+
+    labels = rng.integers(-1, DEFAULT_VOCAB.num_labels, (2, 40, 1))      # valid until a plant says otherwise
+    arr = np.concatenate([rng.uniform(-20, 20, (2, 40, 3)), labels], -1)
+    arr = arr.astype(np.float32)
+    if pad_far:   # a padding row far away: finite, so accepted (only real rows are bound-checked)
+        arr[0, 0] = (3.0e4, 0.0, 0.0, -1.0)
+    flat = arr.reshape(-1)
+    for i, c, v in plants:
+        flat[(i % (flat.size // 4)) * 4 + c] = v
+
+    from unittest import mock
+
+    def outcome():
+        try:
+            return "ok", validate.as_points(arr.copy()).tobytes()
+        except ValueError as e:
+            return "error", str(e)
+
+    fast = outcome()
+    with mock.patch.object(validate, "_points_fast_ok", lambda a, vocab: False):
+        full = outcome()
+    assert fast == full
+    if not plants and not pad_far:
+        assert fast[0] == "ok"                   # the unplanted arrays are valid (the test sees both kinds)
