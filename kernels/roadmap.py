@@ -103,15 +103,19 @@ def pair_distances(nodes, *, rot_weight=ROT_WEIGHT):
     one rounded on its own, so the values are bit-identical to numpy's
     ``sqrt(dx*dx + dy*dy) + w*min(dth, 2π − dth)`` in float32.
     """
-    v = nodes.shape[0]
+    return row_distances(nodes, jnp.arange(nodes.shape[0], dtype=jnp.int32), rot_weight=rot_weight)
+
+
+def row_distances(nodes, rows, *, rot_weight=ROT_WEIGHT):
+    """f32[R V]: the rows ``rows: i32[R]`` of :func:`pair_distances` (the same values, bit for bit:
+    the same elementwise formula on the same operands), ``inf`` where ``rows[r] == j``."""
     x, y, th = nodes[:, 0], nodes[:, 1], nodes[:, 2]
-    dx = x[:, None] - x[None, :]
-    dy = y[:, None] - y[None, :]
-    dth = jnp.abs(th[:, None] - th[None, :])
+    dx = x[rows][:, None] - x[None, :]
+    dy = y[rows][:, None] - y[None, :]
+    dth = jnp.abs(th[rows][:, None] - th[None, :])
     sq = jnp.maximum(dx * dx, 0.0) + jnp.maximum(dy * dy, 0.0)
     d = jnp.sqrt(sq) + jnp.maximum(rot_weight * jnp.minimum(dth, 2 * math.pi - dth), 0.0)
-    ar = jnp.arange(v)
-    return jnp.where(ar[:, None] == ar[None, :], jnp.inf, d)
+    return jnp.where(rows[:, None] == jnp.arange(nodes.shape[0])[None, :], jnp.inf, d)
 
 
 def knn(nodes, *, k, rot_weight=ROT_WEIGHT):
@@ -125,7 +129,13 @@ def knn(nodes, *, k, rot_weight=ROT_WEIGHT):
     Returns:
       i32[V k] neighbour indices, nearest first.
     """
-    _, idx = jax.lax.top_k(-pair_distances(nodes, rot_weight=rot_weight), k)
+    return knn_rows(nodes, jnp.arange(nodes.shape[0], dtype=jnp.int32), k=k, rot_weight=rot_weight)
+
+
+def knn_rows(nodes, rows, *, k, rot_weight=ROT_WEIGHT):
+    """i32[R k]: the rows ``rows: i32[R]`` of :func:`knn` (rows are independent: a row split over
+    devices gives the same neighbours)."""
+    _, idx = jax.lax.top_k(-row_distances(nodes, rows, rot_weight=rot_weight), k)
     return idx.astype(jnp.int32)
 
 

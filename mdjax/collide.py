@@ -566,12 +566,31 @@ def check_roadmap_size(num_nodes: int, *, oversample: int = 4, num_worlds: int =
                       what="a roadmap", hint=f"{int(num_nodes)} nodes (k-NN over all node pairs)")
 
 
-@functools.partial(jax.jit, static_argnames=("num_nodes", "oversample", "k"))
-def _nodes_jit(key, start, cs, rot_weight, *, num_nodes, oversample, k):
+@functools.partial(jax.jit, static_argnames=("num_nodes", "oversample"))
+def _nodes_jit(key, start, cs, *, num_nodes, oversample):
     cand = kr.sample_nodes(key, cs.free_floor, cs.origin, num=(num_nodes - 1) * oversample, voxel=cs.grid.voxel)
     words = cs.check_words(cand)
-    nodes = kr.select_nodes(start, cand, words, num_nodes=num_nodes, num_worlds=cs.num_worlds)
-    return nodes, kr.knn(nodes, k=k, rot_weight=rot_weight)
+    return kr.select_nodes(start, cand, words, num_nodes=num_nodes, num_worlds=cs.num_worlds)
+
+
+@functools.partial(jax.jit, static_argnames=("k",))
+def _knn_rows_jit(nodes, rows, rot_weight, *, k):
+    return kr.knn_rows(nodes, rows, k=k, rot_weight=rot_weight)
+
+
+def roadmap_knn(nodes, k: int, rot_weight: float) -> np.ndarray:
+    """i32[V k] :func:`kernels.roadmap.knn` of the roadmap's nodes, its rows split evenly over the host
+    devices (:mod:`mdjax.devices`; the [V, V] distances and the top-k are most of the roadmap build),
+    side by side; one call on one device or an accelerator. The same neighbours either way."""
+    v = int(nodes.shape[0])
+    devs = devices.cpu_devices()
+    if len(devs) < 2 or v < 2 * len(devs):
+        return np.asarray(_knn_rows_jit(nodes, jnp.arange(v, dtype=jnp.int32), rot_weight, k=k))
+    per = -(-v // len(devs))
+    rows = np.minimum(np.arange(per * len(devs), dtype=np.int32), v - 1).reshape(len(devs), per)
+    reps = devices.replicas(nodes, devs)
+    parts = [_knn_rows_jit(reps[i], jax.device_put(rows[i], devs[i]), rot_weight, k=k) for i in range(len(devs))]
+    return np.concatenate([np.asarray(p) for p in parts], 0)[:v]
 
 
 #: Chunks per call of the all-edge kernel: roadmaps of any size reuse one compiled kernel.
@@ -710,9 +729,9 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
         validate.fail("start", "a pose free in at least one world", f"{st[0].tolist()} collides in all "
                       f"{cs.num_worlds} worlds")
     t0 = time.perf_counter()
-    nodes, nbrs = _nodes_jit(jax.random.PRNGKey(seed), jnp.asarray(st[0]), cs, rot_weight, num_nodes=num_nodes,
-                             oversample=oversample, k=k)
-    edges = undirected_edges(np.asarray(nbrs))
+    nodes = _nodes_jit(jax.random.PRNGKey(seed), jnp.asarray(st[0]), cs, num_nodes=num_nodes,
+                       oversample=oversample)
+    edges = undirected_edges(roadmap_knn(nodes, k, np.float32(rot_weight)))
     e = edges.shape[0]
     ep = max(EDGE_BUCKET, -(-e // EDGE_BUCKET) * EDGE_BUCKET)
     pad = ep - e

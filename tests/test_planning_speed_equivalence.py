@@ -104,7 +104,8 @@ def test_chunked_edge_checks_equal_the_one_call_kernel(worlds):
 def test_second_roadmap_of_another_task_compiles_nothing(worlds):
     """Another volume, point count and edge count: the same executables (bounded recompiles)."""
     _roadmap(worlds)
-    sizes = lambda: tuple(f._cache_size() for f in (C._chunk_hits_jit, C._goal_jit, C._nodes_jit, C._build_cspace_jit,
+    sizes = lambda: tuple(f._cache_size() for f in (C._chunk_hits_jit, C._goal_jit, C._nodes_jit, C._knn_rows_jit,
+                                                    C._build_cspace_jit,
                                                     C._scatter_chunk_jit, C._edge_geometry_jit))
     before = sizes()
     vol = SearchVolume(np.array([[0.4, 0.3], [4.4, 0.3], [4.4, 3.1], [0.4, 3.1]], np.float32),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import sys
 from collections import deque
 from pathlib import Path
@@ -261,6 +262,33 @@ def test_solvable_where_ompl_solves():
     assert all(ours for _, _, ompl, ours in rows if ompl)
     assert sum(ompl for _, _, ompl, _ in rows) >= 2
     assert not any(ours for _, gap, _, ours in rows if gap < 0.33)  # a closed door stays closed
+
+
+def test_roadmap_knn_rows_over_two_devices_equal_one_call():
+    """mdjax.collide.roadmap_knn deals the k-NN rows out over the host devices: the same neighbours as
+    one knn call (run in a child with two host devices; the test workers have one)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import os, numpy as np, jax, jax.numpy as jnp
+        from mdjax import collide as C
+        from mdjax_kernels.roadmap import knn
+        assert len(jax.devices()) == 2
+        rng = np.random.default_rng(5)
+        for v, k in ((701, 12), (64, 5), (5, 3)):
+            nodes = np.c_[rng.uniform(0, 6, v), rng.uniform(0, 5, v), rng.uniform(-3.14, 3.14, v)].astype(np.float32)
+            nodes[v // 2:v // 2 + min(20, v // 3)] = nodes[:min(20, v // 3)]
+            ref = np.asarray(jax.jit(knn, static_argnames="k")(jnp.asarray(nodes), k=k, rot_weight=np.float32(0.5)))
+            got = C.roadmap_knn(jnp.asarray(nodes), k, np.float32(0.5))
+            assert got.shape == ref.shape and np.array_equal(got, ref), v
+        print("ok")
+    """)
+    env = {**os.environ, "MDJAX_CPU_DEVICES": "2"}
+    env.pop("XLA_FLAGS", None)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr[-2000:]
 
 
 @pytest.mark.parametrize("seed", range(3))
