@@ -4,8 +4,8 @@ For one world and a queried label:
 
 1. The points with that label go into a fixed-capacity buffer of ``capacity``
    slots (static). When the world is label-sorted (``presorted=True``, the
-   layout :class:`mdjax.Worlds` builds) this is a binary search that reads
-   only the rows it visits (cost independent of M) and a slice;
+   layout :class:`mdjax.Worlds` builds) this is a two-level search that reads
+   ~M/128 + 256 rows (:func:`_label_range`) and a slice;
    otherwise a prefix-sum compaction. The true count is returned so the host
    can detect overflow and retry with a larger buffer (as jax-md does for
    neighbour lists).
@@ -90,22 +90,30 @@ def _prefix_sum(x, rows: int = 128):
     return (inner + offset[:, None]).reshape(-1)[:m]
 
 
-def _lower_bound(col, value, *, right: bool):
-    """First row ``i`` of the label-sorted ``col: f32[M]`` with ``round(col[i]) > value`` (``right``)
-    or ``>= value``: a binary search that rounds only the rows it visits (no pass over all M rows)."""
+#: Rows per block of :func:`_label_range`'s first level.
+RANGE_BLOCK = 128
+
+
+def _label_range(col, value):
+    """``(start, end)``: the rows of the label-sorted ``col: f32[M]`` whose rounded label equals ``value``
+    (numpy's ``searchsorted(round(col), value, side="left" / "right")``), in two vectorised levels: the
+    rounded labels of every :data:`RANGE_BLOCK`-th row locate each bound's block, then one block of
+    rows per bound is counted. Reads ~M/128 + 256 rows whatever M (two serial binary searches, as
+    before, cost ~5-10 % more of the placement on XLA:CPU)."""
     m = col.shape[0]
-    steps = max(1, int(m).bit_length())
-
-    def body(_, state):
-        lo, hi = state
-        mid = (lo + hi) // 2
-        v = jnp.round(col[jnp.minimum(mid, m - 1)]).astype(jnp.int32)
-        go = (v <= value) if right else (v < value)
-        go = go & (lo < hi)
-        return jnp.where(go, mid + 1, lo), jnp.where(go | (lo >= hi), hi, mid)
-
-    lo, _ = jax.lax.fori_loop(0, steps + 1, body, (jnp.int32(0), jnp.int32(m)))
-    return lo
+    s = min(RANGE_BLOCK, m)
+    value = jnp.asarray(value, jnp.int32)
+    sample = jnp.round(col[::s]).astype(jnp.int32)                       # rows 0, s, 2s, ... (static stride)
+    bounds = []
+    for right in (False, True):
+        go = lambda v: (v <= value) if right else (v < value)
+        b = jnp.sum(go(sample).astype(jnp.int32))      # sampled rows before the bound (labels ascend)
+        rows = (b - 1) * s + 1 + jnp.arange(s - 1, dtype=jnp.int32)        # the rows between two samples
+        inside = (rows < m) & (b > 0)
+        v = jnp.round(col[jnp.clip(rows, 0, m - 1)]).astype(jnp.int32)
+        first = jnp.where(b > 0, (b - 1) * s + 1, 0)
+        bounds.append(jnp.minimum(first + jnp.sum((go(v) & inside).astype(jnp.int32)), m))
+    return bounds[0], bounds[1]
 
 
 def target_slots(points, label, *, capacity: int, presorted: bool):
@@ -124,9 +132,8 @@ def target_slots(points, label, *, capacity: int, presorted: bool):
     k = jnp.arange(capacity, dtype=jnp.int32)
     label = jnp.asarray(label, jnp.int32)
     if presorted:
-        # two binary searches that read only the rows they visit (no pass over the M labels)
-        start = _lower_bound(points[:, 3], label, right=False)
-        end = _lower_bound(points[:, 3], label, right=True)
+        # a two-level search that reads ~M/128 + 256 rows (no pass over the M labels)
+        start, end = _label_range(points[:, 3], label)
         count = end - start
         idx = start + k
         live = k < count

@@ -223,3 +223,25 @@ def test_batches_with_and_without_losers_match_scipy(map_batch):
         assert not bool(out.aliased[0, i])
         assert int(out.num_instances[0, i]) == n_ref
         np.testing.assert_allclose(float(out.d[0, i]), d_ref, atol=1e-5)
+
+
+def test_label_range_equals_numpy_searchsorted():
+    """The presorted path's two-level search gives numpy's searchsorted bounds of the rounded labels,
+    for column lengths around the block size and every label value (absent ones too)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mdjax_kernels.instances import RANGE_BLOCK, _label_range
+
+    rng = np.random.default_rng(2)
+    f = jax.jit(jax.vmap(_label_range, in_axes=(None, 0)))
+    values = np.arange(-2, 14, dtype=np.int32)
+    b = RANGE_BLOCK
+    for m in (1, 2, 3, b - 1, b, b + 1, 2 * b - 1, 2 * b, 2 * b + 1, 1000, 20000):
+        for _ in range(5):
+            lab = np.sort(rng.integers(-1, 12, m)).astype(np.float32)
+            lab += rng.uniform(-0.3, 0.3, m).astype(np.float32)     # rounding decides, as in the kernel
+            lo, hi = (np.asarray(x) for x in f(jnp.asarray(lab), jnp.asarray(values)))
+            r = np.round(lab)
+            np.testing.assert_array_equal(lo, np.searchsorted(r, values, side="left"), err_msg=str(m))
+            np.testing.assert_array_equal(hi, np.searchsorted(r, values, side="right"), err_msg=str(m))
