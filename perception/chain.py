@@ -12,7 +12,8 @@ crop keep the optical viewpoint):
    (:func:`perception.floor.fit_floor`); rotate to z-up, floor at z = 0;
 4. trim the 0.20 m floor band (:func:`perception.filter.trim_near_floor`);
 5. voxel downsampling per label (:func:`perception.filter.voxel_downsample`);
-6. Open3D statistical outlier removal per sample;
+6. Open3D's statistical outlier removal per sample (its kept set; neighbours found
+   on a grid by default, :mod:`perception.outliers`);
 7. pack to ``f32[B M 4]`` (:func:`perception.pack.pack`).
 
 Every stage works on the ``pixel_stride`` grid (rows and columns
@@ -29,7 +30,7 @@ compacted floor candidates and the trim is applied on the pixel grid before
 the one gather into a ragged cloud — same results as the stage functions
 run one after another (tests/test_perception_speed_equivalence.py; on the
 benchmark batch the packed worlds are bit-identical to the earlier
-implementation). The outlier removal (Open3D) is most of the remaining time.
+implementation). The outlier removal is most of the remaining time.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ from perception.camera import Intrinsics
 from perception.filter import remove_statistical_outliers, trim_keep, voxel_downsample
 from perception.floor import FloorPlane, fit_floor, floor_frame, to_world
 from perception.lift import backproject, pixel_rays
+from perception.outliers import BACKENDS as OUTLIER_BACKENDS
 from perception.pack import Cloud, pack
 
 
@@ -68,6 +70,8 @@ class LiftSettings:
       trim_height: floor band trimmed (m).
       voxel_size: voxel edge (m); 0 disables downsampling.
       outlier_neighbors, outlier_std_ratio: statistical outlier removal; 0 neighbours disables it.
+      outlier_backend: how its neighbours are found: ``"grid"`` (numba grid k-NN) or
+        ``"open3d"`` (Open3D's KD-tree); both keep the same points (perception.outliers).
       num_points: packed M; None = the largest sample.
     """
 
@@ -86,7 +90,12 @@ class LiftSettings:
     voxel_size: float = 0.05
     outlier_neighbors: int = 20
     outlier_std_ratio: float = 2.0
+    outlier_backend: str = "grid"
     num_points: int | None = None
+
+    def __post_init__(self):
+        if self.outlier_backend not in OUTLIER_BACKENDS:
+            fail("outlier_backend", f"one of {OUTLIER_BACKENDS}", self.outlier_backend)
 
     def digest(self) -> str:
         """A short stable hash of the settings (for refusing mixed shards)."""
@@ -220,7 +229,7 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
     clock.lap("voxel")
     if settings.outlier_neighbors > 0:
         cloud = remove_statistical_outliers(cloud, neighbors=settings.outlier_neighbors,
-                                            std_ratio=settings.outlier_std_ratio)
+                                            std_ratio=settings.outlier_std_ratio, backend=settings.outlier_backend)
     clock.lap("outliers")
     points = pack(cloud, num_points=settings.num_points, vocab=vocab)
     clock.lap("pack")

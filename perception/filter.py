@@ -19,10 +19,10 @@ to reduce floating floor-adjacent geometry"): a point is *kept* iff
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 import torch
 
 from mdjax.validate import fail
+from perception import outliers
 from perception.pack import Cloud
 
 
@@ -74,36 +74,42 @@ def voxel_downsample(cloud: Cloud, *, voxel: float) -> Cloud:
     return Cloud(xyz, label, sample, cloud.num_samples)
 
 
-def remove_statistical_outliers(cloud: Cloud, *, neighbors: int = 20, std_ratio: float = 2.0) -> Cloud:
+def remove_statistical_outliers(cloud: Cloud, *, neighbors: int = 20, std_ratio: float = 2.0,
+                                backend: str = "grid") -> Cloud:
     """Open3D's statistical outlier removal, per sample, over all labels together.
 
     A point is removed when its mean distance to its ``neighbors`` nearest
     neighbours exceeds the sample's mean of that statistic by more than
     ``std_ratio`` standard deviations (``PointCloud.remove_statistical_outlier``;
-    20 and 2.0 are Open3D's documented example values). Samples with no more
-    than ``neighbors`` points are left unchanged.
+    20 and 2.0 are Open3D's documented example values; the exact rule is in
+    :mod:`perception.outliers`). Samples with no more than ``neighbors``
+    points are left unchanged.
 
-    Cost: this is most of the lifting chain (~22k voxel points per sample at
-    768 px, stride 4, 5 cm voxels: ~48 ms CPU per sample on the 2-core
-    development machine, under load). Exact alternatives measured on the
-    same clouds were slower: scipy ``cKDTree`` per sample or over the whole
-    batch (70-100 ms, 44-58 ms with a distance bound plus a fallback query;
-    its kept indices were identical), Open3D's tensor API and
-    ``core.nns`` knn/hybrid search (51-76 ms), Morton-ordered queries (no
-    change); Open3D's call keeps the GIL and runs single-threaded here, so
-    threads over samples do not help either.
+    Args:
+      cloud: ragged cloud.
+      neighbors, std_ratio: the rule's parameters.
+      backend: ``"grid"`` (numba grid k-NN, the same kept set as Open3D's) or ``"open3d"``
+        (:data:`perception.outliers.BACKENDS`).
+
+    Cost (~22k voxel points per sample at 768 px, stride 4, 5 cm voxels, the
+    2-core development machine under load): Open3D ~50 ms per sample
+    (single-threaded, GIL held); the grid backend ~30 ms on one thread
+    (experiments/bench_perception.py reports both, measured in one run).
+    Exact alternatives measured earlier were slower than Open3D: scipy
+    ``cKDTree`` (70-100 ms), Open3D's tensor ``core.nns`` (51-76 ms).
     """
     if int(neighbors) < 1 or not std_ratio > 0:
         fail("outlier parameters", "neighbors >= 1 and std_ratio > 0", (neighbors, std_ratio))
-    keep = torch.zeros(cloud.xyz.shape[0], dtype=torch.bool)
+    if backend not in outliers.BACKENDS:
+        fail("outlier_backend", f"one of {outliers.BACKENDS}", backend)
+    keep = np.zeros(cloud.xyz.shape[0], dtype=bool)
     counts = cloud.counts()
     starts = (torch.cumsum(counts, 0) - counts).tolist()
     xyz = cloud.xyz.numpy().astype(np.float64)
-    for b, (s, c) in enumerate(zip(starts, counts.tolist())):
+    for s, c in zip(starts, counts.tolist()):
         if c <= neighbors:
             keep[s:s + c] = True
             continue
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[s:s + c]))
-        _, ind = pc.remove_statistical_outlier(nb_neighbors=int(neighbors), std_ratio=float(std_ratio))
-        keep[s + torch.as_tensor(np.asarray(ind, np.int64))] = True
-    return cloud.select(keep)
+        keep[s:s + c] = outliers.statistical_keep(xyz[s:s + c], neighbors=int(neighbors), std_ratio=float(std_ratio),
+                                                  backend=backend)
+    return cloud.select(torch.from_numpy(keep))
