@@ -20,19 +20,20 @@ Backends (``LiftSettings.outlier_backend``): ``"open3d"`` calls Open3D
 ``k'`` smallest squared distances on a uniform grid and applies the same
 float64 formula in the same order:
 
-1. points are counting-sorted into cubic cells of side ``c`` over the
-   cloud's bounding box (CSR cell starts; cell count capped at ~4 n by
-   growing ``c``);
-2. for each point, the cells at Chebyshev ring ``r = 0, 1, 2, ...`` around
-   its own are scanned, cells whose box is already farther than the current
-   ``k``-th distance skipped; every unseen point lies at least
-   ``c (r + m)`` away (``m``: the point's distance to its own cell's nearest
-   face, in cells), so the search stops once the ``k``-th squared distance
-   is ``<= (c (r + m))^2`` less a relative margin of 1e-9 (ties at the
-   ``k``-th distance have equal values, so the sum is the same whichever
-   tied point is taken), or once the rings cover the grid; a point whose
-   rings pass ``MAX_RING`` (a far, isolated outlier) is compared with every
-   point instead, which is exact too;
+1. points are counting-sorted into cubic cells over the cloud's bounding
+   box (CSR cell starts), on levels of edge ``c, 3c, 9c, ...`` (``c`` about
+   1.6 x the estimated k-th neighbour distance, grown until the finest grid
+   has at most ``8 n + 64`` cells; any ``c`` is exact, only speed changes);
+2. points are visited in cell order, in chunks of ``CHUNK`` (the parallel
+   tasks); a point's search radius ``R`` starts at 1.2 x the previous
+   point's k-th distance. Every point of every cell that a ball of radius
+   ``R`` can reach (cell bounds padded by 1e-9 cells against rounding) is
+   compared, on the finest level whose cells are at least ``R / SPAN``
+   wide; if at least ``k'`` points lie within ``R``, the ``k'`` smallest
+   distances among them are the exact ``k'`` smallest of the cloud (ties at
+   the ``k'``-th distance have equal values, so the sum is the same whichever
+   tied point is taken); otherwise ``R`` grows (x1.5 to x4) and the search
+   repeats, up to the whole box, so isolated points far away are exact too;
 3. squared distances are ``(dx*dx + dy*dy) + dz*dz`` in float64, as
    nanoflann's L2 adaptor sums them (numba does not contract to FMA without
    ``fastmath``).
@@ -70,6 +71,8 @@ BACKENDS = ("grid", "open3d")
 DECISION_TOL = 1e-9
 #: the finest cell edge in units of the estimated k-th neighbour distance (speed only; any value is exact).
 CELL_RADII = 1.6
+#: most cells of the finest grid per point (memory: 8 bytes per cell and level).
+MAX_CELLS_PER_POINT = 8
 #: cell edge ratio between grid levels, and most levels.
 LEVEL_RATIO = 3.0
 LEVELS = 5
@@ -101,6 +104,8 @@ def statistical_keep(xyz: np.ndarray, *, neighbors: int, std_ratio: float, backe
     n = xyz.shape[0]
     if n == 0:
         return np.zeros(0, dtype=bool)
+    if not np.isfinite(xyz).all():
+        fail("xyz", "finite coordinates", "NaN or infinite values")
     if backend == "grid":
         a = mean_knn_distance(xyz, int(neighbors))
         keep, near = _decide(a, float(std_ratio), DECISION_TOL)
@@ -125,14 +130,14 @@ def mean_knn_distance(xyz: np.ndarray, k: int) -> np.ndarray:
     n = xyz.shape[0]
     lo = xyz.min(0)
     ext = xyz.max(0) - lo
-    c0 = _cell_edge(xyz, lo, ext, k)
+    c = _cell_edge(xyz, lo, ext, k)
+    while float(np.prod(np.floor(ext / c) + 1)) > MAX_CELLS_PER_POINT * n + 64:
+        c *= 1.25
     edges, dims = [], []
-    c = c0
-    while True:  # levels c0, 4 c0, 16 c0, ... until one cell spans the box
+    while True:  # levels c, 3c, 9c, ... until a level has at most 2 cells per axis
         d = np.floor(ext / c).astype(np.int64) + 1
-        if len(edges) == 0 or float(np.prod(d, dtype=np.float64)) <= 4.0 * n + 64:
-            edges.append(c)
-            dims.append(d)
+        edges.append(c)
+        dims.append(d)
         if int(d.max()) <= 2 or len(edges) == LEVELS:
             break
         c *= LEVEL_RATIO

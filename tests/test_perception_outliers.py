@@ -106,6 +106,19 @@ def test_duplicated_points():
     assert not keep[np.all(np.isin(x, base[:5]), axis=1)].any()  # the 31-fold points: a_i = 0
 
 
+def test_all_points_identical():
+    """Every a_i = 0: mean = std = 0, nothing kept (0 < a_i fails), decided without Open3D."""
+    assert not assert_grid_is_open3d(np.full((50, 3), 0.7)).any()
+    assert not assert_grid_is_open3d(np.full((5, 3), -2.0)).any()
+
+
+def test_non_finite_points_are_refused():
+    x = np.zeros((30, 3))
+    x[4, 1] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        statistical_keep(x, neighbors=20, std_ratio=2.0)
+
+
 @pytest.mark.parametrize("spacing", [0.1, 1.0, 0.05])
 def test_lattice_ties(spacing):
     """An integer lattice: many neighbours at exactly equal distances (the k-th is a tie), plus noise points."""
