@@ -261,9 +261,14 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, fl
         return v, s
 
     def cond(state):
+        # stop when no open label can reach the incumbent: a label's count
+        # bounds every success below it (strict, so length ties are kept)
         return (state[-2] > 0) & (state[-2] >= state[-1]) & (state[-2] > floor)
 
     def body(state):
+        # ``lv`` (the label of ``v``) was read at the end of the previous
+        # iteration, after its writes: every buffer here is written before it
+        # is read, so XLA updates the loop carries in place (no copies).
         labels, count, dist, parent, pedge, done, blk, v, lv, _, inc = state
         labels = jax.lax.dynamic_update_slice(labels, lv[None], (v, jnp.int32(0)))
         done = done.at[v].set(True)
@@ -284,13 +289,13 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, fl
         # block is rescanned (its best may have been v)
         bc, bd, bi = blk
         nb = jnp.where(better, ui // bsize, nblk)
-        cs, ds = count[ui], dist[ui]                   # the stored keys (one per node, whichever write won)
-        bc2 = bc.at[nb].max(jnp.where(better, cs, -1), mode="drop")
-        top = better & (cs == bc2[jnp.minimum(nb, nblk - 1)])
-        md = jnp.full((nblk,), jnp.inf, jnp.float32).at[nb].min(jnp.where(top, ds, jnp.inf), mode="drop")
+        c_new, d_new = count[ui], dist[ui]             # the stored keys (one per node, whichever write won)
+        bc2 = bc.at[nb].max(jnp.where(better, c_new, -1), mode="drop")
+        top = better & (c_new == bc2[jnp.minimum(nb, nblk - 1)])
+        md = jnp.full((nblk,), jnp.inf, jnp.float32).at[nb].min(jnp.where(top, d_new, jnp.inf), mode="drop")
         raised = bc2 > bc
         bd2 = jnp.where(raised, md, jnp.minimum(bd, md))
-        top2 = top & (ds == bd2[jnp.minimum(nb, nblk - 1)])
+        top2 = top & (d_new == bd2[jnp.minimum(nb, nblk - 1)])
         mi = jnp.full((nblk,), v_count, jnp.int32).at[nb].min(jnp.where(top2, ui, v_count), mode="drop")
         bi2 = jnp.where(raised | (bd2 < bd), mi, jnp.minimum(bi, mi))
         b = v // bsize
@@ -304,6 +309,7 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, fl
     v0, best0 = select(blk0)
     state = (labels, count, dist, parent, pedge, done, blk0, v0, init_bits, best0, jnp.int32(0))
     labels, count, dist, parent, pedge, done, *_ = jax.lax.while_loop(cond, body, state)
+    # tentative nodes: rebuild their label from the (settled) parent
     rebuilt = labels[jnp.maximum(parent, 0)] & edge_bits[jnp.maximum(pedge, 0)]
     rebuilt = jnp.where((parent >= 0)[:, None], rebuilt, init_bits[None])
     labels = jnp.where((done | (count < 0))[:, None], labels, rebuilt)
