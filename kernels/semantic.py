@@ -166,3 +166,23 @@ def d_sem_uniform(gt_counts, room_mask, *, alpha=1.0):
       ``(d, per_room)`` as in :func:`d_sem`.
     """
     return d_sem(gt_counts, jnp.zeros_like(gt_counts, jnp.float32), room_mask, alpha=alpha)
+
+
+def d_sem_of_tasks(gt_values, model_values, room, *, num_rooms: int, alpha=1.0):
+    """``D_sem`` from per-task class values, with the rooms that have tasks as ``R'``.
+
+    Args:
+      gt_values, model_values: f32[T O] per-task GT / model class values (see :func:`room_counts`).
+      room: i32[T] room index per task (out of range: counts nowhere).
+      num_rooms: static |R|.
+      alpha: smoothing α.
+
+    Returns:
+      ``(d, per_room, d_uniform, per_room_uniform)``: :func:`d_sem` and :func:`d_sem_uniform`.
+    """
+    gt_c = room_counts(gt_values, room, num_rooms=num_rooms)
+    model_c = room_counts(model_values, room, num_rooms=num_rooms)
+    mask = rooms_present(room, num_rooms=num_rooms)
+    d, per = d_sem(gt_c, model_c, mask, alpha=alpha)
+    du, per_u = d_sem_uniform(gt_c, mask, alpha=alpha)
+    return d, per, du, per_u

@@ -10,8 +10,8 @@ XLA executables keyed on the program, the shapes, the devices and the JAX/XLA ve
   least-recently-used eviction keeps access-time files that processes sharing the directory race
   on, e.g. ``reproduce``'s workers: delete the directory to reclaim the space; a run of
   ``experiments/bench_eval_gen.py`` adds a few MB). Every compiled program is stored
-  (:data:`MIN_COMPILE_SECONDS` = 0): ``eval gen``'s summary alone compiles ~100 small eager
-  operations (about 8 s on the real-scan benchmark), each well under JAX's default 1 s threshold.
+  (:data:`MIN_COMPILE_SECONDS` = 0): most of ``eval gen``'s ~35 programs and the planner's compile in
+  well under JAX's default 1 s threshold, and together they are seconds of every cold call.
 * ``mdjax reproduce`` keeps its own cache inside the run directory unless a directory was named.
 """
 

@@ -390,11 +390,7 @@ def semantic_kl(model, rooms: Sequence[str], gt, *, alpha: float = 1.0,
     gt_v = per_task(gt, "gt", rates=False)
     room_idx = jnp.asarray([list(room_names).index(r) for r in rooms], jnp.int32)
     nr = len(room_names)
-    gt_c = semantic_kernels.room_counts(gt_v, room_idx, num_rooms=nr)
-    model_c = semantic_kernels.room_counts(model_v, room_idx, num_rooms=nr)
-    mask = semantic_kernels.rooms_present(room_idx, num_rooms=nr)
-    d, per = semantic_kernels.d_sem(gt_c, model_c, mask, alpha=alpha)
-    du, per_u = semantic_kernels.d_sem_uniform(gt_c, mask, alpha=alpha)
+    d, per, du, per_u = semantic_kernels.d_sem_of_tasks(gt_v, model_v, room_idx, num_rooms=nr, alpha=alpha)
 
     from mdjax.formats import finite_or_none as num
 

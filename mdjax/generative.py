@@ -58,13 +58,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from mdjax_kernels import chamfer as chamfer_k
-from mdjax_kernels import coverage as coverage_k
 from mdjax_kernels import energy as energy_k
 from mdjax_kernels import opr as opr_k
 from mdjax_kernels import semantic as semantic_k
 from mdjax_kernels.events import pad_polygon
 from mdjax_kernels.instances import DEFAULT_GRID, LOSER_SLOTS, placement_batch, target_extent
 from mdjax import bounds, devices, validate
+from mdjax.estimators import _coverage_jit
 from mdjax.registry import METRICS, Metric, MetricRegistry, TaskContext, metric_values
 from mdjax.tasks import ROOMS, Task
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
@@ -725,7 +725,7 @@ def summarise(tasks: Sequence[Task], stats: dict, cfg: GenConfig, metrics: tuple
     vol = np.array([t.search_volume is not None for t in tasks])
     if hit_key in stats and vol.any():
         hits = stats[hit_key][vol] > 0.5
-        cov = _first_hit_coverage(jnp.asarray(hits), ks)
+        cov = _coverage_jit(jnp.asarray(hits), ks)   # the estimator's jitted kernel (one compile cache)
         aggregate["coverage"] = {"num_tasks": int(vol.sum()), "C_K": np.asarray(cov.coverage).tolist(),
                                  "median_first": _num(cov.median_first), "p90_first": _num(cov.p90_first),
                                  "mean_hits": _num(cov.mean_hits), "num_with_hit": int(cov.num_with_hit)}
@@ -976,11 +976,7 @@ def _semantic_point(gt, model, room, alpha, *, num_rooms: int):
     """``(D_sem, per-room KL, D_sem_uniform, one-hot rooms f32[T R])`` of the presence rates ``gt``,
     ``model`` f32[T O] (rows of unknown rooms, -1, count nowhere): one compiled program (op by op,
     the summary once spent ~2 s compiling some thirty small programs)."""
-    gt_c = semantic_k.room_counts(gt, room, num_rooms=num_rooms)
-    model_c = semantic_k.room_counts(model, room, num_rooms=num_rooms)
-    mask = semantic_k.rooms_present(room, num_rooms=num_rooms)
-    d, per_room = semantic_k.d_sem(gt_c, model_c, mask, alpha=alpha)
-    du, _ = semantic_k.d_sem_uniform(gt_c, mask, alpha=alpha)
+    d, per_room, du, _ = semantic_k.d_sem_of_tasks(gt, model, room, num_rooms=num_rooms, alpha=alpha)
     return d, per_room, du, jax.nn.one_hot(room, num_rooms, dtype=jnp.float32)
 
 
@@ -994,8 +990,6 @@ def _semantic_resampled(w, onehot, gt, model, alpha):
     present = jnp.sum(wr, axis=1) > 0                                            # [B R]
     return jax.vmap(lambda a, b, c: semantic_k.d_sem(a, b, c, alpha=alpha)[0])(g, mo, present)
 
-
-_first_hit_coverage = jax.jit(coverage_k.first_hit_coverage)
 
 
 def _semantic(tasks, presence, cfg: GenConfig, vocab: Vocabulary):
