@@ -142,9 +142,9 @@ def mean_knn_distance(xyz: np.ndarray, k: int) -> np.ndarray:
             break
         c *= LEVEL_RATIO
     edges, dims = np.array(edges), np.array(dims)
-    sx, starts, soff = _bin_levels(xyz, lo, edges, dims)
+    sx, starts, soff, order = _bin_levels(xyz, lo, edges, dims)
     with _PARALLEL_LOCK:
-        return _knn_mean(xyz, sx, starts, soff, lo, edges, dims, k, SPAN, CHUNK)
+        return _knn_mean(sx, starts, soff, order, lo, edges, dims, k, SPAN, CHUNK)
 
 
 def _cell_edge(xyz, lo, ext, k):
@@ -186,7 +186,8 @@ def _cell_of(p, lo, c, dims):
 @numba.njit(cache=True, nogil=True)
 def _bin_levels(xyz, lo, edges, dims):
     """Counting sort of the points into the cells of every level: ``sx f64[L n 3]`` (points in
-    cell order), ``starts i64[sum(cells + 1)]`` (CSR cell starts, level ``l`` from ``soff[l]``)."""
+    cell order), ``starts i64[sum(cells + 1)]`` (CSR cell starts, level ``l`` from ``soff[l]``), and
+    ``order i64[n]``, the input index of each slot of the level-0 order."""
     n = xyz.shape[0]
     nl = edges.shape[0]
     soff = np.zeros(nl + 1, np.int64)
@@ -195,6 +196,7 @@ def _bin_levels(xyz, lo, edges, dims):
     starts = np.zeros(soff[nl], np.int64)
     sx = np.empty((nl, n, 3))
     lin = np.empty(n, np.int64)
+    order = np.empty(n, np.int64)
     for l in range(nl):
         st = starts[soff[l]:soff[l + 1]]
         for i in range(n):
@@ -205,13 +207,15 @@ def _bin_levels(xyz, lo, edges, dims):
         fill = st[:-1].copy()
         for i in range(n):
             sx[l, fill[lin[i]]] = xyz[i]
+            if l == 0:
+                order[fill[lin[i]]] = i
             fill[lin[i]] += 1
-    return sx, starts, soff
+    return sx, starts, soff, order
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _knn_mean(xyz, sx, starts, soff, lo, edges, dims, k, span, chunk):
-    n = xyz.shape[0]
+def _knn_mean(sx, starts, soff, order, lo, edges, dims, k, span, chunk):
+    n = sx.shape[1]
     kk = min(k, n)
     nl = edges.shape[0]
     out = np.empty(n)
@@ -238,28 +242,9 @@ def _knn_mean(xyz, sx, starts, soff, lo, edges, dims, k, span, chunk):
             rad = 1.2 * np.sqrt(best[kk - 1]) + 1e-9 * edges[0]
     # back to input order: point t of the level-0 order is the one whose sorted slot is t
     res = np.empty(n)
-    order = _order0(xyz, lo, edges[0], dims[0])
     for t in range(n):
         res[order[t]] = out[t]
     return res
-
-
-@numba.njit(cache=True, nogil=True)
-def _order0(xyz, lo, c, dims):
-    """The input index of each slot of the level-0 cell order (the same stable counting sort)."""
-    n = xyz.shape[0]
-    st = np.zeros(dims[0] * dims[1] * dims[2] + 1, np.int64)
-    lin = np.empty(n, np.int64)
-    for i in range(n):
-        lin[i] = _cell_of(xyz[i], lo, c, dims)
-        st[lin[i] + 1] += 1
-    for j in range(1, st.shape[0]):
-        st[j] += st[j - 1]
-    order = np.empty(n, np.int64)
-    for i in range(n):
-        order[st[lin[i]]] = i
-        st[lin[i]] += 1
-    return order
 
 
 @numba.njit(cache=True, nogil=True)
