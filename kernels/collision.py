@@ -322,6 +322,30 @@ def span_table(occ, *, spans):
     return jnp.concatenate([flat, jnp.zeros((1, nw), occ.dtype), jnp.full((1, nw), 0xFFFFFFFF, occ.dtype)], 0)
 
 
+def heading_terms(configs, *, length, width):
+    """Per-pose ``(x, y, a, b, cos φ, sin φ)`` of :func:`footprint_vertices` (``φ = θ mod π/2`` and the
+    half extents ``a`` along, ``b`` across the rotated axis): the trigonometry, computed once per pose."""
+    x, y, th = configs[..., 0], configs[..., 1], configs[..., 2]
+    half_pi = 0.5 * math.pi
+    t = jnp.mod(th, math.pi)
+    swap = t >= half_pi
+    phi = jnp.where(swap, t - half_pi, t)
+    a = jnp.where(swap, 0.5 * width, 0.5 * length)
+    b = jnp.where(swap, 0.5 * length, 0.5 * width)
+    return x, y, a, b, jnp.cos(phi), jnp.sin(phi)
+
+
+def vertices_of(x, y, a, b, c, s):
+    """:func:`footprint_vertices` from :func:`heading_terms` (multiplies and adds only)."""
+    ac, as_, bc, bs = a * c, a * s, b * c, b * s
+    return (x - ac - bs, y - as_ + bc,  # L = c − a·u + b·v
+            x + ac - bs, y + as_ + bc,  # T = c + a·u + b·v
+            x + ac + bs, y + as_ - bc,  # R = c + a·u − b·v
+            x - ac + bs, y - as_ - bc,  # B = c − a·u − b·v
+            s / jnp.maximum(c, 1e-12),  # slope of L→T and B→R (along u)
+            c / jnp.maximum(s, 1e-12))  # |slope| of T→R and L→B (along v)
+
+
 def footprint_vertices(configs, *, length, width):
     """Per-pose footprint geometry in the canonical frame of :func:`slab_intervals`.
 
@@ -333,21 +357,7 @@ def footprint_vertices(configs, *, length, width):
       tuple of f32[...]: ``(xl, yl, xt, yt, xr, yr, xb, yb, m_u, m_v)`` —
       the left, top, right and bottom vertices and the two slopes.
     """
-    x, y, th = configs[..., 0], configs[..., 1], configs[..., 2]
-    half_pi = 0.5 * math.pi
-    t = jnp.mod(th, math.pi)
-    swap = t >= half_pi
-    phi = jnp.where(swap, t - half_pi, t)
-    a = jnp.where(swap, 0.5 * width, 0.5 * length)
-    b = jnp.where(swap, 0.5 * length, 0.5 * width)
-    c, s = jnp.cos(phi), jnp.sin(phi)
-    ac, as_, bc, bs = a * c, a * s, b * c, b * s
-    return (x - ac - bs, y - as_ + bc,  # L = c − a·u + b·v
-            x + ac - bs, y + as_ + bc,  # T = c + a·u + b·v
-            x + ac + bs, y + as_ - bc,  # R = c + a·u − b·v
-            x - ac + bs, y - as_ - bc,  # B = c − a·u − b·v
-            s / jnp.maximum(c, 1e-12),  # slope of L→T and B→R (along u)
-            c / jnp.maximum(s, 1e-12))  # |slope| of T→R and L→B (along v)
+    return vertices_of(*heading_terms(configs, length=length, width=width))
 
 
 def slab_row(geom, k, origin, *, voxel, eps=POS_EPS):
@@ -415,13 +425,35 @@ def slab_intervals(configs, origin, *, length, width, voxel, slabs, eps=POS_EPS)
     return tuple(jnp.stack(r) for r in zip(*rows))
 
 
+def slab_lookup_row(geom, k, origin, *, grid_shape, slabs, eps=POS_EPS, voxel):
+    """i32[...] row of the :func:`span_table` that answers slab ``k`` of each pose: the interval of
+    :func:`slab_row` as ``((span − 1)·H + i)·W + jlo``; the all-zero row ``S·H·W`` for a slab the
+    footprint misses, the all-ones row ``S·H·W + 1`` for one that leaves the grid or spans more than
+    ``slabs`` cells."""
+    h, w = grid_shape
+    zero = slabs * h * w
+    i, jlo, jhi, empty = slab_row(geom, k, origin, voxel=voxel, eps=eps)
+    span = jhi - jlo + 1
+    clamp = lambda v, lo, hi: jnp.minimum(jnp.maximum(v, lo), hi)  # (jnp.clip lowers to a slow clamp)
+    flat = ((clamp(span, 1, slabs) - 1) * h + clamp(i, 0, h - 1)) * w + clamp(jlo, 0, w - 1)
+    em = empty.astype(jnp.int32)
+    bad = ((~empty) & ((i < 0) | (i >= h) | (jlo < 0) | (jhi >= w) | (span > slabs))).astype(jnp.int32)
+    flat = flat * (1 - em) + zero * em
+    return flat * (1 - bad) + (zero + 1) * bad
+
+
 def exact_collision_words(configs, spans, origin, *, grid_shape, length, width, voxel, slabs):
     """Voxel-exact packed verdicts (sound, conservative by at most 1e-4 m).
 
     One span-table lookup per voxel slab the footprint crosses; each lookup
-    returns 32 worlds per word. The per-pose geometry is computed once and
-    the slabs run in a loop: fused into the lookups, XLA:CPU would
-    recompute the trigonometry for every slab and output word.
+    returns 32 worlds per word. Three stages, each a fusion of its own
+    (``optimization_barrier`` between them): the trigonometry once per pose
+    (:func:`heading_terms`); per slab the table row (:func:`slab_lookup_row`,
+    multiplies, adds and compares only, vectorised over poses); one gather of
+    all rows and the OR over slabs. Fused into one loop with the gathers (the
+    previous form), XLA:CPU emitted scalar code, ~2× slower; fused into the
+    rows, it recomputed the trigonometry for every slab. The verdicts are the
+    same bits either way (the same float operations in the same order).
 
     Args:
       configs: f32[B 3] poses.
@@ -435,27 +467,21 @@ def exact_collision_words(configs, spans, origin, *, grid_shape, length, width, 
       world n; all bits set when it leaves the grid (never for poses inside
       a search volume the grid was sized for).
     """
-    h, w = grid_shape
-    smax = slabs
-    zero = smax * h * w
-    geom = footprint_vertices(configs, length=length, width=width)
-
-    def body(k, acc):
-        i, jlo, jhi, empty = slab_row(geom, k, origin, voxel=voxel)
-        span = jhi - jlo + 1
-        clamp = lambda v, lo, hi: jnp.minimum(jnp.maximum(v, lo), hi)  # (jnp.clip lowers to a slow clamp)
-        flat = ((clamp(span, 1, smax) - 1) * h + clamp(i, 0, h - 1)) * w + clamp(jlo, 0, w - 1)
-        em = empty.astype(jnp.int32)
-        bad = ((~empty) & ((i < 0) | (i >= h) | (jlo < 0) | (jhi >= w) | (span > smax))).astype(jnp.int32)
-        flat = flat * (1 - em) + zero * em
-        flat = flat * (1 - bad) + (zero + 1) * bad
-        return acc | jnp.take(spans, flat, axis=0, mode="clip")
-
-    return jax.lax.fori_loop(0, slabs, body, jnp.zeros((configs.shape[0], spans.shape[-1]), jnp.uint32))
+    terms = jax.lax.optimization_barrier(heading_terms(configs, length=length, width=width))
+    rows = jax.lax.optimization_barrier(tuple(
+        slab_lookup_row(vertices_of(*terms), k, origin, grid_shape=grid_shape, slabs=slabs, voxel=voxel)
+        for k in range(slabs)))
+    words = jnp.take(spans, jnp.concatenate(rows), axis=0, mode="clip").reshape(slabs, configs.shape[0], -1)
+    words = jax.lax.optimization_barrier(words)
+    acc = words[0]
+    for k in range(1, slabs):
+        acc = acc | words[k]
+    return acc
 
 
 __all__ = [
-    "footprint_slabs", "span_table", "footprint_vertices", "slab_row", "slab_intervals",
+    "footprint_slabs", "span_table", "heading_terms", "vertices_of", "footprint_vertices", "slab_row",
+    "slab_lookup_row", "slab_intervals",
     "exact_collision_words", "WORD", "swept_offsets", "swept_rows", "sparse_table", "dilate",
     "cell_of", "collision_words", "collides", "collision_fraction"
 ]
