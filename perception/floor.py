@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
+import numpy as np
 import torch
 
 from mdjax.validate import fail
@@ -92,7 +94,7 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
     b, p = x.shape[:2]
     m = torch.ones(b, p, dtype=torch.bool) if mask is None else _checks.as_mask(
         mask if not isinstance(mask, torch.Tensor) or mask.ndim != 1 else mask[None], shape=(b, p), field="mask")
-    if not bool(torch.isfinite(x[m]).all()):
+    if not _candidates_finite(x.contiguous().numpy(), m.contiguous().numpy()):
         fail("points", "finite coordinates for every floor candidate", "NaN or inf")
     if not (threshold > 0 and max_rmse > 0):
         fail("threshold/max_rmse", "positive distances in metres", (threshold, max_rmse))
@@ -116,8 +118,7 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
     ok = length > 1e-9
     nrm = nrm / torch.where(ok, length, torch.ones_like(length))[..., None]
     off = -(nrm * pts[:, :, 0]).sum(-1)  # [B K]
-    dist = torch.einsum("bkc,bsc->bks", nrm, xs).add_(off[..., None]).abs_()
-    score = torch.where(ok, (dist < threshold).sum(-1), torch.full((b, k), -1, dtype=torch.int64))
+    score = torch.where(ok, _scores(nrm, off, xs, threshold), torch.full((b, k), -1, dtype=torch.int64))
     if bool((score.max(1).values < 0).any()):
         i = int(torch.nonzero(score.max(1).values < 0)[0])
         fail(f"floor[{i}]", "floor points that span a plane", "only collinear point triples")
@@ -132,21 +133,19 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
         msub = None
     else:
         xsub, msub = x, m
-    xr = xsub.repeat_interleave(top, dim=0)
-    mr = None if msub is None else msub.repeat_interleave(top, dim=0)
-    xrd = xr.double()
-    inl = _inliers(xr, mr, n0, h0, threshold)
+    # hypothesis j of the [B*T] planes is scored on sample j // T (no repeated float32 copy)
+    xrd = xsub.double().repeat_interleave(top, dim=0)
+    inl = _inliers(xsub, msub, n0, h0, threshold)
     for _ in range(2):
         n0, h0 = _plane_lstsq(xrd, inl, n0, h0)
-        inl = _inliers(xr, mr, n0, h0, threshold)
+        inl = _inliers(xsub, msub, n0, h0, threshold)
     pick = inl.sum(1).reshape(b, top).argmax(1) + torch.arange(b) * top
     n0, h0 = n0[pick], h0[pick]
     xd = x.double()
     inl = _inliers(x, m, n0, h0, threshold)
     for _ in range(2):
         n0, h0 = _plane_lstsq(xd, inl, n0, h0)
-        d = (x * n0[:, None]).sum(-1) + h0[:, None]
-        inl = m & (d.abs() < threshold)
+        d, inl = _plane_dist(x, m, n0, h0, threshold)
     cnt = inl.sum(1)
     rmse = torch.sqrt((d.double() ** 2 * inl).sum(1) / torch.clamp(cnt, min=1)).float()
     flip = h0 < 0
@@ -162,23 +161,113 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
     return plane
 
 
+def _scores(nrm, off, xs, threshold):
+    """``i64[B K]``: how many of the points ``xs f32[B S 3]`` lie within ``threshold`` of each plane
+    ``(nrm f32[B K 3], off f32[B K])``, i.e. ``((nrm @ xs^T + off).abs() < threshold).sum(-1)``.
+
+    The signed distances are the same float32 matrix product per sample (``torch.mm``; ``bmm``
+    computes each batch entry the same way, so the values are those of the earlier
+    ``einsum("bkc,bsc->bks")``); the offset, absolute value, comparison (with the threshold rounded
+    to float32, as torch rounds a scalar) and count are fused in one compiled pass over each
+    sample's ``[K S]`` block while it is in cache, instead of four passes over ``[B K S]``.
+    """
+    b, k = off.shape
+    out = torch.empty(b, k, dtype=torch.int64)
+    xt = xs.transpose(1, 2)
+    thr = np.float32(threshold)
+    for i in range(b):
+        _count_within(torch.mm(nrm[i], xt[i]).numpy(), off[i].contiguous().numpy(), thr, out[i].numpy())
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _count_within(dist, off, thr, out):
+    """``out[k] = #{s : |dist[k, s] + off[k]| < thr}``, float32 arithmetic (``dist f32[K S]``, ``off f32[K]``)."""
+    for h in range(dist.shape[0]):
+        o = off[h]
+        c = 0
+        for s in range(dist.shape[1]):
+            c += abs(dist[h, s] + o) < thr
+        out[h] = c
+
+
 def _compact(x, m, n):
     """The candidates of each row moved to its front, order kept: ``(f32[B P' 3], bool[B P'])``, ``P' = max n``."""
     b, p = m.shape
     width = max(1, int(n.max()))
     if width == p:
         return x, m
-    bi, pi = torch.nonzero(m, as_tuple=True)
-    pos = torch.arange(bi.shape[0]) - (torch.cumsum(n, 0) - n)[bi]
     xc = torch.zeros(b, width, 3, dtype=x.dtype)
-    xc[bi, pos] = x[bi, pi]
+    _compact_rows(x.contiguous().numpy(), m.contiguous().numpy(), xc.numpy())
     return xc, torch.arange(width)[None, :] < n[:, None]
 
 
+@numba.njit(cache=True, nogil=True)
+def _candidates_finite(x, m):
+    """Whether every candidate point (``m``) of ``x f32[B P 3]`` has finite coordinates."""
+    for b in range(x.shape[0]):
+        for i in range(x.shape[1]):
+            if m[b, i] and not (np.isfinite(x[b, i, 0]) and np.isfinite(x[b, i, 1]) and np.isfinite(x[b, i, 2])):
+                return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _compact_rows(x, m, out):
+    for b in range(x.shape[0]):
+        j = 0
+        for i in range(x.shape[1]):
+            if m[b, i]:
+                out[b, j] = x[b, i]
+                j += 1
+
+
+# The point-to-plane distances below are float32 ``((x0*n0 + x1*n1) + x2*n2) + h``: torch's
+# ``(x * n).sum(-1) + h`` over the last axis of 3 adds in that order (checked bit for bit in
+# tests/test_perception_floor_equivalence.py), and numba keeps float32 arithmetic without FMA
+# contraction. The threshold is rounded to float32, as torch rounds a Python scalar it compares
+# a float32 tensor with.
+
+
 def _inliers(x, m, n, h, threshold):
-    """``bool[B P]``: points (with ``m``, or all when None) within ``threshold`` of the planes ``(n, h)``."""
-    inl = ((x * n[:, None]).sum(-1) + h[:, None]).abs() < threshold
-    return inl if m is None else inl & m
+    """``bool[B*T P]``: points of ``x f32[B P 3]`` (with ``m bool[B P]``, or all when None) within
+    ``threshold`` of the planes ``(n f32[B*T 3], h f32[B*T])``; plane ``j`` is tested on sample ``j // T``."""
+    out = torch.empty(n.shape[0], x.shape[1], dtype=torch.bool)
+    mm = torch.ones(1, 1, dtype=torch.bool) if m is None else m.contiguous()
+    _plane_test(x.contiguous().numpy(), mm.numpy(), m is not None, n.contiguous().numpy(),
+                h.contiguous().numpy(), np.float32(threshold), out.numpy())
+    return out
+
+
+def _plane_dist(x, m, n, h, threshold):
+    """``(d f32[B P], inl bool[B P])``: signed distances of ``x f32[B P 3]`` to the planes ``(n, h)`` and
+    the candidates (``m``) within ``threshold``."""
+    d = torch.empty(x.shape[:2], dtype=torch.float32)
+    inl = torch.empty(x.shape[:2], dtype=torch.bool)
+    _plane_signed(x.contiguous().numpy(), m.contiguous().numpy(), n.contiguous().numpy(), h.contiguous().numpy(),
+                  np.float32(threshold), d.numpy(), inl.numpy())
+    return d, inl
+
+
+@numba.njit(cache=True, nogil=True)
+def _plane_test(x, m, masked, n, h, thr, out):
+    group = n.shape[0] // x.shape[0]
+    for j in range(n.shape[0]):
+        b = j // group
+        n0, n1, n2, o = n[j, 0], n[j, 1], n[j, 2], h[j]
+        for i in range(x.shape[1]):
+            v = abs(((x[b, i, 0] * n0 + x[b, i, 1] * n1) + x[b, i, 2] * n2) + o) < thr
+            out[j, i] = v and m[b, i] if masked else v
+
+
+@numba.njit(cache=True, nogil=True)
+def _plane_signed(x, m, n, h, thr, d, inl):
+    for b in range(x.shape[0]):
+        n0, n1, n2, o = n[b, 0], n[b, 1], n[b, 2], h[b]
+        for i in range(x.shape[1]):
+            v = ((x[b, i, 0] * n0 + x[b, i, 1] * n1) + x[b, i, 2] * n2) + o
+            d[b, i] = v
+            inl[b, i] = m[b, i] and abs(v) < thr
 
 
 def _plane_lstsq(xd, w, n_fallback, h_fallback):
@@ -186,8 +275,10 @@ def _plane_lstsq(xd, w, n_fallback, h_fallback):
     wd = w.to(torch.float64)
     cnt = wd.sum(1, keepdim=True)  # [B 1]
     mu = torch.bmm(wd[:, None, :], xd)[:, 0] / torch.clamp(cnt, min=1)
-    c = xd - mu[:, None]
-    cov = torch.bmm((c * wd[..., None]).transpose(1, 2), c)
+    # c = xd - mu and c * w (the same float64 values as the broadcast torch ops, in one compiled pass)
+    c, cw = torch.empty_like(xd), torch.empty_like(xd)
+    _centre(xd.numpy(), mu.numpy(), wd.numpy(), c.numpy(), cw.numpy())
+    cov = torch.bmm(cw.transpose(1, 2), c)
     _, vec = torch.linalg.eigh(cov)
     nrm = vec[..., 0]
     nrm = torch.where((nrm * n_fallback.double()).sum(-1, keepdim=True) < 0, -nrm, nrm)
@@ -195,6 +286,16 @@ def _plane_lstsq(xd, w, n_fallback, h_fallback):
     nrm = torch.where(ok[:, None], nrm, n_fallback.double())
     off = torch.where(ok, -(nrm * mu).sum(-1), h_fallback.double())
     return nrm.float(), off.float()
+
+
+@numba.njit(cache=True, nogil=True)
+def _centre(xd, mu, wd, c, cw):
+    for b in range(xd.shape[0]):
+        for i in range(xd.shape[1]):
+            for a in range(3):
+                v = xd[b, i, a] - mu[b, a]
+                c[b, i, a] = v
+                cw[b, i, a] = v * wd[b, i]
 
 
 def floor_frame(plane: FloorPlane, *, right=(1.0, 0.0, 0.0)) -> tuple[torch.Tensor, torch.Tensor]:
