@@ -609,6 +609,47 @@ def _goal_jit(nodes, target, origin, radius, *, voxel, window):
     return kr.goal_words(nodes, target, origin, radius=radius, voxel=voxel, window=window)
 
 
+def same_volume(spaces: Sequence["CSpace"], *, field: str) -> None:
+    """Refuses C-spaces that do not share grid, robot, shape and origin (``field`` named in the error)."""
+    first = spaces[0]
+    for cs in spaces:
+        if not isinstance(cs, CSpace):
+            validate.fail(field, "C-spaces from build_cspace", type(cs).__name__)
+    for cs in spaces[1:]:
+        if (cs.grid != first.grid or cs.robot != first.robot or cs.shape != first.shape
+                or not np.array_equal(np.asarray(cs.origin), np.asarray(first.origin))):
+            validate.fail(field, "C-spaces of one search volume (the same grid, robot, shape and origin)",
+                          f"grid {cs.grid}, shape {cs.shape}, origin {np.asarray(cs.origin).tolist()} against "
+                          f"{first.grid}, {first.shape}, {np.asarray(first.origin).tolist()}")
+
+
+def stack_words(spaces: Sequence["CSpace"], *, field: str = "riders") -> "CSpace":
+    """One C-space whose words are those of ``spaces`` side by side (word-aligned: space ``i`` owns words
+    ``[sum(Wd_<i), sum(Wd_<=i))``), so one kernel pass answers every space; :func:`word_ranges` splits the
+    answers again. Each world's bit is computed from that world only, so each space's bits are exactly
+    those of a pass of its own. The spaces must share grid, robot, shape and origin (C-spaces of one search
+    volume), else ``field`` is named in the error."""
+    first = spaces[0]
+    same_volume(spaces, field=field)
+    if len(spaces) == 1:
+        return first
+    cat = lambda name: jnp.concatenate([getattr(cs, name) for cs in spaces], -1)
+    words = sum(bitset.num_words(cs.num_worlds) for cs in spaces)
+    return dataclasses.replace(first, bits=None if first.bits is None else cat("bits"), runs=cat("runs"),
+                               occupied=cat("occupied"), floor=cat("floor"), target=cat("target"),
+                               num_worlds=words * kc.WORD)
+
+
+def word_ranges(spaces: Sequence["CSpace"]) -> list[tuple[int, int]]:
+    """``[lo, hi)`` word columns of each space in :func:`stack_words`."""
+    out, lo = [], 0
+    for cs in spaces:
+        hi = lo + bitset.num_words(cs.num_worlds)
+        out.append((lo, hi))
+        lo = hi
+    return out
+
+
 def check_edges(nodes, edges, edge_mask, steps, cs: "CSpace", *, trans_step: float, rot_step: float,
                 radius: float = 0.25):
     """Edge and goal bits of an edge list (no validation; used by the roadmap builders).
@@ -627,6 +668,16 @@ def check_edges(nodes, edges, edge_mask, steps, cs: "CSpace", *, trans_step: flo
     Returns:
       ``(edge_free u32[E Wd], goal u32[V Wd])``.
     """
+    return check_edges_of(nodes, edges, edge_mask, steps, [cs], trans_step=trans_step, rot_step=rot_step,
+                          radius=radius)[0]
+
+
+def check_edges_of(nodes, edges, edge_mask, steps, spaces: Sequence["CSpace"], *, trans_step: float,
+                   rot_step: float, radius: float = 0.25) -> list[tuple]:
+    """:func:`check_edges` for several C-spaces of one search volume in one pass (:func:`stack_words`):
+    the poses, their trigonometry and table rows are computed once, each lookup reads every space's
+    words. Returns ``[(edge_free, goal)]``, one pair per space, each equal to its own pass's."""
+    cs = stack_words(spaces)
     ed = np.asarray(edges, np.int64).reshape(-1, 2)
     mask = np.asarray(edge_mask, bool)
     steps = np.asarray(steps, np.int64)
@@ -649,12 +700,15 @@ def check_edges(nodes, edges, edge_mask, steps, cs: "CSpace", *, trans_step: flo
     window = int(math.ceil(radius / cs.grid.voxel)) + 1
     goal = _goal_jit(nodes_j, cs.target, cs.origin, radius, voxel=cs.grid.voxel, window=window)
     hits = np.concatenate([np.asarray(h) for h in parts], 0)[:total]
-    wd = hits.shape[1]
-    free = np.zeros((len(per), wd), np.uint32)
     real = per > 0
-    if total:
-        free[real] = ~np.bitwise_or.reduceat(hits, first[real], axis=0) & bitset.full_np(cs.num_worlds)[None]
-    return jax.device_put(free), goal
+    any_hit = np.bitwise_or.reduceat(hits, first[real], axis=0) if total else None
+    out = []
+    for space, (lo, hi) in zip(spaces, word_ranges(spaces)):
+        free = np.zeros((len(per), hi - lo), np.uint32)
+        if total:
+            free[real] = ~any_hit[:, lo:hi] & bitset.full_np(space.num_worlds)[None]
+        out.append((jax.device_put(free), goal if len(spaces) == 1 else jax.device_put(np.asarray(goal)[:, lo:hi])))
+    return out
 
 
 def undirected_edges(nbrs: np.ndarray) -> np.ndarray:
@@ -677,11 +731,19 @@ def _edge_geometry_jit(nodes, edges, trans_step, rot_step):
     return n, length, rot
 
 
-def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_K, seed: int = 0,
-                  radius: float = 0.25, trans_step: float = 0.05, rot_step: float = 0.10,
-                  oversample: int = 4, rot_weight: float = kr.ROT_WEIGHT,
-                  timings: dict | None = None) -> Roadmap:
-    """PRM in C_F with every-edge × every-world validity and per-node goal bits.
+def build_roadmap(cs: CSpace, start, **kwargs) -> Roadmap:
+    """PRM in C_F with every-edge × every-world validity and per-node goal bits: the roadmap of
+    :func:`build_roadmap_and_riders` without riders (same arguments)."""
+    return build_roadmap_and_riders(cs, start, **kwargs)[0]
+
+
+def build_roadmap_and_riders(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_K, seed: int = 0,
+                             radius: float = 0.25, trans_step: float = 0.05, rot_step: float = 0.10,
+                             oversample: int = 4, rot_weight: float = kr.ROT_WEIGHT,
+                             timings: dict | None = None, riders: Sequence[CSpace] = ()
+                             ) -> tuple[Roadmap, tuple[Roadmap, ...]]:
+    """PRM in C_F with every-edge × every-world validity and per-node goal bits, and the same
+    roadmap's bits in other C-spaces of the task (``riders``) from the same edge pass.
 
     Args:
       cs: the task's :class:`CSpace` (its ``label`` sets the goal cells).
@@ -697,13 +759,20 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
       timings: optional dict; receives wall seconds ``roadmap_build`` (node
         sampling, k-NN, edge list) and ``edge_checks`` (all edges × all
         worlds and goal bits), each synchronised with ``block_until_ready``.
+      riders: C-spaces of the same search volume whose edge and goal bits on
+        this roadmap are computed in the same pass (:func:`check_edges_of`);
+        the nodes are drawn from ``cs`` alone. Their roadmaps are in
+        the second return value, each equal to :func:`recheck_roadmap` of
+        the roadmap in that C-space.
 
     Returns:
-      :class:`Roadmap`.
+      ``(roadmap, riders' roadmaps)``: :class:`Roadmap` and a tuple of them.
     """
     import time
     if not isinstance(cs, CSpace):
         validate.fail("cspace", "a CSpace from build_cspace", type(cs).__name__)
+    riders = tuple(riders)
+    same_volume((cs,) + riders, field="riders")
     st = _as_configs(start, field="start")
     if st.shape[0] != 1:
         validate.fail("start", "one pose (x, y, theta)", f"shape {np.asarray(start).shape}")
@@ -741,17 +810,19 @@ def build_roadmap(cs: CSpace, start, *, num_nodes: int = 3000, k: int = DEFAULT_
     steps = int(n[:e].max()) + 1
     steps = -(-steps // 4) * 4
     t1 = time.perf_counter()
-    free, goal = check_edges(nodes, edges_p, mask, np.where(mask, n, 1), cs, trans_step=trans_step,
+    checked = check_edges_of(nodes, edges_p, mask, np.where(mask, n, 1), (cs,) + riders, trans_step=trans_step,
                              rot_step=rot_step, radius=radius)
     if timings is not None:
-        jax.block_until_ready((free, goal))
+        jax.block_until_ready(checked)
         timings["roadmap_build"] = t1 - t0
         timings["edge_checks"] = time.perf_counter() - t1
     live = lambda x: jnp.asarray(np.where(mask, x, 0).astype(x.dtype))
-    return Roadmap(nodes=nodes, edges=jnp.asarray(edges_p), edge_mask=jnp.asarray(mask), edge_free=free, goal=goal,
-                   length=live(length), rotation=live(rot), steps=jnp.asarray(np.where(mask, n, 1).astype(np.int32)),
-                   num_worlds=cs.num_worlds, num_edges=e,
-                   max_steps=steps, trans_step=trans_step, rot_step=rot_step)
+    rm = Roadmap(nodes=nodes, edges=jnp.asarray(edges_p), edge_mask=jnp.asarray(mask), edge_free=checked[0][0],
+                 goal=checked[0][1], length=live(length), rotation=live(rot),
+                 steps=jnp.asarray(np.where(mask, n, 1).astype(np.int32)), num_worlds=cs.num_worlds, num_edges=e,
+                 max_steps=steps, trans_step=trans_step, rot_step=rot_step)
+    return rm, tuple(dataclasses.replace(rm, edge_free=f, goal=g, num_worlds=r.num_worlds)
+                     for r, (f, g) in zip(riders, checked[1:]))
 
 
 def recheck_roadmap(rm: Roadmap, cs: CSpace, *, radius: float = 0.25) -> Roadmap:

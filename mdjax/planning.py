@@ -480,30 +480,26 @@ def _heldout(task: Task, pts: np.ndarray, split, *, config: PlanConfig, kw: dict
     return rec, {"roadmap": rm_p, "nodes": nodes}
 
 
-def _joint_recheck(rm: C.Roadmap, singles: Sequence[str], world_of: dict, vol, label, config: PlanConfig,
-                   kw: dict) -> dict:
-    """``{method: (roadmap, seconds)}``: the shared roadmap re-scored for every single-world prior at once.
-
-    The priors' worlds (one each) are stacked as the worlds of one C-space
-    (same grid, label, robot), so one all-edge pass gives every prior's bit:
-    world ``i`` of the stack is prior ``i``, checked exactly as alone (each
-    world's bit is computed from that world only). Each prior reports an
-    equal share of the pass's seconds as its ``edge_checks``.
-    """
+def _singles_cspace(singles: Sequence[str], world_of: dict, vol, label, kw: dict) -> C.CSpace | None:
+    """The single-world priors' worlds (one each) stacked as the worlds of one C-space (same grid,
+    label, robot): world ``i`` of the stack is prior ``i``, each world's bits computed from that world
+    only, so one all-edge pass gives every prior's bits exactly as a pass of its own."""
     from mdjax_kernels.common import PAD_LABEL
 
     if not singles:
-        return {}
-    t0 = time.perf_counter()
+        return None
     clouds = [np.asarray(world_of[m][0], np.float32) for m in singles]
     stack = np.zeros((len(clouds), max(len(c) for c in clouds), 4), np.float32)
     stack[..., 3] = PAD_LABEL  # pad rows: dropped by every kernel, as the unpadded world's
     for i, c in enumerate(clouds):
         stack[i, : len(c)] = c
-    cs = C.build_cspace(_checked(stack, kw), vol, label=label, require_floor=False, **kw)
-    both = _sync(C.recheck_roadmap(rm, cs, radius=config.goal_radius))
+    return C.build_cspace(_checked(stack, kw), vol, label=label, require_floor=False, **kw)
+
+
+def _split_singles(both: C.Roadmap, singles: Sequence[str], share: float) -> dict:
+    """``{method: (roadmap, seconds)}``: the roadmap of :func:`_singles_cspace` split into one roadmap
+    per prior (bit ``i`` of word 0 is prior ``i``), each reporting ``share`` seconds."""
     free, goal = np.asarray(both.edge_free), np.asarray(both.goal)
-    share = (time.perf_counter() - t0) / len(singles)
     out = {}
     for i, m in enumerate(singles):
         bit = lambda x: jnp.asarray(((x[:, :1] >> np.uint32(i)) & np.uint32(1)).astype(np.uint32))
@@ -558,22 +554,33 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     kw = dict(robot=config.robot, grid=config.grid, vocab=vocab)
     timings: dict = {}
     # Ours: C-space of all N worlds, the shared roadmap (skipped only for per-prior runs without Ours).
-    priors, rm = {}, None
+    priors, rm, joint = {}, None, {}
     timings["roadmap_build"] = 0.0
-    if "ours" in methods:
-        t0 = time.perf_counter()
-        cs_ours = _sync(C.build_cspace(_checked(pts, kw), vol, label=label, **kw))
-        t_ours_cs = time.perf_counter() - t0
-        rm_t: dict = {}
-        rm = C.build_roadmap(cs_ours, task.start, **_roadmap_kwargs(config), timings=rm_t)
-        timings["roadmap_build"] = rm_t["roadmap_build"]
-        priors["ours"] = (cs_ours, rm, {"occupancy_cspace": t_ours_cs, "edge_checks": rm_t["edge_checks"]}, None)
     xy = uniform_target_xy(region, config.seed + task_index)
     world_of = {"one_sample": pts[:1], "gt_oracle": gt[None],
                 "uniform": uniform_world(vol, label, visible, robot=config.robot, seed=config.seed + task_index,
                                          hidden=task.hidden_polygon)[None]}
     singles = [m for m in methods if m != "ours"]
-    joint = _joint_recheck(rm, singles, world_of, vol, label, config, kw) if config.roadmap == "shared" else {}
+    if "ours" in methods:
+        t0 = time.perf_counter()
+        cs_ours = _sync(C.build_cspace(_checked(pts, kw), vol, label=label, **kw))
+        t_ours_cs = time.perf_counter() - t0
+        # Under the shared roadmap the single-world priors ride on Ours' edge pass (their words read by
+        # the same lookups); the nodes are drawn from Ours' C-space alone.
+        t0 = time.perf_counter()
+        riders = ()
+        if config.roadmap == "shared" and singles:
+            riders = (_sync(_singles_cspace(singles, world_of, vol, label, kw)),)
+        t_riders_cs = time.perf_counter() - t0
+        rm_t: dict = {}
+        rm, ridden = C.build_roadmap_and_riders(cs_ours, task.start, **_roadmap_kwargs(config), timings=rm_t,
+                                                riders=riders)
+        timings["roadmap_build"] = rm_t["roadmap_build"]
+        # each prior of the pass reports an equal share of it (the singles also their stacked C-space)
+        share = rm_t["edge_checks"] / (1 + (len(singles) if ridden else 0))
+        priors["ours"] = (cs_ours, rm, {"occupancy_cspace": t_ours_cs, "edge_checks": share}, None)
+        if ridden:
+            joint = _split_singles(ridden[0], singles, share + t_riders_cs / len(singles))
     for m in singles:
         t0 = time.perf_counter()
         cs = _sync(C.build_cspace(_checked(world_of[m], kw), vol, label=label, require_floor=False, **kw))

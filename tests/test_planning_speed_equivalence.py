@@ -5,8 +5,10 @@
   (nodes, edges, edge and goal bits); so do pose verdicts.
 * Bucketed point rows, chunk tables and pose buffers: covered by the same
   comparison (the tight build pads nothing past the old sizes).
-* The joint re-check of the single-world priors (one all-edge pass over the
-  stacked worlds) equals one :func:`mdjax.collide.recheck_roadmap` per prior.
+* Riders (:func:`mdjax.collide.build_roadmap_and_riders`): the single-world
+  priors stacked in one C-space, and a C-space of 35 worlds, checked in the
+  roadmap's own edge pass, equal one :func:`mdjax.collide.recheck_roadmap`
+  each, and the roadmap itself is unchanged.
 * :func:`mdjax.collide.path_edges` without an index equals the dict lookup.
 """
 
@@ -54,16 +56,39 @@ def test_bucketed_grid_changes_no_bit(worlds, monkeypatch):
     np.testing.assert_array_equal(C.collides(poses, cs_b), C.collides(poses, cs_t))
 
 
-def test_joint_recheck_equals_one_recheck_per_prior(worlds):
+def test_riders_equal_one_recheck_per_space(worlds):
+    """The single-world priors stacked in one C-space and a 35-world C-space (two words) riding on a
+    roadmap's own edge pass: each gets the bits of its own recheck_roadmap, and the roadmap is unchanged."""
     cs, rm = _roadmap(worlds)
     kw = dict(robot=C.RobotConfig(), grid=C.GridConfig(), vocab=P.DEFAULT_VOCAB)
     world_of = {"uniform": worlds[3:4, :1700], "one_sample": worlds[:1], "gt_oracle": worlds[2:3]}
-    joint = P._joint_recheck(rm, list(world_of), world_of, VOL, TARGET, P.PlanConfig(), kw)
+    singles = P._singles_cspace(list(world_of), world_of, VOL, TARGET, kw)
+    many = C.build_cspace(pw.worlds(6, 35, num_points=2000, num_boxes=5), VOL, label=TARGET, require_floor=False)
+    rm2, (r_singles, r_many) = C.build_roadmap_and_riders(cs, START, num_nodes=120, k=8, seed=3,
+                                                          riders=(singles, many))
+    for f in ("nodes", "edges", "edge_mask", "edge_free", "goal", "length", "rotation", "steps"):
+        np.testing.assert_array_equal(np.asarray(getattr(rm2, f)), np.asarray(getattr(rm, f)), err_msg=f)
+    alone = C.recheck_roadmap(rm, many)
+    assert r_many.num_worlds == alone.num_worlds == 35 and np.asarray(r_many.edge_free).shape[1] == 2
+    np.testing.assert_array_equal(np.asarray(r_many.edge_free), np.asarray(alone.edge_free))
+    np.testing.assert_array_equal(np.asarray(r_many.goal), np.asarray(alone.goal))
+    assert 0 < np.asarray(alone.edge_free).mean() and np.asarray(alone.edge_free)[:, 1].max() < 2 ** 3
+    split = P._split_singles(r_singles, list(world_of), 0.0)
     for m, w in world_of.items():
         alone = C.recheck_roadmap(rm, C.build_cspace(w, VOL, label=TARGET, require_floor=False))
-        assert joint[m][0].num_worlds == alone.num_worlds == 1
-        np.testing.assert_array_equal(np.asarray(joint[m][0].edge_free), np.asarray(alone.edge_free))
-        np.testing.assert_array_equal(np.asarray(joint[m][0].goal), np.asarray(alone.goal))
+        assert split[m][0].num_worlds == alone.num_worlds == 1
+        np.testing.assert_array_equal(np.asarray(split[m][0].edge_free), np.asarray(alone.edge_free))
+        np.testing.assert_array_equal(np.asarray(split[m][0].goal), np.asarray(alone.goal))
+
+
+def test_rider_of_another_volume_is_refused(worlds):
+    cs, _ = _roadmap(worlds)
+    vol = SearchVolume(np.array([[0.3, 0.3], [6.7, 0.3], [6.7, 4.9], [0.3, 4.9]], np.float32),
+                       np.array([0.0, 2.0], np.float32))
+    other = C.build_cspace(worlds, vol, label=TARGET, require_floor=False)
+    assert other.shape != cs.shape
+    with pytest.raises(ValueError, match="riders"):
+        C.build_roadmap_and_riders(cs, START, num_nodes=120, k=8, seed=3, riders=(other,))
 
 
 def test_path_edges_lookup_equals_dict(worlds):
