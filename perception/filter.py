@@ -103,14 +103,11 @@ def remove_statistical_outliers(cloud: Cloud, *, neighbors: int = 20, std_ratio:
         fail("outlier parameters", "neighbors >= 1 and std_ratio > 0", (neighbors, std_ratio))
     if backend not in outliers.BACKENDS:
         fail("outlier_backend", f"one of {outliers.BACKENDS}", backend)
-    keep = np.zeros(cloud.xyz.shape[0], dtype=bool)
-    counts = cloud.counts()
-    starts = (torch.cumsum(counts, 0) - counts).tolist()
-    xyz = cloud.xyz.numpy().astype(np.float64)
-    for s, c in zip(starts, counts.tolist()):
-        if c <= neighbors:
-            keep[s:s + c] = True
-            continue
-        keep[s:s + c] = outliers.statistical_keep(xyz[s:s + c], neighbors=int(neighbors), std_ratio=float(std_ratio),
-                                                  backend=backend)
+    counts = cloud.counts().numpy()
+    keep = np.repeat(counts <= neighbors, counts)  # samples of at most `neighbors` points stay whole
+    if not keep.all():  # the other samples in one call: their neighbour searches share the threads
+        rest = ~keep
+        keep[rest] = outliers.statistical_keep_clouds(
+            cloud.xyz.numpy()[rest].astype(np.float64), np.concatenate([[0], np.cumsum(counts[counts > neighbors])]),
+            neighbors=int(neighbors), std_ratio=float(std_ratio), backend=backend)
     return cloud.select(torch.from_numpy(keep))

@@ -24,16 +24,20 @@ float64 formula in the same order:
    box (CSR cell starts), on levels of edge ``c, 3c, 9c, ...`` (``c`` about
    1.6 x the estimated k-th neighbour distance, grown until the finest grid
    has at most ``8 n + 64`` cells; any ``c`` is exact, only speed changes);
-2. points are visited in cell order, in chunks of ``CHUNK`` (the parallel
-   tasks); a point's search radius ``R`` starts at 1.2 x the previous
-   point's k-th distance. Every point of every cell that a ball of radius
-   ``R`` can reach (cell bounds padded by 1e-9 cells against rounding) is
-   compared, on the finest level whose cells are at least ``R / SPAN``
-   wide; if at least ``k'`` points lie within ``R``, the ``k'`` smallest
-   distances among them are the exact ``k'`` smallest of the cloud (ties at
-   the ``k'``-th distance have equal values, so the sum is the same whichever
-   tied point is taken); otherwise ``R`` grows (x1.5 to x4) and the search
-   repeats, up to the whole box, so isolated points far away are exact too;
+2. the queries are visited in Morton (Z-curve) order of cells of edge ``c/2``
+   (a radix sort), in chunks of ``CHUNK`` (the parallel tasks; the chunks of
+   all clouds of a batch share one parallel call); a point's search radius
+   ``R`` starts at ``GROWTH`` x the previous point's k-th distance. Every point
+   of every cell that a ball of radius ``R`` can reach (cell bounds padded by
+   1e-9 cells against rounding) is compared, on the finest level whose cells
+   are at least ``R / SPAN`` wide; if at least ``k'`` points lie within ``R``,
+   the ``k'`` smallest distances among them are the exact ``k'`` smallest of
+   the cloud (ties at the ``k'``-th distance have equal values, so the sum is
+   the same whichever tied point is taken); otherwise ``R`` grows (x1.5 to
+   x4) and the search repeats, up to the whole box, so isolated points far
+   away are exact too. The ``k'`` smallest of the distances within ``R`` are
+   put in ascending order by a bucket pass (``d / R^2`` is about uniform on a
+   surface) and an insertion sort of the nearly sorted head;
 3. squared distances are ``(dx*dx + dy*dy) + dz*dz`` in float64, as
    nanoflann's L2 adaptor sums them (numba does not contract to FMA without
    ``fastmath``).
@@ -64,6 +68,9 @@ from mdjax.validate import fail
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "workqueue"
 _PARALLEL_LOCK = threading.Lock()
+#: largest scratch buffer kept between calls (bytes).
+SCRATCH_BYTES = 256 << 20
+_SCRATCH = [np.empty(0)]
 
 #: values of ``LiftSettings.outlier_backend``.
 BACKENDS = ("grid", "open3d")
@@ -78,8 +85,10 @@ LEVEL_RATIO = 3.0
 LEVELS = 5
 #: a search of radius r uses the finest level whose cell edge is >= r / SPAN.
 SPAN = 2.0
-#: consecutive points (cell order) per parallel task; each starts its radius from the previous point's.
+#: consecutive queries (Morton order) per parallel task; each starts its radius from the previous point's.
 CHUNK = 256
+#: the next query's radius in units of the previous query's k-th distance.
+GROWTH = 1.1
 
 
 def statistical_keep(xyz: np.ndarray, *, neighbors: int, std_ratio: float, backend: str = "grid",
@@ -94,6 +103,25 @@ def statistical_keep(xyz: np.ndarray, *, neighbors: int, std_ratio: float, backe
       info: if a dict, ``info["open3d_recomputed"]`` is incremented when the grid backend
         defers a cloud to Open3D (an ``a_i`` within ``DECISION_TOL`` of the threshold).
     """
+    xyz = np.asarray(xyz)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        fail("xyz", "shape [n 3]", f"shape {xyz.shape}")
+    return statistical_keep_clouds(xyz, np.array([0, xyz.shape[0]]), neighbors=neighbors, std_ratio=std_ratio,
+                                   backend=backend, info=info)
+
+
+def statistical_keep_clouds(xyz: np.ndarray, bounds: np.ndarray, *, neighbors: int, std_ratio: float,
+                            backend: str = "grid", info: dict | None = None) -> np.ndarray:
+    """``bool[n]``: :func:`statistical_keep` of each cloud ``xyz[bounds[i]:bounds[i + 1]]``, all in one call.
+
+    With the grid backend the neighbour searches of all clouds run in one parallel call (the
+    tasks of every cloud share the threads); each cloud's statistic and decision are its own.
+
+    Args:
+      xyz: f[n 3] points in metres, the clouds one after another.
+      bounds: i[S+1] non-decreasing cloud boundaries, ``bounds[0] = 0``, ``bounds[-1] = n``.
+      neighbors, std_ratio, backend, info: as :func:`statistical_keep` (``info`` counts the clouds deferred).
+    """
     if backend not in BACKENDS:
         fail("outlier_backend", f"one of {BACKENDS}", backend)
     if int(neighbors) != neighbors or neighbors < 1 or not std_ratio > 0:
@@ -101,22 +129,30 @@ def statistical_keep(xyz: np.ndarray, *, neighbors: int, std_ratio: float, backe
     xyz = np.ascontiguousarray(xyz, dtype=np.float64)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         fail("xyz", "shape [n 3]", f"shape {xyz.shape}")
-    n = xyz.shape[0]
-    if n == 0:
-        return np.zeros(0, dtype=bool)
+    bounds = np.asarray(bounds, dtype=np.int64)
+    if bounds.ndim != 1 or bounds.shape[0] < 2 or bounds[0] != 0 or bounds[-1] != xyz.shape[0] or \
+            bool((np.diff(bounds) < 0).any()):
+        fail("bounds", f"non-decreasing cloud boundaries from 0 to {xyz.shape[0]}", bounds)
+    keep = np.zeros(xyz.shape[0], dtype=bool)
     if not np.isfinite(xyz).all():
         fail("xyz", "finite coordinates", "NaN or infinite values")
-    if backend == "grid":
-        a = mean_knn_distance(xyz, int(neighbors))
-        keep, near = _decide(a, float(std_ratio), DECISION_TOL)
-        if not near:
-            return keep
-        if info is not None:
-            info["open3d_recomputed"] = info.get("open3d_recomputed", 0) + 1
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
-    _, ind = pc.remove_statistical_outlier(nb_neighbors=int(neighbors), std_ratio=float(std_ratio))
-    keep = np.zeros(n, dtype=bool)
-    keep[np.asarray(ind, dtype=np.int64)] = True
+    todo = [i for i in range(bounds.shape[0] - 1) if bounds[i + 1] > bounds[i]]
+    if backend == "grid" and todo:
+        a = mean_knn_distances(xyz, bounds, int(neighbors))
+        left = []
+        for i in todo:
+            lo, hi = bounds[i], bounds[i + 1]
+            keep[lo:hi], near = _decide(a[lo:hi], float(std_ratio), DECISION_TOL)
+            if near:
+                left.append(i)
+                if info is not None:
+                    info["open3d_recomputed"] = info.get("open3d_recomputed", 0) + 1
+        todo = left
+    for i in todo:
+        lo, hi = bounds[i], bounds[i + 1]
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[lo:hi]))
+        _, ind = pc.remove_statistical_outlier(nb_neighbors=int(neighbors), std_ratio=float(std_ratio))
+        keep[lo + np.asarray(ind, dtype=np.int64)] = True
     return keep
 
 
@@ -127,9 +163,58 @@ def mean_knn_distance(xyz: np.ndarray, k: int) -> np.ndarray:
       xyz: f64[n 3] points in metres, n >= 1, C-contiguous.
       k: neighbours, >= 1.
     """
+    return mean_knn_distances(xyz, np.array([0, xyz.shape[0]], dtype=np.int64), k)
+
+
+def mean_knn_distances(xyz: np.ndarray, bounds: np.ndarray, k: int) -> np.ndarray:
+    """``f64[n]``: :func:`mean_knn_distance` of each cloud ``xyz[bounds[i]:bounds[i + 1]]`` (searches in one call).
+
+    Args:
+      xyz: f64[n 3] finite points in metres, C-contiguous.
+      bounds: i64[S+1] cloud boundaries (:func:`statistical_keep_clouds`); empty clouds are skipped.
+      k: neighbours, >= 1.
+    """
+    xyz = np.ascontiguousarray(xyz, dtype=np.float64)
+    bounds = np.ascontiguousarray(bounds, dtype=np.int64)
+    ns = bounds.shape[0] - 1
+    lo = np.zeros((ns, 3))
+    edges = np.ones((ns, LEVELS))
+    dims = np.ones((ns, LEVELS, 3), dtype=np.int64)
+    nlev = np.zeros(ns, dtype=np.int64)
+    for i in range(ns):
+        if bounds[i + 1] > bounds[i]:
+            lo[i], e, d = _levels(xyz[bounds[i]:bounds[i + 1]], k)
+            nlev[i] = len(e)
+            edges[i, :len(e)], dims[i, :len(e)] = e, d
+    # CSR starts of (cloud i, level l) from soff[i * LEVELS + l]
+    cells = np.where(np.arange(LEVELS)[None, :] < nlev[:, None], dims.prod(-1) + 1, 0).reshape(-1)
+    soff = np.concatenate([[0], np.cumsum(cells)]).astype(np.int64)
+    first = np.concatenate([np.arange(bounds[i], bounds[i + 1], CHUNK) for i in range(ns)] + [np.zeros(0, np.int64)])
+    cloud = np.searchsorted(bounds, first, side="right") - 1
+    tasks = np.stack([cloud, first, np.minimum(first + CHUNK, bounds[cloud + 1])], axis=1).astype(np.int64)
+    with _PARALLEL_LOCK:
+        sx, starts, order, queries = _bin_clouds(xyz, bounds, lo, edges, dims, nlev, soff,
+                                                 _scratch(LEVELS * xyz.shape[0] * 3).reshape(LEVELS, -1, 3))
+        return _knn_clouds(sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims, nlev, k, SPAN, GROWTH,
+                           numba.get_num_threads())
+
+
+def _scratch(size):
+    """A float64 buffer of ``size`` entries, reused between calls (held under ``_PARALLEL_LOCK``) up to
+    ``SCRATCH_BYTES``: the per-level copies of a batch (~40 MB for 16 clouds of 22k points) would
+    otherwise be mapped afresh by every call, and their page faults cost ~2 ms per cloud."""
+    if size * 8 > SCRATCH_BYTES:
+        return np.empty(size)
+    if _SCRATCH[0].shape[0] < size:
+        _SCRATCH[0] = np.empty(size)
+    return _SCRATCH[0][:size]
+
+
+def _levels(xyz, k):
+    """The grid levels of one cloud: ``(lo f64[3], edges f64[L], dims i64[L 3])`` (module docstring, step 1)."""
     n = xyz.shape[0]
-    lo = xyz.min(0)
-    ext = xyz.max(0) - lo
+    lo, hi = _box(xyz)
+    ext = hi - lo
     c = _cell_edge(xyz, lo, ext, k)
     while float(np.prod(np.floor(ext / c) + 1)) > MAX_CELLS_PER_POINT * n + 64:
         c *= 1.25
@@ -141,10 +226,7 @@ def mean_knn_distance(xyz: np.ndarray, k: int) -> np.ndarray:
         if int(d.max()) <= 2 or len(edges) == LEVELS:
             break
         c *= LEVEL_RATIO
-    edges, dims = np.array(edges), np.array(dims)
-    sx, starts, soff, order = _bin_levels(xyz, lo, edges, dims)
-    with _PARALLEL_LOCK:
-        return _knn_mean(sx, starts, soff, order, lo, edges, dims, k, SPAN, CHUNK)
+    return lo, np.array(edges), np.array(dims)
 
 
 def _cell_edge(xyz, lo, ext, k):
@@ -160,6 +242,19 @@ def _cell_edge(xyz, lo, ext, k):
     occ = _occupancy(xyz, lo, c, np.floor(ext / c).astype(np.int64) + 1)
     sigma = occ / (1.5 * c * c)
     return max(CELL_RADII * float(np.sqrt(k / (np.pi * sigma))), 1e-9)
+
+
+@numba.njit(cache=True, nogil=True)
+def _box(xyz):
+    """``(lo f64[3], hi f64[3])``: the bounding box of ``xyz f64[n 3]`` (n >= 1; numpy's axis-0 min/max
+    over three columns took ~0.7 ms each on 20k points)."""
+    lo = xyz[0].copy()
+    hi = xyz[0].copy()
+    for i in range(1, xyz.shape[0]):
+        for a in range(3):
+            lo[a] = min(lo[a], xyz[i, a])
+            hi[a] = max(hi[a], xyz[i, a])
+    return lo, hi
 
 
 @numba.njit(cache=True, nogil=True)
@@ -183,89 +278,138 @@ def _cell_of(p, lo, c, dims):
     return (ix * dims[1] + iy) * dims[2] + iz
 
 
-@numba.njit(cache=True, nogil=True)
-def _bin_levels(xyz, lo, edges, dims):
-    """Counting sort of the points into the cells of every level: ``sx f64[L n 3]`` (points in
-    cell order), ``starts i64[sum(cells + 1)]`` (CSR cell starts, level ``l`` from ``soff[l]``), and
-    ``order i64[n]``, the input index of each slot of the level-0 order."""
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _bin_clouds(xyz, bounds, lo, edges, dims, nlev, soff, sx):
+    """Counting sort of each cloud's points into the cells of its levels, clouds in parallel.
+
+    Returns ``sx`` (filled in: ``f64[L n 3]``, level ``l``: each cloud's points in cell order, in its
+    own ``bounds`` range), ``starts i64[soff[-1]]`` (CSR cell starts as global point positions, cloud
+    ``i`` level ``l`` from ``soff[i * L + l]``), ``order i64[n]`` (the input index of each slot of
+    the level-0 order) and ``queries i64[n]`` (each cloud's level-0 slots in Morton order of cells of
+    half the finest edge).
+    """
     n = xyz.shape[0]
-    nl = edges.shape[0]
-    soff = np.zeros(nl + 1, np.int64)
-    for l in range(nl):
-        soff[l + 1] = soff[l] + dims[l, 0] * dims[l, 1] * dims[l, 2] + 1
-    starts = np.zeros(soff[nl], np.int64)
-    sx = np.empty((nl, n, 3))
-    lin = np.empty(n, np.int64)
+    nl = edges.shape[1]
+    starts = np.zeros(soff[-1], np.int64)
     order = np.empty(n, np.int64)
-    for l in range(nl):
-        st = starts[soff[l]:soff[l + 1]]
-        for i in range(n):
-            lin[i] = _cell_of(xyz[i], lo, edges[l], dims[l])
-            st[lin[i] + 1] += 1
-        for j in range(1, st.shape[0]):
-            st[j] += st[j - 1]
-        fill = st[:-1].copy()
-        for i in range(n):
-            sx[l, fill[lin[i]]] = xyz[i]
-            if l == 0:
-                order[fill[lin[i]]] = i
-            fill[lin[i]] += 1
-    return sx, starts, soff, order
+    queries = np.empty(n, np.int64)
+    for i in numba.prange(bounds.shape[0] - 1):
+        b0, b1 = bounds[i], bounds[i + 1]
+        m = b1 - b0
+        if m == 0:
+            continue
+        lin = np.empty(m, np.int64)
+        for l in range(nlev[i]):
+            st = starts[soff[i * nl + l]:soff[i * nl + l + 1]]
+            st[0] = b0
+            for j in range(m):
+                lin[j] = _cell_of(xyz[b0 + j], lo[i], edges[i, l], dims[i, l])
+                st[lin[j] + 1] += 1
+            for j in range(1, st.shape[0]):
+                st[j] += st[j - 1]
+            fill = st[:-1].copy()
+            for j in range(m):
+                sx[l, fill[lin[j]]] = xyz[b0 + j]
+                if l == 0:
+                    order[fill[lin[j]]] = b0 + j
+                fill[lin[j]] += 1
+        _morton_order(sx[0, b0:b1], lo[i], 0.5 * edges[i, 0], queries[b0:b1])
+        for j in range(m):
+            queries[b0 + j] += b0
+    return sx, starts, order, queries
+
+
+@numba.njit(cache=True, nogil=True)
+def _morton_order(p, lo, c, out):
+    """``out``: the indices of ``p f64[m 3]`` sorted by the Z-curve key of their cells of edge ``c``
+    (10 bits per axis, clamped; ties keep index order): an LSD radix sort of 3 x 10 bits."""
+    m = p.shape[0]
+    key = np.empty(m, np.int64)
+    for j in range(m):
+        q = 0
+        for a in range(3):
+            v = min(max(int(np.floor((p[j, a] - lo[a]) / c)), 0), 1023)
+            for bit in range(10):
+                q |= ((v >> bit) & 1) << (3 * bit + a)
+        key[j] = q
+    cur = np.arange(m)
+    nxt = np.empty(m, np.int64)
+    cnt = np.empty(1025, np.int64)
+    for sh in range(0, 30, 10):
+        cnt[:] = 0
+        for j in range(m):
+            cnt[((key[cur[j]] >> sh) & 1023) + 1] += 1
+        for r in range(1, 1025):
+            cnt[r] += cnt[r - 1]
+        for j in range(m):
+            r = (key[cur[j]] >> sh) & 1023
+            nxt[cnt[r]] = cur[j]
+            cnt[r] += 1
+        cur, nxt = nxt, cur
+    out[:] = cur
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _knn_mean(sx, starts, soff, order, lo, edges, dims, k, span, chunk):
+def _knn_clouds(sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims, nlev, k, span, growth, threads):
+    """``f64[n]`` (input order): ``a_i`` of every point, each within its own cloud.
+
+    ``tasks i64[T 3]``: (cloud, first, end) runs of ``queries``; thread ``w`` takes tasks
+    ``w, w + threads, ...`` with buffers allocated once per thread.
+    """
     n = sx.shape[1]
-    kk = min(k, n)
-    nl = edges.shape[0]
+    nl = edges.shape[1]
     out = np.empty(n)
-    nchunk = (n + chunk - 1) // chunk
-    for ch in numba.prange(nchunk):
-        best = np.empty(kk)
-        buf = np.empty(n + 1)  # the branchless append writes one slot past the last kept distance
-        rad = edges[0]
-        for t in range(ch * chunk, min(n, (ch + 1) * chunk)):
-            p = sx[0, t]  # level-0 cell order: consecutive points are neighbours
-            while True:
-                lev = 0
-                while lev < nl - 1 and rad > span * edges[lev]:
-                    lev += 1
-                cnt = _within(sx[lev], starts[soff[lev]:soff[lev + 1]], p, lo, edges[lev], dims[lev], rad,
-                              best, kk, buf)
-                if cnt == kk:
-                    break
-                rad *= max(1.5, min(4.0, 1.2 * np.sqrt(kk / max(cnt, 1))))
-            s = 0.0
-            for j in range(kk):
-                s += np.sqrt(best[j])
-            out[t] = s / kk
-            rad = 1.2 * np.sqrt(best[kk - 1]) + 1e-9 * edges[0]
-    # back to input order: point t of the level-0 order is the one whose sorted slot is t
-    res = np.empty(n)
-    for t in range(n):
-        res[order[t]] = out[t]
-    return res
+    mx = 1
+    for i in range(bounds.shape[0] - 1):
+        mx = max(mx, bounds[i + 1] - bounds[i])
+    for w in numba.prange(threads):
+        buf = np.empty(mx + 1)  # the branchless append writes one slot past the last kept distance
+        key = np.empty(mx + 1, np.int64)
+        hist = np.empty(mx + 3, np.int64)
+        head = np.empty(mx + 1)
+        for task in range(w, tasks.shape[0], threads):
+            i, t0, t1 = tasks[task, 0], tasks[task, 1], tasks[task, 2]
+            kk = min(k, bounds[i + 1] - bounds[i])
+            nli = nlev[i]
+            rad = edges[i, 0]
+            for t in range(t0, t1):
+                q = queries[t]
+                px, py, pz = sx[0, q, 0], sx[0, q, 1], sx[0, q, 2]
+                while True:
+                    lev = 0
+                    while lev < nli - 1 and rad > span * edges[i, lev]:
+                        lev += 1
+                    nb = _within(sx, starts, soff[i * nl + lev], lev, px, py, pz, lo[i], edges[i, lev],
+                                 dims[i, lev, 0], dims[i, lev, 1], dims[i, lev, 2], rad, buf)
+                    if nb >= kk:
+                        break
+                    rad *= max(1.5, min(4.0, 1.2 * np.sqrt(kk / max(nb, 1))))
+                _smallest_sorted(buf, nb, kk, rad * rad, key, hist, head)
+                s = 0.0
+                for j in range(kk):
+                    s += np.sqrt(head[j])
+                out[order[q]] = s / kk
+                rad = growth * np.sqrt(head[kk - 1]) + 1e-9 * edges[i, 0]
+    return out
 
 
-@numba.njit(cache=True, nogil=True)
-def _within(sx, starts, p, lo, c, dims, rad, best, kk, buf):
-    """Fills ``best`` (ascending) with the ``kk`` smallest squared distances from ``p`` that are
-    ``<= rad^2``; returns how many it found (``kk``: certified, the module docstring).
+@numba.njit(cache=True, nogil=True, inline="always")
+def _within(sx, starts, so, lev, px, py, pz, lo, c, d0, d1, d2, rad, buf):
+    """Appends to ``buf`` the squared distances ``<= rad^2`` from ``(px, py, pz)`` to the points of
+    level ``lev`` (cell edge ``c``, dims ``d0 x d1 x d2``, CSR starts from ``starts[so]``) in the
+    cells a ball of radius ``rad`` can reach; returns how many (``>= kk``: certified, the module docstring).
 
-    Every point of the cells that a ball of radius ``rad`` can reach is compared; the
-    distances within ``rad`` are appended to ``buf`` without branches (a cell's z-run of
-    cells is one contiguous CSR range), then the ``kk`` smallest are insertion-sorted:
-    about twice as fast as inserting while scanning (mispredicted branches).
+    Every point of those cells is compared; the distances within ``rad`` are appended without
+    branches (a column's z-run of cells is one contiguous CSR range).
     """
     r2 = rad * rad
     span = rad / c * (1.0 + 1e-9) + 1e-9
-    px, py, pz = p[0], p[1], p[2]
     u0 = (px - lo[0]) / c
     u1 = (py - lo[1]) / c
     u2 = (pz - lo[2]) / c
-    x0, x1 = max(int(np.floor(u0 - span)), 0), min(int(np.floor(u0 + span)), dims[0] - 1)
-    y0, y1 = max(int(np.floor(u1 - span)), 0), min(int(np.floor(u1 + span)), dims[1] - 1)
-    z0, z1 = max(int(np.floor(u2 - span)), 0), min(int(np.floor(u2 + span)), dims[2] - 1)
+    x0, x1 = max(int(np.floor(u0 - span)), 0), min(int(np.floor(u0 + span)), d0 - 1)
+    y0, y1 = max(int(np.floor(u1 - span)), 0), min(int(np.floor(u1 + span)), d1 - 1)
+    z0, z1 = max(int(np.floor(u2 - span)), 0), min(int(np.floor(u2 + span)), d2 - 1)
     cc = c * c
     nb = 0
     for ix in range(x0, x1 + 1):
@@ -274,31 +418,54 @@ def _within(sx, starts, p, lo, c, dims, rad, best, kk, buf):
             gy = _gap(iy, u1)
             if (gx * gx + gy * gy) * cc > r2:
                 continue
-            base = (ix * dims[1] + iy) * dims[2]
+            base = so + (ix * d1 + iy) * d2
             for j in range(starts[base + z0], starts[base + z1 + 1]):
-                dx = sx[j, 0] - px
-                dy = sx[j, 1] - py
-                dz = sx[j, 2] - pz
+                dx = sx[lev, j, 0] - px
+                dy = sx[lev, j, 1] - py
+                dz = sx[lev, j, 2] - pz
                 d = (dx * dx + dy * dy) + dz * dz
                 buf[nb] = d
                 nb += d <= r2
-    if nb < kk:
-        return nb
-    cnt = 0
-    for a in range(nb):
-        d = buf[a]
-        if cnt < kk:
-            m = cnt
-            cnt += 1
-        elif d < best[kk - 1]:
-            m = kk - 1
-        else:
-            continue
-        while m > 0 and best[m - 1] > d:
-            best[m] = best[m - 1]
+    return nb
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _smallest_sorted(buf, nb, kk, r2, key, hist, head):
+    """``head[:kk]``: the ``kk`` smallest of ``buf[:nb]`` (``kk <= nb``, all in ``[0, r2]``), ascending.
+
+    Bucket ``floor(d * (nb + 1) / r2)`` is monotone in ``d``; the buckets up to the one holding
+    the ``kk``-th value are scattered in bucket order (equal values share a bucket) and the
+    nearly sorted head is insertion-sorted: fewer mispredicted branches than inserting every
+    distance into a sorted list of ``kk``.
+    """
+    nbk = nb + 1
+    scale = nbk / r2
+    for j in range(nbk + 1):
+        hist[j] = 0
+    for j in range(nb):
+        q = min(int(buf[j] * scale), nbk - 1)
+        key[j] = q
+        hist[q + 1] += 1
+    last = 0
+    acc = 0
+    while True:  # hist[b] becomes the first slot of bucket b, up to the bucket reaching kk
+        acc += hist[last + 1]
+        hist[last + 1] = acc
+        if acc >= kk:
+            break
+        last += 1
+    for j in range(nb):
+        q = key[j]
+        if q <= last:
+            head[hist[q]] = buf[j]
+            hist[q] += 1
+    for j in range(1, acc):
+        d = head[j]
+        m = j
+        while m > 0 and head[m - 1] > d:
+            head[m] = head[m - 1]
             m -= 1
-        best[m] = d
-    return cnt
+        head[m] = d
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

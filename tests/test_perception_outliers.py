@@ -200,3 +200,27 @@ def test_backend_setting_is_validated_and_recorded():
     grid, o3d_ = LiftSettings(), LiftSettings(outlier_backend="open3d")
     assert dataclasses.asdict(grid)["outlier_backend"] == "grid"
     assert grid.digest() != o3d_.digest()
+
+
+def test_batched_clouds_equal_one_call_per_cloud():
+    """statistical_keep_clouds / mean_knn_distances over several clouds (one parallel search) give each
+    cloud's own result: a_i equal the brute force per cloud, kept sets equal Open3D's per cloud; empty
+    clouds are allowed and bad bounds are refused."""
+    from perception.outliers import mean_knn_distances, statistical_keep_clouds
+
+    rng = np.random.default_rng(6)
+    parts = [rng.normal(0.0, 0.3, (900, 3)), np.zeros((0, 3)), rng.uniform(-1, 1, (40, 3)) * [1, 1, 0],
+             rng.normal(5.0, 0.1, (1200, 3)), rng.normal(0.0, 1.0, (21, 3))]
+    x = np.concatenate(parts)
+    bounds = np.concatenate([[0], np.cumsum([len(p) for p in parts])])
+    a = mean_knn_distances(x, bounds, 20)
+    keep = statistical_keep_clouds(x, bounds, neighbors=20, std_ratio=2.0)
+    for i, p in enumerate(parts):
+        lo, hi = bounds[i], bounds[i + 1]
+        if len(p):
+            np.testing.assert_array_equal(a[lo:hi], brute_mean_knn(p, 20))
+            np.testing.assert_array_equal(keep[lo:hi], open3d_keep(p))
+    with pytest.raises(ValueError, match="bounds"):
+        statistical_keep_clouds(x, bounds[:-1], neighbors=20, std_ratio=2.0)
+    with pytest.raises(ValueError, match="bounds"):
+        statistical_keep_clouds(x, bounds[::-1], neighbors=20, std_ratio=2.0)
