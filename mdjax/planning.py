@@ -554,7 +554,7 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
     kw = dict(robot=config.robot, grid=config.grid, vocab=vocab)
     timings: dict = {}
     # Ours: C-space of all N worlds, the shared roadmap (skipped only for per-prior runs without Ours).
-    priors, rm, joint = {}, None, {}
+    priors, rm, joint, riders = {}, None, {}, ()
     timings["roadmap_build"] = 0.0
     xy = uniform_target_xy(region, config.seed + task_index)
     world_of = {"one_sample": pts[:1], "gt_oracle": gt[None],
@@ -568,7 +568,6 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
         # Under the shared roadmap the single-world priors ride on Ours' edge pass (their words read by
         # the same lookups); the nodes are drawn from Ours' C-space alone.
         t0 = time.perf_counter()
-        riders = ()
         if config.roadmap == "shared" and singles:
             riders = (_sync(_singles_cspace(singles, world_of, vol, label, kw)),)
         t_riders_cs = time.perf_counter() - t0
@@ -583,7 +582,10 @@ def plan_task(task: Task, worlds, gt_points: np.ndarray, *, visible: np.ndarray 
             joint = _split_singles(ridden[0], singles, share + t_riders_cs / len(singles))
     for m in singles:
         t0 = time.perf_counter()
-        cs = _sync(C.build_cspace(_checked(world_of[m], kw), vol, label=label, require_floor=False, **kw))
+        if riders and len(singles) == 1:  # the stack of one prior's world is that world: its C-space as built
+            cs = riders[0]
+        else:
+            cs = _sync(C.build_cspace(_checked(world_of[m], kw), vol, label=label, require_floor=False, **kw))
         tm = {"occupancy_cspace": time.perf_counter() - t0}
         if config.roadmap == "shared":
             rmm, reason = joint[m][0], None
