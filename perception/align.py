@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
+import numpy as np
 import torch
 
 from mdjax.validate import fail
@@ -117,8 +119,7 @@ def ransac_affine(pred, reference, mask=None, *, threshold: float = 0.15, num_hy
     if positive_scale:
         ok = ok & (s > 0)
     t = ga - s * pa
-    res = (s[:, :, None] * ps[:, None, :] + t[:, :, None] - gs[:, None, :]).abs_()
-    score = (res < threshold).sum(-1)
+    score = _scores(s, t, ps, gs, threshold)
     score = torch.where(ok, score, torch.full_like(score, -1))
     best = score.argmax(1)
     if bool((score.gather(1, best[:, None])[:, 0] < 0).any()):
@@ -131,6 +132,31 @@ def ransac_affine(pred, reference, mask=None, *, threshold: float = 0.15, num_hy
     final = valid & ((s1[:, None] * pf + t1[:, None] - gf).abs() < threshold)
     ratio = final.sum(1).float() / n.float()
     return AffineFit(s1.float(), t1.float(), ratio, n)
+
+
+def _scores(s, t, ps, gs, threshold):
+    """``i64[B K]``: subset pixels within ``threshold`` of each hypothesis,
+    ``((s·p + t − g).abs() < threshold).sum(-1)`` for ``s, t f32[B K]`` and ``ps, gs f32[B S]``.
+
+    The same float32 operations in the same order as the broadcast torch expression (multiply,
+    add, subtract, each rounded; the threshold rounded to float32 as torch rounds a scalar it
+    compares a float32 tensor with), fused in one compiled pass instead of five over ``[B K S]``.
+    """
+    out = torch.empty(s.shape, dtype=torch.int64)
+    _count_fits(s.contiguous().numpy(), t.contiguous().numpy(), ps.contiguous().numpy(), gs.contiguous().numpy(),
+                np.float32(threshold), out.numpy())
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _count_fits(s, t, ps, gs, thr, out):
+    for b in range(s.shape[0]):
+        for h in range(s.shape[1]):
+            sh, th = s[b, h], t[b, h]
+            c = 0
+            for j in range(ps.shape[1]):
+                c += abs((sh * ps[b, j] + th) - gs[b, j]) < thr
+            out[b, h] = c
 
 
 def _lstsq(p, g, w, s_fallback, t_fallback):
