@@ -30,15 +30,15 @@ def reproduce(
     and summary.json."""
     import jax
 
-    from mdjax import compile_cache
     from mdjax.reproduce import ReproduceConfig, reproduce as run
 
-    # a resumed or repeated run reuses its compiled kernels from its own directory (unless one was named)
-    if not compile_cache.explicit() or not jax.config.jax_compilation_cache_dir:
+    # the command line's persistent cache (~/.cache/mdjax/jax unless named), so a later run, in any OUT,
+    # loads the kernels an earlier one compiled; with none ('off', or no writable home) the run's own
+    # directory: reproduce drops its in-process executables once enough have accumulated
+    # (mdjax.reproduce.generation.drop_compiled) and later sources reload them from the cache
+    if not jax.config.jax_compilation_cache_dir:
         jax.config.update("jax_compilation_cache_dir", str(out / "state" / "jax_cache"))
-        # every kernel, not only those compiling >= 1 s: reproduce drops the in-process executables once
-        # enough have accumulated (mdjax.reproduce.generation.drop_compiled); later sources reload from here
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # every kernel, not only >= 1 s
 
     try:
         kw = dict(seed=seed, plan=plan, gate=gate, shard_tasks=shard_tasks, max_points=max_points)

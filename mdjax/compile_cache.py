@@ -12,7 +12,9 @@ XLA executables keyed on the program, the shapes, the devices and the JAX/XLA ve
   ``experiments/bench_eval_gen.py`` adds a few MB). Every compiled program is stored
   (:data:`MIN_COMPILE_SECONDS` = 0): most of ``eval gen``'s ~35 programs and the planner's compile in
   well under JAX's default 1 s threshold, and together they are seconds of every cold call.
-* ``mdjax reproduce`` keeps its own cache inside the run directory unless a directory was named.
+* ``mdjax reproduce`` uses the same cache (a run in a new ``OUT`` loads what an earlier one compiled);
+  with the cache off it keeps one inside the run directory (``OUT/state/jax_cache``), from which it
+  reloads the kernels it drops between sources.
 """
 
 from __future__ import annotations

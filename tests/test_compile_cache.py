@@ -57,3 +57,17 @@ def test_a_named_cache_fills_and_a_second_process_gives_the_same_report(tmp_path
     for r in (a, b):
         r.pop("provenance", None)
     assert a == b
+
+
+def test_reproduce_uses_the_command_line_cache(tmp_path):
+    """``mdjax reproduce`` stores its kernels in the command line's default cache (``$XDG_CACHE_HOME/mdjax/jax``),
+    so a run in another OUT loads them, not in a cache of its own run directory."""
+    cache, out = tmp_path / "xdg" / "mdjax" / "jax", tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if k != compile_cache.ENV}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
+    r = subprocess.run([sys.executable, "-m", "mdjax.cli", "reproduce", "--out", str(out), "--contexts", "1",
+                        "--samples", "2", "--methods", "room_prior", "--no-plan", "--no-gate", "--no-progress",
+                        "--workers", "1"], capture_output=True, text=True, cwd=ROOT, timeout=900, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert any(p.is_file() for p in cache.rglob("*")), "no compiled kernel was stored in the named cache"
+    assert not (out / "state" / "jax_cache").exists()

@@ -396,7 +396,7 @@ def drop_compiled(*, force: bool = False) -> bool:
     grid and chunk shape (:mod:`mdjax.planning`); across sources, the executables are dropped once
     the bound is passed, so the live set never exceeds it plus one source's. Until then a source
     reuses what earlier sources compiled: dropping after every source made each source reload ~100
-    executables from the persistent cache (``state/jax_cache``), 4-5 s of a ~15-20 s quick source.
+    executables from the persistent cache, 4-5 s of a ~15-20 s quick source.
     (It replaced a threshold on ``/proc/self/maps``.)
     """
     import gc

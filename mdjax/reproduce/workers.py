@@ -7,8 +7,8 @@ source's shards run in order with a running maximum of the padded size M
 runs it and however many there are (tested: the files of a 2-worker run equal a 1-worker run's).
 
 Each worker loads the benchmark once (``OUT/bench``), uses the parent's persistent compilation cache
-(``state/jax_cache``), runs the sources it is handed longest first, and reports finished shards to the
-parent's one progress bar. A source registered only in the parent process (a test's toy source, a
+(the command line's, or ``state/jax_cache``), runs the sources it is handed longest first, and reports
+finished shards to the parent's one progress bar. A source registered only in the parent process (a test's toy source, a
 notebook's) is sent to the workers pickled; one that cannot be pickled is refused by name before any
 worker starts. A worker's error stops the stage (finished shards stay on disk; the run resumes).
 """
