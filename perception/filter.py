@@ -18,6 +18,7 @@ to reduce floating floor-adjacent geometry"): a point is *kept* iff
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import torch
 
@@ -50,7 +51,37 @@ def voxel_downsample(cloud: Cloud, *, voxel: float) -> Cloud:
     Voxels are cubes of side ``voxel`` metres on the grid ``floor(p / voxel)``;
     labels never merge (two classes in one voxel give two points). Output is
     sorted by (sample, label, voxel).
+
+    The grouping is one compiled pass (float32 ``floor(p / voxel)`` as torch divides, one int64
+    key per point, a stable LSD radix sort, centroid sums in input order as ``index_add_``
+    accumulates them): the same output as :func:`voxel_downsample_torch`, bit for bit
+    (tests/test_perception_voxel_equivalence.py), which remains for keys that do not fit in
+    62 bits and negative labels.
     """
+    if not voxel > 0:
+        fail("voxel_size", "a positive edge length in metres", voxel)
+    if cloud.xyz.shape[0] == 0:
+        return cloud
+    if cloud.xyz.dtype != torch.float32:
+        return voxel_downsample_torch(cloud, voxel=voxel)
+    xyz = cloud.xyz.contiguous().numpy()
+    label, sample = cloud.label.contiguous().numpy(), cloud.sample.contiguous().numpy()
+    if label.dtype != np.int64 or sample.dtype != np.int64 or int(label.min()) < 0 or int(sample.min()) < 0 \
+            or int(sample.max()) >= cloud.num_samples:
+        return voxel_downsample_torch(cloud, voxel=voxel)
+    q, qmin, qmax = _voxel_cells(xyz, np.float32(voxel))
+    ext = qmax - qmin + 1
+    nl = int(label.max()) + 1
+    span = float(cloud.num_samples) * nl * float(ext[0]) * float(ext[1]) * float(ext[2])
+    if not span < 2.0 ** 62:
+        return voxel_downsample_torch(cloud, voxel=voxel)
+    out_xyz, out_key = _voxel_centroids(xyz, label, sample, q, qmin, ext, nl, cloud.num_samples)
+    rest = torch.from_numpy(out_key) // int(ext[0] * ext[1] * ext[2])
+    return Cloud(torch.from_numpy(out_xyz), rest % nl, rest // nl, cloud.num_samples)
+
+
+def voxel_downsample_torch(cloud: Cloud, *, voxel: float) -> Cloud:
+    """:func:`voxel_downsample` in torch ops (``torch.unique`` and ``index_add_``); the reference."""
     if not voxel > 0:
         fail("voxel_size", "a positive edge length in metres", voxel)
     if cloud.xyz.shape[0] == 0:
@@ -72,6 +103,103 @@ def voxel_downsample(cloud: Cloud, *, voxel: float) -> Cloud:
     cnt = torch.bincount(inv, minlength=uniq.shape[0]).to(torch.float32)
     xyz = torch.zeros(uniq.shape[0], 3, dtype=torch.float32).index_add_(0, inv, cloud.xyz) / cnt[:, None]
     return Cloud(xyz, label, sample, cloud.num_samples)
+
+
+@numba.njit(cache=True, nogil=True)
+def _voxel_cells(xyz, v):
+    """``(q i64[P 3], lo i64[3], hi i64[3])``: ``floor(xyz / v)`` in float32 and its per-axis range."""
+    n = xyz.shape[0]
+    q = np.empty((n, 3), np.int64)
+    lo = np.full(3, np.iinfo(np.int64).max)
+    hi = np.full(3, np.iinfo(np.int64).min)
+    for i in range(n):
+        for a in range(3):
+            c = int(np.floor(xyz[i, a] / v))
+            q[i, a] = c
+            lo[a] = min(lo[a], c)
+            hi[a] = max(hi[a], c)
+    return q, lo, hi
+
+
+@numba.njit(cache=True, nogil=True)
+def _voxel_centroids(xyz, label, sample, q, lo, ext, nl, num_samples):
+    """``(xyz f32[U 3], key i64[U])``: the centroid and key of each occupied (sample, label, voxel), keys ascending.
+
+    Keys ``sample * span + local``, ``local = ((label e0 + q0) e1 + q1) e2 + q2`` (``q - lo``),
+    sorted stably: a counting sort by sample, then an LSD radix sort of each sample's local keys
+    (at most 10 bits a pass, in cache). Each voxel's points stay in input order, so the float32
+    sums are ``((0 + x_first) + ...) + x_last`` as ``index_add_`` adds them, then divided by the count.
+    """
+    n = xyz.shape[0]
+    span = nl * ext[0] * ext[1] * ext[2]
+    local = np.empty(n, np.int64)
+    top = 0
+    start = np.zeros(num_samples + 1, np.int64)
+    for i in range(n):
+        k = ((label[i] * ext[0] + (q[i, 0] - lo[0])) * ext[1] + (q[i, 1] - lo[1])) * ext[2] + (q[i, 2] - lo[2])
+        local[i] = k
+        top = max(top, k)
+        start[sample[i] + 1] += 1
+    for b in range(num_samples):
+        start[b + 1] += start[b]
+    fill = start[:-1].copy()
+    cur, kc = np.empty(n, np.int64), np.empty(n, np.int64)  # (point, local key) pairs in the current order
+    for i in range(n):
+        cur[fill[sample[i]]] = i
+        kc[fill[sample[i]]] = local[i]
+        fill[sample[i]] += 1
+    bits = 1
+    while (top >> bits) > 0:
+        bits += 1
+    passes = (bits + 9) // 10
+    width = (bits + passes - 1) // passes
+    mask = (1 << width) - 1
+    nxt, kn = np.empty(n, np.int64), np.empty(n, np.int64)
+    cnt = np.empty(mask + 2, np.int64)
+    for b in range(num_samples):
+        b0, b1 = start[b], start[b + 1]
+        if b1 - b0 < 2:
+            continue
+        for p in range(passes):
+            sh = p * width
+            cnt[:] = 0
+            for i in range(b0, b1):
+                cnt[((kc[i] >> sh) & mask) + 1] += 1
+            cnt[0] = b0
+            for r in range(1, mask + 2):
+                cnt[r] += cnt[r - 1]
+            for i in range(b0, b1):
+                r = (kc[i] >> sh) & mask
+                nxt[cnt[r]] = cur[i]
+                kn[cnt[r]] = kc[i]
+                cnt[r] += 1
+            for i in range(b0, b1):
+                cur[i] = nxt[i]
+                kc[i] = kn[i]
+    for b in range(num_samples):
+        for i in range(start[b], start[b + 1]):
+            kc[i] += b * span
+    u = 0
+    for i in range(n):
+        if i == 0 or kc[i] != kc[i - 1]:
+            u += 1
+    out = np.zeros((u, 3), np.float32)
+    ukey = np.empty(u, np.int64)
+    num = np.zeros(u, np.int64)
+    g = -1
+    for i in range(n):
+        j = cur[i]
+        if i == 0 or kc[i] != kc[i - 1]:
+            g += 1
+            ukey[g] = kc[i]
+        for a in range(3):
+            out[g, a] += xyz[j, a]
+        num[g] += 1
+    for g in range(u):
+        c = np.float32(num[g])
+        for a in range(3):
+            out[g, a] = out[g, a] / c
+    return out, ukey
 
 
 def remove_statistical_outliers(cloud: Cloud, *, neighbors: int = 20, std_ratio: float = 2.0,
