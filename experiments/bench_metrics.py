@@ -9,11 +9,12 @@ the same arrays and produce the same numbers (checked in the run).
 Two comparisons, both printed, side by side, in one run:
 
 * ``end to end``: from the point arrays to the K × τ grid + energy + p_det:
-  ours = target extraction, 26-connected instances, d, centres (one jitted
-  call per chunk) + the grid and energy (one jitted call), on worlds already
-  on the device (the copy of each chunk's numpy worlds into a jax array is
-  timed apart, ``host_to_device_seconds``, and ``speedup_vs_numpy_with_transfer``
-  includes it; left in, the asynchronous copy was timed inside the first kernel). Reference = a
+  ours = target extraction from the host worlds (each world's rows of the queried label,
+  :func:`mdjax.generative.target_rows`, timed as ours), 26-connected instances, d, centres (jitted
+  calls over blocks of worlds) + the grid and energy (one jitted call). The placement no longer reads
+  the whole worlds on the device; the copy of each chunk's numpy worlds into a jax array (what eval
+  gen's other kernels read) is still timed apart, ``host_to_device_seconds``, and
+  ``speedup_vs_numpy_with_transfer`` adds it. Reference = a
   Python loop over tasks and samples with numpy masks, ``scipy.ndimage.label``
   on the voxel grid, per-component AABB gaps, then Python loops over K and τ
   and a numpy energy per task.
@@ -203,14 +204,15 @@ def main(argv=None):
         # host -> device (the task axis split over the host devices), timed apart
         jp, ctx = jax.block_until_ready(devices.put((pts, ctx_for(labels, gt)), mesh))
         t_transfer += (time.perf_counter() - t0) * t / args.chunk
+        hctx = ctx_for(labels, gt)  # placement reads the host worlds: its targets are taken out on the host
         if buffers is None:  # size the buffers on the first chunk (growing on overflow), then keep them
-            buffers = _Buffers(jp, ctx.label, jnp.float32(VOXEL))
+            buffers = _Buffers(pts, labels, presorted=presorted)
             t0 = time.perf_counter()
-            jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted, mesh))
+            jax.block_until_ready(buffers.placement(pts, hctx, jnp.float32(VOXEL), presorted, mesh))
             first = time.perf_counter() - t0
         sizes = (buffers.capacity, buffers.grid, buffers.losers)
         t0 = time.perf_counter()
-        out = buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted, mesh)  # re-runs a chunk that overflows
+        out = buffers.placement(pts, hctx, jnp.float32(VOXEL), presorted, mesh)  # re-runs a chunk that overflows
         jax.block_until_ready(out)
         dt = time.perf_counter() - t0
         if (buffers.capacity, buffers.grid, buffers.losers) != sizes:
@@ -218,18 +220,17 @@ def main(argv=None):
             recompiles += 1
             growth_s += dt
             t0 = time.perf_counter()
-            out = jax.block_until_ready(buffers.placement(jp, ctx, jnp.float32(VOXEL), presorted, mesh))
+            out = jax.block_until_ready(buffers.placement(pts, hctx, jnp.float32(VOXEL), presorted, mesh))
             dt = time.perf_counter() - t0
             growth_s -= dt
         if mesh is not None:  # the same chunk on one device: first a warm call, then the timed one
-            one = jax.block_until_ready(devices.put((pts, ctx_for(labels, gt)), None))
-            jax.block_until_ready(buffers.placement(*one, jnp.float32(VOXEL), presorted))
+            jax.block_until_ready(buffers.placement(pts, hctx, jnp.float32(VOXEL), presorted))
             t0 = time.perf_counter()
-            out1 = jax.block_until_ready(buffers.placement(*one, jnp.float32(VOXEL), presorted))
+            out1 = jax.block_until_ready(buffers.placement(pts, hctx, jnp.float32(VOXEL), presorted))
             t_one_place += (time.perf_counter() - t0) * t / args.chunk
             if not np.array_equal(np.asarray(out1.d), np.asarray(out.d)):
                 raise SystemExit(f"chunk {lo // args.chunk}: one device and {ndev} devices differ")
-            del one, out1
+            del out1
         else:
             t_one_place += dt * t / args.chunk
         if compile_s is None:

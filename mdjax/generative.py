@@ -7,7 +7,9 @@ the device count; a chunk whose estimated memory exceeds the machine's is
 shrunk first, see :mod:`mdjax.resources`), and per chunk runs one jitted call each for
 
 * placement (:mod:`kernels.instances`): ``d``, the attaining centre and the
-  instance count per sample, with host-side retry when a buffer overflowed;
+  instance count per sample, on each world's target rows only (taken out on
+  the host, :func:`target_rows`, so one executable per target capacity serves
+  every M, N and source), with host-side retry when a buffer overflowed;
 * the registered metrics (:mod:`mdjax.registry`), p_det among them;
 * class presence for the semantic KL (:mod:`kernels.semantic`);
 * Chamfer per sample against the task's GT cloud (:mod:`kernels.chamfer`).
@@ -62,7 +64,8 @@ from mdjax_kernels import energy as energy_k
 from mdjax_kernels import opr as opr_k
 from mdjax_kernels import semantic as semantic_k
 from mdjax_kernels.events import pad_polygon
-from mdjax_kernels.instances import DEFAULT_GRID, LOSER_SLOTS, placement_batch, target_extent
+from mdjax_kernels.common import PAD_LABEL
+from mdjax_kernels.instances import CPU_MAP_BATCH, DEFAULT_GRID, LOSER_SLOTS, Placement, placement_batch
 from mdjax import bounds, devices, validate
 from mdjax.estimators import _coverage_jit
 from mdjax.registry import METRICS, Metric, MetricRegistry, TaskContext, metric_values
@@ -232,22 +235,20 @@ def align_tasks(tasks: Sequence[Task], task_ids: Sequence[str] | None, num_tasks
 # -- jitted per-chunk work ---------------------------------------------------------
 
 
-@functools.partial(jax.jit, static_argnames=("capacity", "grid", "presorted", "losers"))
-def _placement(points, ctx: TaskContext, voxel, *, capacity, grid, presorted, losers=LOSER_SLOTS):
-    return placement_batch(points, ctx.label, ctx.gt_boxes, ctx.gt_mask, voxel=voxel, capacity=capacity,
-                           presorted=presorted, grid=grid, losers=losers)
+@functools.partial(jax.jit, static_argnames=("grid", "losers"))
+def _placement(targets, label, gt_boxes, gt_mask, voxel, *, grid, losers=LOSER_SLOTS):
+    """:class:`Placement` ``[W]`` of W worlds' target buffers ``targets: f32[W C 4]`` (each world's rows
+    of its queried label first, padding after: :func:`target_rows`), ``label: i32[W]``, ``gt_boxes:
+    f32[W G 6]``, ``gt_mask: bool[W G]``. The buffer is the capacity; nothing here depends on M, N or T,
+    so every source and shard of a run shares one executable per (C, grid, losers)."""
+    out = placement_batch(targets[:, None], label, gt_boxes, gt_mask, voxel=voxel, capacity=targets.shape[1],
+                          presorted=False, grid=grid, losers=losers)
+    return jax.tree_util.tree_map(lambda a: a[:, 0], out)
 
 
 @functools.partial(jax.jit, static_argnames=("object_labels",))
 def _presence(points, *, object_labels):
     return semantic_k.presence(points, object_labels=object_labels)
-
-
-@jax.jit
-def _extents(points, label, voxel):
-    per_task = jax.vmap(target_extent, in_axes=(0, None, None))
-    count, extent = jax.vmap(per_task, in_axes=(0, 0, None))(points, label, voxel)
-    return jnp.max(count), jnp.max(extent.reshape(-1, 3), axis=0)
 
 
 def placement_context(ctx: TaskContext, d_target: str) -> TaskContext:
@@ -258,11 +259,13 @@ def placement_context(ctx: TaskContext, d_target: str) -> TaskContext:
     return dataclasses.replace(ctx, gt_mask=ctx.gt_mask & keep)
 
 
-#: Process-wide placement sizes per world width M: ``{M: (capacity, grid, losers)}``. Later calls
-#: (the shards of a long run) start from the sizes an earlier call grew to, so a run compiles each
-#: (M, capacity, grid, losers) once; capacities are powers of two (at most log2(M) of them per M)
-#: and the grid and the loser list only grow, so the number of executables is bounded by design.
-_PLACEMENT_SIZES: dict[int, tuple[int, tuple[int, int, int], int]] = {}
+#: Process-wide placement sizes per target capacity: ``{C: (grid, losers)}``. The placement kernel sees
+#: only each world's target rows (:func:`target_rows`), so its shapes depend on the targets, not on M,
+#: N or T: later calls (the shards and sources of a long run) reuse a capacity an earlier call compiled
+#: when it is at most 8x what they need, and start from the grid and loser list it grew to, so a run
+#: compiles each (C, grid, losers, block) once; capacities are powers of two and the grid and the loser
+#: list only grow, so the number of executables is bounded by design.
+_PLACEMENT_SIZES: dict[int, tuple[tuple[int, int, int], int]] = {}
 #: Process-wide grid-Chamfer voxel capacities ``{(M, P, voxel): capacity}`` (same reasoning).
 _CHAMFER_CAPACITY: dict[tuple[int, int, float], int] = {}
 MAX_LOSERS = 256
@@ -271,57 +274,122 @@ MAX_LOSERS = 256
 #: 128: at capacity 512 on bench_metrics' rooms, grid (64, 64, 16) with 64 losers ran a chunk in 0.30 s
 #: where 32 (grid (32, 32, 16), grown to 256 losers) took 0.54-0.72 s, same results (session 6).
 CELLS_PER_SLOT = 128
+#: Smallest target capacity (rows of :func:`target_rows`' buffer).
+MIN_CAPACITY = 64
+#: Worlds per placement call on CPU (:func:`placement_block`).
+PLACEMENT_BLOCK = 8
 
 
-def _grid_for(extent, capacity: int) -> tuple[int, int, int]:
-    """The hash grid chosen up front: powers of two covering ``extent + 2`` voxels per axis (no
-    wrapping), the largest axis halved while the grid has more than ``CELLS_PER_SLOT · capacity``
-    cells (wrapped voxels then go to the loser list); the budget is at least :data:`DEFAULT_GRID`'s cells."""
-    g = [_pow2(int(e) + 2, 2) for e in np.minimum(np.asarray(extent), 1021)]
+#: Voxels per axis the hash grid covers without wrapping when its cell budget allows: a 12.8 m x 12.8 m x
+#: 3.2 m room at the default 0.10 m voxel. Targets spanning more wrap onto the grid and their losing
+#: voxels go to the loser list (grown on aliasing), so results never depend on it.
+GRID_SPAN = (128, 128, 32)
+
+
+def _grid_for(capacity: int) -> tuple[int, int, int]:
+    """The hash grid of a target capacity, chosen from the capacity alone (so that every source and shard
+    of a run with that capacity shares one executable): :data:`GRID_SPAN`, the largest axis halved while
+    the grid has more than ``CELLS_PER_SLOT · capacity`` cells (at least :data:`DEFAULT_GRID`'s)."""
+    g = list(GRID_SPAN)
     while g[0] * g[1] * g[2] > max(CELLS_PER_SLOT * capacity, int(np.prod(DEFAULT_GRID))) and max(g) > 2:
         g[int(np.argmax(g))] //= 2
     return tuple(g)
 
 
-class _Buffers:
-    """Host-side buffer sizes: the capacity fitted to the data by one cheap
-    pass (a power of two, reused from earlier calls with the same M when it
-    fits), the loser list and then the hash grid grown only when a chunk
-    reports aliasing; all kept for later chunks and calls (so recompiles stay
-    bounded)."""
+def target_rows(points, label, *, capacity: int = MIN_CAPACITY, presorted: bool = False):
+    """Host: each world's rows of its task's queried label, in row order, at the front of a fixed buffer.
 
-    def __init__(self, points, label, voxel):
-        # one task at a time: the pass compiles once per (N, M), whatever the number of tasks
-        per = [_extents(points[i:i + 1], label[i:i + 1], voxel) for i in range(points.shape[0])]
-        count = max(int(c) for c, _ in per)
-        extent = np.max(np.stack([np.asarray(e) for _, e in per]), axis=0)
-        self.m = int(points.shape[-2])
-        need = _pow2(max(count, 1), 64)
-        cap, grid, losers = _PLACEMENT_SIZES.get(self.m, (need, None, LOSER_SLOTS))
-        # sizes grown by earlier calls are kept (no recompile) unless far larger than this data needs
-        self.capacity = max(cap, need) if cap <= 8 * need else need
-        fit = _grid_for(extent, self.capacity)
-        merged = fit if grid is None else tuple(max(a, b) for a, b in zip(grid, fit))
-        self.grid = merged if np.prod(merged) <= 8 * np.prod(fit) else fit
-        self.losers = losers
+    Args:
+      points: f32[T N M 4] worlds (labels integral, as :func:`mdjax.validate.as_points` checks).
+      label: i32[T] queried label per task.
+      capacity: the least number of rows C of the buffer; C is the smallest power of two that is at
+        least this and holds every world's count.
+      presorted: each world's rows are sorted by label: its targets are one slice, found by two binary
+        searches instead of a pass over its M labels.
+
+    Returns:
+      ``(targets f32[T N C 4], count i64[T N])``; rows past a world's count are padding (label -1, xyz 0).
+
+    The placement (:func:`mdjax_kernels.instances.placement`) reads nothing of a world but these rows, and
+    compacts them in this order (slot k holds the k-th target row), so on ``targets`` it computes exactly
+    what it computes on ``points``, with work and shapes that depend on the targets only.
+    """
+    pts = np.asarray(points)
+    t, n, m = pts.shape[:3]
+    flat = pts.reshape(t * n, m, 4)
+    lab = np.repeat(np.asarray(label).astype(pts.dtype), n)                      # [W]
+    if presorted:
+        col = flat[..., 3]
+        lo = np.array([np.searchsorted(c, v, "left") for c, v in zip(col, lab)], np.int64)
+        count = np.array([np.searchsorted(c, v, "right") for c, v in zip(col, lab)], np.int64) - lo
+    else:
+        mask = flat[..., 3] == lab[:, None]
+        count = mask.sum(axis=1)
+    size = _pow2(max(int(count.max(initial=0)), 1), capacity)
+    out = np.zeros((t * n, size, 4), np.float32)
+    out[..., 3] = PAD_LABEL
+    if presorted:
+        for w in np.flatnonzero(count):
+            out[w, : count[w]] = flat[w, lo[w]: lo[w] + count[w]]
+    else:
+        w_idx, m_idx = np.nonzero(mask)                      # world-major, rows ascending within a world
+        slot = np.arange(len(w_idx)) - np.repeat(np.cumsum(count) - count, count)
+        out[w_idx, slot] = flat[w_idx, m_idx]
+    return out.reshape(t, n, size, 4), count.reshape(t, n)
+
+
+class _Buffers:
+    """Host-side placement sizes: the target capacity fitted to the data by one host pass over the worlds
+    given (:func:`target_rows`' counts; a power of two, or a larger capacity an earlier call compiled when
+    it is at most 8x the need), the hash grid of that capacity (:func:`_grid_for`) and the loser list, the
+    list and then the grid grown only when a block reports aliasing; all kept per capacity for later
+    chunks and calls (so recompiles stay bounded)."""
+
+    def __init__(self, points, label, *, presorted: bool = False):
+        need = target_rows(points, label, presorted=presorted)[0].shape[-2]
+        fits = [c for c in _PLACEMENT_SIZES if need <= c <= 8 * need]
+        self._use(min(fits) if fits else need)
+
+    def _use(self, capacity: int):
+        self.capacity = capacity
+        self.grid, self.losers = _PLACEMENT_SIZES.get(capacity, (_grid_for(capacity), LOSER_SLOTS))
         self._remember()
 
     def _remember(self):
-        _PLACEMENT_SIZES[self.m] = (self.capacity, self.grid, self.losers)
+        _PLACEMENT_SIZES[self.capacity] = (self.grid, self.losers)
 
     def placement(self, points, ctx, voxel, presorted, mesh=None):
-        """The chunk's :class:`Placement`; with ``mesh``, the task axis (already placed by
-        :func:`mdjax.devices.put`) is split over its devices."""
+        """The chunk's :class:`Placement` (numpy, leading axes ``[T N]``) of ``points: f32[T N M 4]``: each
+        world's target rows are taken out on the host (:func:`target_rows`), then placed in blocks of
+        worlds (:func:`placement_block`; with ``mesh``, each block split over its devices). A block
+        without any target row is not run: its result is :func:`empty_placement`'s, the kernel's for it."""
+        targets, count = target_rows(points, np.asarray(ctx.label), capacity=self.capacity, presorted=presorted)
+        if targets.shape[-2] > self.capacity:   # a chunk with more target points than the sizing pass saw
+            self._use(targets.shape[-2])
+        t, n, c = targets.shape[:3]
+        w = t * n
+        block = placement_block(w, devices.num_devices(mesh))
+        total = int(math.ceil(w / block) * block)
+
+        def worlds(a):  # per-task rows repeated per world, padded with empty worlds (no target, no box)
+            a = np.repeat(np.asarray(a), n, axis=0)
+            return np.concatenate([a, np.zeros((total - w,) + a.shape[1:], a.dtype)])
+
+        flat = np.concatenate([targets.reshape(w, c, 4),
+                               np.broadcast_to(np.array([0, 0, 0, PAD_LABEL], np.float32), (total - w, c, 4))])
+        live = np.concatenate([count.reshape(w) > 0, np.zeros(total - w, bool)]).reshape(-1, block).any(axis=1)
+        lab, boxes, mask = worlds(ctx.label), worlds(ctx.gt_boxes), worlds(ctx.gt_mask)
+        empty = empty_placement(block)
         while True:
-            out = devices.over_tasks(_placement, mesh, (points, ctx), (voxel,), capacity=self.capacity,
-                                     grid=self.grid, presorted=presorted, losers=self.losers)
-            count = int(jnp.max(out.count))
-            if count > self.capacity:
-                self.capacity = _pow2(count, 64)
-                self._remember()
-                continue
-            if bool(jnp.any(out.aliased)):
-                extent = np.asarray(jnp.max(out.extent.reshape(-1, 3), axis=0))
+            parts = [devices.over_tasks(_placement, mesh, devices.put((flat[i:i + block], lab[i:i + block],
+                                                                       boxes[i:i + block], mask[i:i + block]),
+                                                                      mesh), (voxel,),
+                                        grid=self.grid, losers=self.losers) if run else empty
+                     for i, run in zip(range(0, total, block), live)]
+            out = Placement(*(np.concatenate([np.asarray(p[k]) for p in parts])[:w].reshape(t, n, *empty[k].shape[1:])
+                              for k in range(len(Placement._fields))))
+            if out.aliased.any():
+                extent = out.extent.reshape(-1, 3).max(axis=0)
                 if int(np.max(extent)) > 1021:
                     validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
                                   f"{int(np.max(extent))} voxels")
@@ -333,6 +401,23 @@ class _Buffers:
                 self._remember()
                 continue
             return out
+
+
+def placement_block(num_worlds: int, num_devices: int = 1) -> int:
+    """Worlds per :func:`_placement` call for a chunk of ``num_worlds``: on CPU :data:`PLACEMENT_BLOCK`
+    (the kernel's own groups, :data:`~mdjax_kernels.instances.CPU_MAP_BATCH`, already batch it; one block
+    size for every chunk is one executable per capacity); elsewhere every world at once (the next power of
+    two). A multiple of the device count."""
+    block = PLACEMENT_BLOCK if jax.default_backend() == "cpu" else _pow2(num_worlds, 1)
+    return int(math.ceil(block / num_devices) * num_devices)
+
+
+def empty_placement(num_worlds: int) -> Placement:
+    """The kernel's :class:`Placement` ``[W]`` for worlds without a target point (numpy): d = inf, centre
+    NaN, nothing detected, no instance, count 0, extent 1 voxel per axis, not aliased."""
+    return Placement(np.full(num_worlds, np.inf, np.float32), np.full((num_worlds, 3), np.nan, np.float32),
+                     np.zeros(num_worlds, bool), np.zeros(num_worlds, np.int32), np.zeros(num_worlds, np.int32),
+                     np.ones((num_worlds, 3), np.int32), np.zeros(num_worlds, bool))
 
 
 @functools.partial(jax.jit, static_argnames=("mode", "capacity", "form"))
@@ -486,7 +571,7 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
         if restored is not None:
             start_task, state = restored  # orbax step = tasks done (independent of the chunk size)
             print(f"resuming from checkpoint {ckpt.dir}: {start_task} tasks done", file=sys.stderr)
-    buffers = _Buffers(points_all, ctx_all.label, jnp.float32(cfg.voxel))
+    buffers = _Buffers(points_all, ctx_all.label, presorted=presorted)
     fixed = gt_size is not None
     if not fixed:  # balanced chunks, all of one size: the last chunk is no smaller shape (no second compile)
         size = balanced_chunk(t_total - start_task, size, ndev)
@@ -520,7 +605,8 @@ def _chunk_statistics(lo, hi, size, points_all, ctx_all, gt_all, buffers, cfg, m
     """Tasks ``lo:hi`` of :func:`per_sample_statistics` (padded to ``size`` tasks), into ``state``."""
     # every chunk has the full size (the padding repeats the last task; its rows are dropped)
     idx = _pad_index(lo, hi, size)
-    pts = devices.put(points_all[idx], mesh)
+    pts_host = points_all[idx]
+    pts = devices.put(pts_host, mesh)
     ctx_host = jax.tree_util.tree_map(lambda a: a[idx], ctx_all)
     ctx = devices.put(ctx_host, mesh)
     k = hi - lo
@@ -528,12 +614,11 @@ def _chunk_statistics(lo, hi, size, points_all, ctx_all, gt_all, buffers, cfg, m
     if gt_all is not None:
         gt = devices.put(gt_all[idx], mesh)
         cham = side.submit(_chamfer_host, pts, gt, ctx.score_region, cfg, mesh)
-    pl = buffers.placement(pts, devices.put(placement_context(ctx_host, cfg.d_target), mesh), voxel,
-                           presorted, mesh)
+    pl = buffers.placement(pts_host, placement_context(ctx_host, cfg.d_target), voxel, presorted, mesh)
     state["d"][lo:hi] = np.asarray(pl.d)[:k]
     # the energy's sample centre: the component nearest box 0, the box whose centre is the GT centre
     pl0 = pl if cfg.d_target == "instance" else buffers.placement(
-        pts, devices.put(placement_context(ctx_host, "instance"), mesh), voxel, presorted, mesh)
+        pts_host, placement_context(ctx_host, "instance"), voxel, presorted, mesh)
     state["centre"][lo:hi] = np.asarray(pl0.centre)[:k]
     state["detected"][lo:hi] = np.asarray(pl.detected)[:k]
     state["num_instances"][lo:hi] = np.asarray(pl.num_instances)[:k]
