@@ -46,10 +46,12 @@ GRID_BUCKET = 16
 GRID_MIN = 64
 #: Default k of the k-nearest PRM (about 5·10⁴ unique edges for 3000 nodes).
 DEFAULT_K = 30
-#: Poses per chunk of the all-edge kernel (an edge is checked in ceil((n+1)/CHUNK) chunks).
-CHUNK = 8
-#: Chunks per block of the all-edge kernel (CHUNK·CHUNK_BLOCK poses stay cache-resident).
-CHUNK_BLOCK = 512
+#: Poses per chunk of the all-edge kernel (an edge is checked in ceil((n+1)/CHUNK) chunks; the last
+#: repeats the end pose). 4 rather than 8: on the quick reproduce's roadmaps 12 % fewer padded poses
+#: (351 508 against 404 512 for 312 514 real ones) and 11 % less CPU per pass, the same bits.
+CHUNK = 4
+#: Chunks per block of the all-edge kernel (CHUNK·CHUNK_BLOCK = 4096 poses stay cache-resident).
+CHUNK_BLOCK = 1024
 #: Edge and chunk counts are padded to multiples of this (bounded recompiles).
 EDGE_BUCKET = 8192
 
