@@ -171,7 +171,7 @@ class Instance:
     @property
     def box(self) -> np.ndarray:
         """f64[6] the AABB of all parts."""
-        return np.r_[self.parts[:, :3].min(0), self.parts[:, 3:].max(0)]
+        return np.concatenate((self.parts[:, :3].min(0), self.parts[:, 3:].max(0)))
 
 
 def sample_shell(room: str, side: str, rng: np.random.Generator) -> Shell:
@@ -351,7 +351,7 @@ def to_world(parts: np.ndarray, wall: str | None, along: float, shell_w: float, 
 
 def footprint(parts: np.ndarray) -> np.ndarray:
     """f64[4] ``(xmin, ymin, xmax, ymax)`` of all parts."""
-    return np.r_[parts[:, 0].min(), parts[:, 1].min(), parts[:, 3].max(), parts[:, 4].max()]
+    return np.concatenate((parts[:, :2].min(0), parts[:, 3:5].max(0)))  # (np.r_ was 1/6 of a world's sampling)
 
 
 def _free(fps: np.ndarray, taken: np.ndarray, clearance) -> np.ndarray:
@@ -443,14 +443,14 @@ class Placer:
                 fp = bfp[rot]
                 sx, sy = fp[:, 2] - fp[:, 0], fp[:, 3] - fp[:, 1]
                 if near is not None:
-                    lo = np.maximum(np.c_[np.full(c, g), np.full(c, g)], near[None, :2] - 0.6 - np.c_[sx, sy])
-                    hi = np.minimum(np.c_[w - g - sx, d - g - sy], near[None, 2:] + 0.6)
+                    lo = np.maximum(np.full((c, 2), g), near[None, :2] - 0.6 - np.column_stack((sx, sy)))
+                    hi = np.minimum(np.column_stack((w - g - sx, d - g - sy)), near[None, 2:] + 0.6)
                 else:
-                    lo, hi = np.full((c, 2), g), np.c_[w - g - sx, d - g - sy]
+                    lo, hi = np.full((c, 2), g), np.column_stack((w - g - sx, d - g - sy))
                 ok = (hi > lo).all(1)
                 pos = lo + rng.uniform(size=(c, 2)) * np.maximum(hi - lo, 0)
                 ax, ay = pos[:, 0] - fp[:, 0], pos[:, 1] - fp[:, 1]
-            fps = fp + np.c_[ax, ay, ax, ay]
+            fps = fp + np.column_stack((ax, ay, ax, ay))
             inroom = (fps[:, 0] >= -1e-9) & (fps[:, 1] >= -1e-9) & (fps[:, 2] <= w + 1e-9) & (fps[:, 3] <= d + 1e-9)
             good = ok & inroom & _free(fps, taken, clear) & _inside(fps, region)
             if good.any():
@@ -484,7 +484,7 @@ class Placer:
         elif support.wall == "east":
             pos[0] = hi[0]
         shift = pos - bfp[:2]
-        inst = Instance(name, label, base + np.r_[shift, 0.0, shift, 0.0], support.wall)
+        inst = Instance(name, label, base + np.concatenate((shift, [0.0], shift, [0.0])), support.wall)
         self.instances.append(inst)
         return inst
 

@@ -80,7 +80,7 @@ def box_surface_points(boxes, labels, density: float, rng: np.random.Generator) 
     pts = b[box_idx, :3] + u * size[box_idx]
     rows = np.arange(len(box_idx))
     pts[rows, ax] = np.where(sd == 1, b[box_idx, 3 + ax], b[box_idx, ax])
-    return np.c_[pts, np.asarray(labels, np.float64)[box_idx]].astype(np.float32)
+    return np.column_stack((pts, np.asarray(labels, np.float64)[box_idx])).astype(np.float32)
 
 
 def structure_boxes(shell: L.Shell) -> tuple[np.ndarray, np.ndarray]:
