@@ -47,11 +47,11 @@ from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 from perception import _checks
 from perception.align import AffineFit, apply_affine, ransac_affine
 from perception.camera import Intrinsics
-from perception.filter import remove_statistical_outliers, trim_keep, voxel_downsample
+from perception.filter import remove_statistical_outliers, trimmed_grid_cloud, voxel_downsample
 from perception.floor import FloorPlane, fit_floor, floor_frame, to_world
 from perception.lift import backproject, pixel_rays
 from perception.outliers import BACKENDS as OUTLIER_BACKENDS
-from perception.pack import Cloud, pack
+from perception.pack import pack
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,8 +221,7 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
     # trim_near_floor(Cloud.from_grid(xyz, lab, valid)), without a second selection.
     if not settings.trim_height >= 0:
         fail("trim_height", "a non-negative height in metres", settings.trim_height)
-    cloud = Cloud.from_grid(xyz, lab, valid & trim_keep(xyz[..., 2], lab, height=settings.trim_height,
-                                                        floor_label=vocab.floor))
+    cloud = trimmed_grid_cloud(xyz, lab, valid, height=settings.trim_height, floor_label=vocab.floor)
     clock.lap("trim")
     if settings.voxel_size > 0:
         cloud = voxel_downsample(cloud, voxel=settings.voxel_size)

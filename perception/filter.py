@@ -45,6 +45,57 @@ def trim_keep(z: torch.Tensor, label: torch.Tensor, *, height: float = 0.20, flo
     return torch.where(label == floor_label, z.abs() <= height, z >= height)
 
 
+def trimmed_grid_cloud(xyz: torch.Tensor, label: torch.Tensor, valid: torch.Tensor, *, height: float = 0.20,
+                       floor_label: int = 11) -> Cloud:
+    """``Cloud.from_grid(xyz, label, valid & trim_keep(xyz[..., 2], label, ...))`` in one compiled pass.
+
+    The same points in the same order (sample, then pixel): the trim's comparisons are float32
+    with the height rounded to float32, as torch compares a float32 tensor with a Python scalar.
+
+    Args:
+      xyz: f32[B H W 3] world-frame points per pixel.
+      label: i64[B H W] labels (-1: no label, dropped).
+      valid: bool[B H W] pixels with depth.
+      height, floor_label: as :func:`trim_keep`.
+    """
+    if not height >= 0:
+        fail("trim_height", "a non-negative height in metres", height)
+    if xyz.dtype != torch.float32 or label.dtype != torch.int64 or valid.dtype != torch.bool:
+        return Cloud.from_grid(xyz, label, valid & trim_keep(xyz[..., 2], label, height=height,
+                                                              floor_label=floor_label))
+    b = xyz.shape[0]
+    pts, lab, smp = _trim_gather(xyz.reshape(b, -1, 3).numpy(), label.reshape(b, -1).numpy(),
+                                 valid.reshape(b, -1).numpy(), np.float32(height), int(floor_label))
+    return Cloud(torch.from_numpy(pts), torch.from_numpy(lab), torch.from_numpy(smp), b)
+
+
+@numba.njit(cache=True, nogil=True)
+def _trim_gather(xyz, label, valid, h, floor_label):
+    n = 0
+    for b in range(xyz.shape[0]):
+        for i in range(xyz.shape[1]):
+            n += _trim_kept(xyz[b, i, 2], label[b, i], valid[b, i], h, floor_label)
+    pts = np.empty((n, 3), np.float32)
+    lab = np.empty(n, np.int64)
+    smp = np.empty(n, np.int64)
+    j = 0
+    for b in range(xyz.shape[0]):
+        for i in range(xyz.shape[1]):
+            if _trim_kept(xyz[b, i, 2], label[b, i], valid[b, i], h, floor_label):
+                pts[j, 0], pts[j, 1], pts[j, 2] = xyz[b, i, 0], xyz[b, i, 1], xyz[b, i, 2]
+                lab[j] = label[b, i]
+                smp[j] = b
+                j += 1
+    return pts, lab, smp
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _trim_kept(z, label, valid, h, floor_label):
+    if not valid or label < 0:
+        return False
+    return abs(z) <= h if label == floor_label else z >= h
+
+
 def voxel_downsample(cloud: Cloud, *, voxel: float) -> Cloud:
     """One point per occupied (sample, label, voxel): the centroid of its points.
 

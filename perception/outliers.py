@@ -193,8 +193,10 @@ def mean_knn_distances(xyz: np.ndarray, bounds: np.ndarray, k: int) -> np.ndarra
     cloud = np.searchsorted(bounds, first, side="right") - 1
     tasks = np.stack([cloud, first, np.minimum(first + CHUNK, bounds[cloud + 1])], axis=1).astype(np.int64)
     with _PARALLEL_LOCK:
-        sx, starts, order, queries = _bin_clouds(xyz, bounds, lo, edges, dims, nlev, soff,
-                                                 _scratch(LEVELS * xyz.shape[0] * 3).reshape(LEVELS, -1, 3))
+        # int32 cell starts (half the cache footprint of the counting sort and the searches)
+        starts = np.zeros(soff[-1], np.int32 if xyz.shape[0] < 2 ** 31 else np.int64)
+        sx, order, queries = _bin_clouds(xyz, bounds, lo, edges, dims, nlev, soff,
+                                         _scratch(LEVELS * xyz.shape[0] * 3).reshape(LEVELS, -1, 3), starts)
         return _knn_clouds(sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims, nlev, k, SPAN, GROWTH,
                            numba.get_num_threads())
 
@@ -279,18 +281,17 @@ def _cell_of(p, lo, c, dims):
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _bin_clouds(xyz, bounds, lo, edges, dims, nlev, soff, sx):
+def _bin_clouds(xyz, bounds, lo, edges, dims, nlev, soff, sx, starts):
     """Counting sort of each cloud's points into the cells of its levels, clouds in parallel.
 
-    Returns ``sx`` (filled in: ``f64[L n 3]``, level ``l``: each cloud's points in cell order, in its
-    own ``bounds`` range), ``starts i64[soff[-1]]`` (CSR cell starts as global point positions, cloud
-    ``i`` level ``l`` from ``soff[i * L + l]``), ``order i64[n]`` (the input index of each slot of
-    the level-0 order) and ``queries i64[n]`` (each cloud's level-0 slots in Morton order of cells of
-    half the finest edge).
+    Fills ``sx`` (``f64[L n 3]``, level ``l``: each cloud's points in cell order, in its own
+    ``bounds`` range) and ``starts`` (zeros on entry, ``i32/i64[soff[-1]]``: CSR cell starts as
+    global point positions, cloud ``i`` level ``l`` from ``soff[i * L + l]``); returns ``order
+    i64[n]`` (the input index of each slot of the level-0 order) and ``queries i64[n]`` (each
+    cloud's level-0 slots in Morton order of cells of half the finest edge).
     """
     n = xyz.shape[0]
     nl = edges.shape[1]
-    starts = np.zeros(soff[-1], np.int64)
     order = np.empty(n, np.int64)
     queries = np.empty(n, np.int64)
     for i in numba.prange(bounds.shape[0] - 1):
@@ -316,7 +317,7 @@ def _bin_clouds(xyz, bounds, lo, edges, dims, nlev, soff, sx):
         _morton_order(sx[0, b0:b1], lo[i], 0.5 * edges[i, 0], queries[b0:b1])
         for j in range(m):
             queries[b0 + j] += b0
-    return sx, starts, order, queries
+    return sx, order, queries
 
 
 @numba.njit(cache=True, nogil=True)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
+import numpy as np
 import torch
 
 from mdjax.validate import fail
@@ -82,12 +84,41 @@ def pack(cloud: Cloud, *, num_points: int | None = None, vocab: Vocabulary = DEF
         fail("num_points", f">= the largest sample ({biggest} points, sample {i})", m)
     if cloud.label.numel() and (int(cloud.label.min()) < 0 or int(cloud.label.max()) >= vocab.num_labels):
         fail("cloud.label", f"labels in [0, {vocab.num_labels - 1}]", (int(cloud.label.min()), int(cloud.label.max())))
-    if not bool(torch.isfinite(cloud.xyz).all()):
+    out = torch.empty(cloud.num_samples, m, 4, dtype=torch.float32)
+    xyz = cloud.xyz.to(torch.float32).contiguous()
+    status = _fill(xyz.numpy(), cloud.label.contiguous().numpy(), cloud.sample.contiguous().numpy(), counts.numpy(),
+                   np.float32(vocab.pad), out.numpy()) if cloud.label.dtype == torch.int64 and \
+        cloud.sample.dtype == torch.int64 and cloud.xyz.dtype == torch.float32 else 1
+    if status == 2 or (status == 1 and not bool(torch.isfinite(cloud.xyz).all())):
         fail("cloud.xyz", "finite coordinates", "NaN or inf")
+    if status == 0:
+        return out
+    # a cloud that is not sample-major: each point to row (index - first index of its sample), as before
     out = torch.zeros(cloud.num_samples, m, 4, dtype=torch.float32)
     out[..., 3] = float(vocab.pad)
     starts = torch.cumsum(counts, 0) - counts
     row = torch.arange(cloud.sample.numel()) - starts[cloud.sample]
-    out[cloud.sample, row, :3] = cloud.xyz.to(torch.float32)
+    out[cloud.sample, row, :3] = xyz
     out[cloud.sample, row, 3] = cloud.label.to(torch.float32)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill(xyz, label, sample, counts, pad, out):
+    """Rows ``(x, y, z, label)`` of each sample in order, then pad rows ``(0, 0, 0, pad)``. Returns 0, or
+    1 when the points are not sample-major, 2 when a coordinate is not finite (``out`` unfinished)."""
+    i = 0
+    for b in range(out.shape[0]):
+        for r in range(out.shape[1]):
+            if r < counts[b]:
+                if sample[i] != b:
+                    return 1
+                x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+                if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+                    return 2
+                out[b, r, 0], out[b, r, 1], out[b, r, 2] = x, y, z
+                out[b, r, 3] = np.float32(label[i])
+                i += 1
+            else:
+                out[b, r, 0], out[b, r, 1], out[b, r, 2], out[b, r, 3] = 0.0, 0.0, 0.0, pad
+    return 0
