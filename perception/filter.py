@@ -286,7 +286,9 @@ def remove_statistical_outliers(cloud: Cloud, *, neighbors: int = 20, std_ratio:
     keep = np.repeat(counts <= neighbors, counts)  # samples of at most `neighbors` points stay whole
     if not keep.all():  # the other samples in one call: their neighbour searches share the threads
         rest = ~keep
+        xyz = cloud.xyz.numpy()
         keep[rest] = outliers.statistical_keep_clouds(
-            cloud.xyz.numpy()[rest].astype(np.float64), np.concatenate([[0], np.cumsum(counts[counts > neighbors])]),
+            (xyz if not keep.any() else xyz[rest]).astype(np.float64),
+            np.concatenate([[0], np.cumsum(counts[counts > neighbors])]),
             neighbors=int(neighbors), std_ratio=float(std_ratio), backend=backend)
     return cloud.select(torch.from_numpy(keep))

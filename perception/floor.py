@@ -134,14 +134,14 @@ def fit_floor(points, mask=None, *, threshold: float = 0.015, max_rmse: float = 
     else:
         xsub, msub = x, m
     # hypothesis j of the [B*T] planes is scored on sample j // T (no repeated float32 copy)
-    xrd = xsub.double().repeat_interleave(top, dim=0)
+    xrd = _f64(xsub, repeat=top)
     inl = _inliers(xsub, msub, n0, h0, threshold)
     for _ in range(2):
         n0, h0 = _plane_lstsq(xrd, inl, n0, h0)
         inl = _inliers(xsub, msub, n0, h0, threshold)
     pick = inl.sum(1).reshape(b, top).argmax(1) + torch.arange(b) * top
     n0, h0 = n0[pick], h0[pick]
-    xd = x.double()
+    xd = _f64(x)
     inl = _inliers(x, m, n0, h0, threshold)
     for _ in range(2):
         n0, h0 = _plane_lstsq(xd, inl, n0, h0)
@@ -270,9 +270,18 @@ def _plane_signed(x, m, n, h, thr, d, inl):
             inl[b, i] = m[b, i] and abs(v) < thr
 
 
+def _f64(t, *, repeat=1):
+    """``t.double()`` (``repeat`` > 1: ``.repeat_interleave(repeat, dim=0)``): the same values, copied by
+    numpy into a torch allocation (torch's own bool/float32 -> float64 casts ran at ~3x numpy's time)."""
+    out = torch.empty((t.shape[0] * repeat, *t.shape[1:]), dtype=torch.float64)
+    src = t.contiguous().numpy()
+    np.copyto(out.numpy().reshape(t.shape[0], repeat, *t.shape[1:]), src[:, None])
+    return out
+
+
 def _plane_lstsq(xd, w, n_fallback, h_fallback):
     """Total-least-squares plane through the points (f64[B P 3]) with ``w`` (bool[B P]) -> (normal [B 3], offset [B])."""
-    wd = w.to(torch.float64)
+    wd = _f64(w)
     cnt = wd.sum(1, keepdim=True)  # [B 1]
     mu = torch.bmm(wd[:, None, :], xd)[:, 0] / torch.clamp(cnt, min=1)
     # c = xd - mu and c * w (the same float64 values as the broadcast torch ops, in one compiled pass)

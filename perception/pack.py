@@ -41,6 +41,11 @@ class Cloud:
 
     def select(self, keep: torch.Tensor) -> "Cloud":
         """The points where ``keep`` (bool[P]) is True (order preserved)."""
+        if (keep.dtype == torch.bool and keep.shape == self.label.shape and self.xyz.dtype == torch.float32
+                and self.label.dtype == torch.int64 and self.sample.dtype == torch.int64):
+            xyz, label, sample = _select(self.xyz.contiguous().numpy(), self.label.contiguous().numpy(),
+                                         self.sample.contiguous().numpy(), keep.contiguous().numpy())
+            return Cloud(torch.from_numpy(xyz), torch.from_numpy(label), torch.from_numpy(sample), self.num_samples)
         return Cloud(self.xyz[keep], self.label[keep], self.sample[keep], self.num_samples)
 
     def of(self, b: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -122,3 +127,19 @@ def _fill(xyz, label, sample, counts, pad, out):
             else:
                 out[b, r, 0], out[b, r, 1], out[b, r, 2], out[b, r, 3] = 0.0, 0.0, 0.0, pad
     return 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _select(xyz, label, sample, keep):
+    """The rows where ``keep``, in order (the boolean indexing of :meth:`Cloud.select`, compiled)."""
+    n = 0
+    for i in range(keep.shape[0]):
+        n += keep[i]
+    out, lab, smp = np.empty((n, 3), np.float32), np.empty(n, np.int64), np.empty(n, np.int64)
+    j = 0
+    for i in range(keep.shape[0]):
+        if keep[i]:
+            out[j, 0], out[j, 1], out[j, 2] = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+            lab[j], smp[j] = label[i], sample[i]
+            j += 1
+    return out, lab, smp

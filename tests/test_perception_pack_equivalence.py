@@ -98,3 +98,19 @@ def test_pack_edge_cases():
         pack(c, num_points=1)
     c64 = Cloud(c.xyz.double(), c.label, c.sample, 4)
     assert torch.equal(pack(c64), _reference_pack(c64))
+
+
+def test_cloud_select_equals_boolean_indexing():
+    """Cloud.select (compiled for float32/int64 clouds) keeps the rows torch's boolean indexing keeps."""
+    g = torch.Generator().manual_seed(0)
+    xyz = torch.randn(5000, 3, generator=g)
+    label = torch.randint(0, 12, (5000,), generator=g)
+    sample = torch.sort(torch.randint(0, 4, (5000,), generator=g)).values
+    c = Cloud(xyz, label, sample, 4)
+    for p in (0.0, 0.03, 0.5, 1.0):
+        keep = torch.rand(5000, generator=g) >= p
+        out = c.select(keep)
+        assert torch.equal(out.xyz, xyz[keep]) and torch.equal(out.label, label[keep])
+        assert torch.equal(out.sample, sample[keep]) and out.num_samples == 4
+    c64 = Cloud(xyz.double(), label, sample, 4)  # the torch path
+    assert torch.equal(c64.select(keep).xyz, xyz.double()[keep])
