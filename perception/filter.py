@@ -126,7 +126,8 @@ def voxel_downsample(cloud: Cloud, *, voxel: float) -> Cloud:
     span = float(cloud.num_samples) * nl * float(ext[0]) * float(ext[1]) * float(ext[2])
     if not span < 2.0 ** 62:
         return voxel_downsample_torch(cloud, voxel=voxel)
-    out_xyz, out_key = _voxel_centroids(xyz, label, sample, q, qmin, ext, nl, cloud.num_samples)
+    with outliers._PARALLEL_LOCK:  # numba's workqueue threads are not re-entrant
+        out_xyz, out_key = _voxel_centroids(xyz, label, sample, q, qmin, ext, nl, cloud.num_samples)
     rest = torch.from_numpy(out_key) // int(ext[0] * ext[1] * ext[2])
     return Cloud(torch.from_numpy(out_xyz), rest % nl, rest // nl, cloud.num_samples)
 
@@ -172,13 +173,13 @@ def _voxel_cells(xyz, v):
     return q, lo, hi
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _voxel_centroids(xyz, label, sample, q, lo, ext, nl, num_samples):
     """``(xyz f32[U 3], key i64[U])``: the centroid and key of each occupied (sample, label, voxel), keys ascending.
 
     Keys ``sample * span + local``, ``local = ((label e0 + q0) e1 + q1) e2 + q2`` (``q - lo``),
     sorted stably: a counting sort by sample, then an LSD radix sort of each sample's local keys
-    (at most 10 bits a pass, in cache). Each voxel's points stay in input order, so the float32
+    (at most 10 bits a pass, in cache; samples in parallel). Each voxel's points stay in input order, so the float32
     sums are ``((0 + x_first) + ...) + x_last`` as ``index_add_`` adds them, then divided by the count.
     """
     n = xyz.shape[0]
@@ -206,12 +207,11 @@ def _voxel_centroids(xyz, label, sample, q, lo, ext, nl, num_samples):
     width = (bits + passes - 1) // passes
     mask = (1 << width) - 1
     nxt, kn = np.empty(n, np.int64), np.empty(n, np.int64)
-    cnt = np.empty(mask + 2, np.int64)
-    for b in range(num_samples):
+    ucount = np.zeros(num_samples + 1, np.int64)
+    for b in numba.prange(num_samples):  # samples in parallel: sort, then count the voxels
         b0, b1 = start[b], start[b + 1]
-        if b1 - b0 < 2:
-            continue
-        for p in range(passes):
+        cnt = np.empty(mask + 2, np.int64)
+        for p in range(passes if b1 - b0 > 1 else 0):
             sh = p * width
             cnt[:] = 0
             for i in range(b0, b1):
@@ -227,29 +227,36 @@ def _voxel_centroids(xyz, label, sample, q, lo, ext, nl, num_samples):
             for i in range(b0, b1):
                 cur[i] = nxt[i]
                 kc[i] = kn[i]
+        u = 0
+        for i in range(b0, b1):
+            if i == b0 or kc[i] != kc[i - 1]:
+                u += 1
+        ucount[b + 1] = u
     for b in range(num_samples):
-        for i in range(start[b], start[b + 1]):
-            kc[i] += b * span
-    u = 0
-    for i in range(n):
-        if i == 0 or kc[i] != kc[i - 1]:
-            u += 1
+        ucount[b + 1] += ucount[b]
+    u = ucount[num_samples]
     out = np.zeros((u, 3), np.float32)
     ukey = np.empty(u, np.int64)
-    num = np.zeros(u, np.int64)
-    g = -1
-    for i in range(n):
-        j = cur[i]
-        if i == 0 or kc[i] != kc[i - 1]:
-            g += 1
-            ukey[g] = kc[i]
-        for a in range(3):
-            out[g, a] += xyz[j, a]
-        num[g] += 1
-    for g in range(u):
-        c = np.float32(num[g])
-        for a in range(3):
-            out[g, a] = out[g, a] / c
+    for b in numba.prange(num_samples):  # each sample's voxels: sums in input order, then the mean
+        g = ucount[b] - 1
+        num = 0
+        for i in range(start[b], start[b + 1]):
+            j = cur[i]
+            if i == start[b] or kc[i] != kc[i - 1]:
+                if g >= ucount[b]:
+                    c = np.float32(num)
+                    for a in range(3):
+                        out[g, a] = out[g, a] / c
+                g += 1
+                ukey[g] = kc[i] + b * span
+                num = 0
+            for a in range(3):
+                out[g, a] += xyz[j, a]
+            num += 1
+        if num > 0:
+            c = np.float32(num)
+            for a in range(3):
+                out[g, a] = out[g, a] / c
     return out, ukey
 
 
