@@ -35,9 +35,11 @@ float64 formula in the same order:
    the cloud (ties at the ``k'``-th distance have equal values, so the sum is
    the same whichever tied point is taken); otherwise ``R`` grows (x1.5 to
    x4) and the search repeats, up to the whole box, so isolated points far
-   away are exact too. The ``k'`` smallest of the distances within ``R`` are
-   put in ascending order by a bucket pass (``d / R^2`` is about uniform on a
-   surface) and an insertion sort of the nearly sorted head;
+   away are exact too. The distances within ``R`` are put in ascending order
+   by a 32-input sorting network (:mod:`perception._sortnet`) when there are
+   at most 32 of them (~90 % of the queries), otherwise the ``k'`` smallest by
+   a bucket pass (``d / R^2`` is about uniform on a surface) and an insertion
+   sort of the nearly sorted head;
 3. squared distances are ``(dx*dx + dy*dy) + dz*dz`` in float64, as
    nanoflann's L2 adaptor sums them (numba does not contract to FMA without
    ``fastmath``).
@@ -59,6 +61,7 @@ import numpy as np
 import open3d as o3d
 
 from mdjax.validate import fail
+from perception._sortnet import WIDTH, sort32
 
 # numba's default OpenMP threading layer calls omp_set_num_threads on the libgomp that torch
 # shares: after one parallel call torch.get_num_threads() went from 1 to 2 (measured), which
@@ -363,11 +366,12 @@ def _knn_clouds(sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims
     mx = 1
     for i in range(bounds.shape[0] - 1):
         mx = max(mx, bounds[i + 1] - bounds[i])
+    size = max(mx, WIDTH) + 1  # the branchless append writes one slot past the last kept distance
     for w in numba.prange(threads):
-        buf = np.empty(mx + 1)  # the branchless append writes one slot past the last kept distance
-        key = np.empty(mx + 1, np.int64)
-        hist = np.empty(mx + 3, np.int64)
-        head = np.empty(mx + 1)
+        buf = np.empty(size)
+        key = np.empty(size, np.int64)
+        hist = np.empty(size + 2, np.int64)
+        head = np.empty(size)
         for task in range(w, tasks.shape[0], threads):
             i, t0, t1 = tasks[task, 0], tasks[task, 1], tasks[task, 2]
             kk = min(k, bounds[i + 1] - bounds[i])
@@ -385,7 +389,10 @@ def _knn_clouds(sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims
                     if nb >= kk:
                         break
                     rad *= max(1.5, min(4.0, 1.2 * np.sqrt(kk / max(nb, 1))))
-                _smallest_sorted(buf, nb, kk, rad * rad, key, hist, head)
+                if nb <= WIDTH:  # most queries: a branch-free sorting network
+                    sort32(buf, nb, head)
+                else:
+                    _smallest_sorted(buf, nb, kk, rad * rad, key, hist, head)
                 s = 0.0
                 for j in range(kk):
                     s += np.sqrt(head[j])

@@ -224,3 +224,23 @@ def test_batched_clouds_equal_one_call_per_cloud():
         statistical_keep_clouds(x, bounds[:-1], neighbors=20, std_ratio=2.0)
     with pytest.raises(ValueError, match="bounds"):
         statistical_keep_clouds(x, bounds[::-1], neighbors=20, std_ratio=2.0)
+
+
+def test_sorting_network_is_generated_and_sorts():
+    """perception/_sortnet.py is render()'s text, and sort32 sorts any nb <= 32 values (ties, zeros, +inf pad)."""
+    from perception import _sortnet
+
+    src = (Path(_sortnet.__file__)).read_text()
+    assert src.endswith(_sortnet.render())
+    assert len(_sortnet.batcher_pairs(32)) == 191
+    rng = np.random.default_rng(7)
+    out = np.empty(32)
+    for nb in range(33):
+        for trial in range(40):
+            buf = rng.random(33)
+            if trial % 2:
+                buf = np.round(buf * 3) / 3  # many ties
+            buf[: nb // 4] = 0.0
+            _sortnet.sort32(buf, nb, out)
+            np.testing.assert_array_equal(out[:nb], np.sort(buf[:nb]))
+            assert np.isinf(out[nb:]).all()
