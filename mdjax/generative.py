@@ -276,8 +276,12 @@ MAX_LOSERS = 256
 CELLS_PER_SLOT = 128
 #: Smallest target capacity (rows of :func:`target_rows`' buffer).
 MIN_CAPACITY = 64
-#: Worlds per placement call on CPU (:func:`placement_block`).
-PLACEMENT_BLOCK = 8
+#: Worlds per placement call on one CPU device (:func:`placement_block`): one group of the kernel.
+PLACEMENT_BLOCK = CPU_MAP_BATCH
+#: Worlds per placement call and device when a call is split over several host devices: every call
+#: waits for its slowest device, so fewer, larger calls (bench_metrics on 2 devices: blocks of 8 per
+#: device ran ~20 % slower than one call per chunk on a loaded machine).
+MESH_BLOCK = 64
 
 
 #: Voxels per axis the hash grid covers without wrapping when its cell budget allows: a 12.8 m x 12.8 m x
@@ -288,11 +292,12 @@ GRID_SPAN = (128, 128, 32)
 
 def _grid_for(capacity: int) -> tuple[int, int, int]:
     """The hash grid of a target capacity, chosen from the capacity alone (so that every source and shard
-    of a run with that capacity shares one executable): :data:`GRID_SPAN`, the largest axis halved while
-    the grid has more than ``CELLS_PER_SLOT · capacity`` cells (at least :data:`DEFAULT_GRID`'s)."""
+    of a run with that capacity shares one executable): :data:`GRID_SPAN`, halved one axis at a time
+    (keeping its proportions: the axis largest relative to its span first) while the grid has more than
+    ``CELLS_PER_SLOT · capacity`` cells (at least :data:`DEFAULT_GRID`'s)."""
     g = list(GRID_SPAN)
     while g[0] * g[1] * g[2] > max(CELLS_PER_SLOT * capacity, int(np.prod(DEFAULT_GRID))) and max(g) > 2:
-        g[int(np.argmax(g))] //= 2
+        g[int(np.argmax(np.array(g) / np.array(GRID_SPAN)))] //= 2
     return tuple(g)
 
 
@@ -404,11 +409,14 @@ class _Buffers:
 
 
 def placement_block(num_worlds: int, num_devices: int = 1) -> int:
-    """Worlds per :func:`_placement` call for a chunk of ``num_worlds``: on CPU :data:`PLACEMENT_BLOCK`
-    (the kernel's own groups, :data:`~mdjax_kernels.instances.CPU_MAP_BATCH`, already batch it; one block
-    size for every chunk is one executable per capacity); elsewhere every world at once (the next power of
-    two). A multiple of the device count."""
-    block = PLACEMENT_BLOCK if jax.default_backend() == "cpu" else _pow2(num_worlds, 1)
+    """Worlds per :func:`_placement` call for a chunk of ``num_worlds``: on one CPU device
+    :data:`PLACEMENT_BLOCK` (the kernel's own group size, :data:`~mdjax_kernels.instances.CPU_MAP_BATCH`: one
+    block size for every chunk is one executable per capacity), :data:`MESH_BLOCK` per device on several,
+    or the next power of two (a multiple of the device count) when the chunk has fewer worlds; elsewhere
+    every world at once (the next power of two)."""
+    block = _pow2(num_worlds, 1)
+    if jax.default_backend() == "cpu":
+        block = min(block, PLACEMENT_BLOCK if num_devices == 1 else MESH_BLOCK * num_devices)
     return int(math.ceil(block / num_devices) * num_devices)
 
 

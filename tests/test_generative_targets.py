@@ -147,3 +147,12 @@ def test_placement_compiles_once_for_any_world_width():
     assert G._placement._cache_size() == size
     buffers = G._Buffers(b, label)
     assert_same(out, old_path(b, ctx, buffers.capacity, buffers.grid, buffers.losers))
+
+
+def test_block_sizes_are_few_and_split_evenly_over_devices():
+    if jax.default_backend() != "cpu":
+        pytest.skip("CPU block sizes")
+    assert G.placement_block(256, 1) == G.placement_block(8, 1) == G.PLACEMENT_BLOCK
+    assert G.placement_block(3, 1) == 4                       # a smaller chunk: the next power of two
+    assert G.placement_block(800, 2) == 2 * G.MESH_BLOCK and G.placement_block(8, 2) == 8
+    assert G.placement_block(1, 2) == 2
