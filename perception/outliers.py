@@ -85,9 +85,9 @@ CELL_RADII = 1.6
 MAX_CELLS_PER_POINT = 8
 #: cell edge ratio between grid levels, and most levels.
 LEVEL_RATIO = 3.0
-LEVELS = 5
+LEVELS = 4
 #: a search of radius r uses the finest level whose cell edge is >= r / SPAN.
-SPAN = 2.0
+SPAN = 3.0
 #: consecutive queries (Morton order) per parallel task; each starts its radius from the previous point's.
 CHUNK = 256
 #: the next query's radius in units of the previous query's k-th distance.
