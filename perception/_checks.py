@@ -61,11 +61,13 @@ def as_depth(depth, *, field: str = "depth", batched: bool = True, allow_uint16:
     return t.contiguous(), valid
 
 
-def as_labels(labels, *, shape: tuple[int, ...], num_labels: int, field: str = "labels") -> torch.Tensor:
+def as_labels(labels, *, shape: tuple[int, ...], num_labels: int, field: str = "labels",
+              return_range: bool = False):
     """Checks a per-pixel label map against ``shape`` and the vocabulary; returns ``int[B H W]`` (input dtype).
 
     Labels must be integers in ``[0, num_labels)``; ``-1`` marks "no label"
-    (such pixels are dropped when lifting).
+    (such pixels are dropped when lifting). With ``return_range``, returns
+    ``(labels, smallest, largest)`` (Python ints, from the same pass).
     """
     t = as_tensor(labels, field=field)
     if t.dtype not in _INT:
@@ -79,7 +81,7 @@ def as_labels(labels, *, shape: tuple[int, ...], num_labels: int, field: str = "
         bad = (t < -1) | (t >= num_labels)
         idx = tuple(int(i) for i in torch.nonzero(bad)[0])
         fail(field, f"labels in {{-1}} ∪ [0, {num_labels - 1}]", f"{int(t[idx])} at index {idx}")
-    return t
+    return (t, int(lo), int(hi)) if return_range else t
 
 
 def as_image(image, *, field: str = "image") -> torch.Tensor:

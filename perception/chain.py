@@ -182,9 +182,10 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
         fail("depth", "shape [B H W] or [H W]", f"shape {tuple(raw.shape)}")
     raw = raw if raw.ndim == 3 else raw[None]
     full = tuple(raw.shape)
-    lab = _checks.as_labels(labels, shape=full, num_labels=vocab.num_labels)
+    lab, lowest, _ = _checks.as_labels(labels, shape=full, num_labels=vocab.num_labels, return_range=True)
     d, _ = _checks.as_depth(raw[:, ::s, ::s])  # validity is checked on the pixels that are lifted
-    top = lab.reshape(full[0], -1).amax(1)
+    # a sample without labelled pixels needs a -1 somewhere: no per-sample pass when none is
+    top = lab.reshape(full[0], -1).amax(1) if lowest < 0 else torch.zeros(1, dtype=torch.int64)
     if bool((top < 0).any()):
         i = int(torch.nonzero(top < 0)[0])
         fail(f"labels[{i}]", "a segmentation with at least one labelled pixel", "an empty segmentation (all -1)")
