@@ -30,7 +30,12 @@ compacted floor candidates and the trim is applied on the pixel grid before
 the one gather into a ragged cloud — same results as the stage functions
 run one after another (tests/test_perception_speed_equivalence.py; on the
 benchmark batch the packed worlds are bit-identical to the earlier
-implementation). The outlier removal is most of the remaining time.
+implementation). The RANSAC scores (alignment and floor), the floor refits'
+elementwise passes, the trim-and-gather, the voxel grouping and the packing
+are compiled numba passes that compute the same float operations in the
+same order as the torch code they replaced (tests/test_perception_*_equivalence.py
+compare them bit for bit on real frames). The outlier removal is most of the
+remaining time; it and the voxel grouping run on numba's threads (the rest on one).
 """
 
 from __future__ import annotations

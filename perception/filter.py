@@ -278,12 +278,12 @@ def remove_statistical_outliers(cloud: Cloud, *, neighbors: int = 20, std_ratio:
         (:data:`perception.outliers.BACKENDS`).
 
     Cost (~22k voxel points per sample at 768 px, stride 4, 5 cm voxels, the
-    2-core development machine at load average 3.9-5.8, both backends timed
-    in one process on the same clouds): Open3D 57-98 ms per sample
-    (single-threaded, GIL held), the grid backend 33-58 ms, 1.5-2.1x faster
-    (experiments/bench_perception.py reports both). Exact alternatives
-    measured earlier were slower than Open3D: scipy ``cKDTree`` (70-100 ms),
-    Open3D's tensor ``core.nns`` (51-76 ms).
+    2-core development machine at load average 2-2.4, both backends timed in
+    one process on the same clouds, experiments/bench_perception.py): Open3D
+    50-54 ms per sample (single-threaded, GIL held), the grid backend 17-20 ms
+    (all samples of a batch in one call; 2.5-3x). Exact alternatives measured
+    earlier were slower than Open3D: scipy ``cKDTree`` (70-100 ms), Open3D's
+    tensor ``core.nns`` (51-76 ms).
     """
     if int(neighbors) < 1 or not std_ratio > 0:
         fail("outlier parameters", "neighbors >= 1 and std_ratio > 0", (neighbors, std_ratio))
