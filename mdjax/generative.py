@@ -276,8 +276,10 @@ MAX_LOSERS = 256
 CELLS_PER_SLOT = 128
 #: Smallest target capacity (rows of :func:`target_rows`' buffer).
 MIN_CAPACITY = 64
-#: Worlds per placement call on one CPU device (:func:`placement_block`): one group of the kernel.
-PLACEMENT_BLOCK = CPU_MAP_BATCH
+#: Worlds per placement call on one CPU device (:func:`placement_block`): 8 groups of the kernel
+#: (:data:`~mdjax_kernels.instances.CPU_MAP_BATCH` worlds each). One group per call was dispatch-bound:
+#: bench_metrics on one device 236 -> 199 us per world (same run as 174 us before the host targets).
+PLACEMENT_BLOCK = 8 * CPU_MAP_BATCH
 #: Worlds per placement call and device when a call is split over several host devices: every call
 #: waits for its slowest device, so fewer, larger calls (bench_metrics on 2 devices: blocks of 8 per
 #: device ran ~20 % slower than one call per chunk on a loaded machine).
@@ -299,6 +301,23 @@ def _grid_for(capacity: int) -> tuple[int, int, int]:
     while g[0] * g[1] * g[2] > max(CELLS_PER_SLOT * capacity, int(np.prod(DEFAULT_GRID))) and max(g) > 2:
         g[int(np.argmax(np.array(g) / np.array(GRID_SPAN)))] //= 2
     return tuple(g)
+
+
+def _sorted_bound(col, value, *, right: bool) -> np.ndarray:
+    """i64[W]: ``np.searchsorted(col[w], value[w], "right" if right else "left")`` for every row of the
+    row-sorted ``col: f[W M]`` at once (one vectorised bisection, ~log2(M) passes over W rows)."""
+    w, m = col.shape
+    rows = np.arange(w)
+    lo, hi = np.zeros(w, np.int64), np.full(w, m, np.int64)
+    while True:
+        open_ = lo < hi
+        if not open_.any():
+            return lo
+        mid = (lo + hi) >> 1
+        c = col[rows, np.minimum(mid, m - 1)]
+        go = open_ & ((c <= value) if right else (c < value))
+        lo = np.where(go, mid + 1, lo)
+        hi = np.where(open_ & ~go, mid, hi)
 
 
 def target_rows(points, label, *, capacity: int = MIN_CAPACITY, presorted: bool = False):
@@ -325,8 +344,8 @@ def target_rows(points, label, *, capacity: int = MIN_CAPACITY, presorted: bool 
     lab = np.repeat(np.asarray(label).astype(pts.dtype), n)                      # [W]
     if presorted:
         col = flat[..., 3]
-        lo = np.array([np.searchsorted(c, v, "left") for c, v in zip(col, lab)], np.int64)
-        count = np.array([np.searchsorted(c, v, "right") for c, v in zip(col, lab)], np.int64) - lo
+        lo = _sorted_bound(col, lab, right=False)
+        count = _sorted_bound(col, lab, right=True) - lo
     else:
         mask = flat[..., 3] == lab[:, None]
         count = mask.sum(axis=1)

@@ -152,7 +152,21 @@ def test_placement_compiles_once_for_any_world_width():
 def test_block_sizes_are_few_and_split_evenly_over_devices():
     if jax.default_backend() != "cpu":
         pytest.skip("CPU block sizes")
-    assert G.placement_block(256, 1) == G.placement_block(8, 1) == G.PLACEMENT_BLOCK
+    assert G.placement_block(256, 1) == G.placement_block(G.PLACEMENT_BLOCK, 1) == G.PLACEMENT_BLOCK
+    assert G.placement_block(8, 1) == 8
     assert G.placement_block(3, 1) == 4                       # a smaller chunk: the next power of two
     assert G.placement_block(800, 2) == 2 * G.MESH_BLOCK and G.placement_block(8, 2) == 8
     assert G.placement_block(1, 2) == 2
+
+
+def test_sorted_bound_equals_searchsorted():
+    """The vectorised bisection of the presorted path against numpy's searchsorted, row by row (ties,
+    values below, above and between the rows' labels, one-row and one-column worlds)."""
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        w, m = int(rng.integers(1, 30)), int(rng.integers(1, 200))
+        col = np.sort(rng.integers(-1, 8, (w, m)).astype(np.float32), axis=1)
+        v = rng.integers(-2, 10, w).astype(np.float32)
+        for side in ("left", "right"):
+            ref = np.array([np.searchsorted(c, x, side) for c, x in zip(col, v)])
+            np.testing.assert_array_equal(G._sorted_bound(col, v, right=side == "right"), ref)
