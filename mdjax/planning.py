@@ -8,9 +8,10 @@ Pipeline per task::
 Methods (SPEC §5). Default (``roadmap="shared"``, the paper's reading): all
 methods share **one roadmap** (same robot, seed, nodes, edges and
 interpolation), built in the Ours C_F (sampled floors clipped to the search
-footprint) and re-scored with :func:`mdjax.collide.recheck_roadmap` for each
-other prior ("the edge and goal weights induced by the selected prior",
-paper appendix C). Named option ``roadmap="per_prior"``: each prior samples
+footprint) and scored for each other prior ("the edge and goal weights
+induced by the selected prior", paper appendix C) in the same edge pass
+(:func:`mdjax.collide.build_roadmap_and_riders`: the bits of
+:func:`mdjax.collide.recheck_roadmap`, the nodes drawn from Ours' C-space). Named option ``roadmap="per_prior"``: each prior samples
 its own C_F roadmap with the same sampler, seed and parameters (a prior
 whose C_F is empty, or whose start pose collides, finds no path); the option
 is recorded in the output's config.
