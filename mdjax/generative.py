@@ -320,6 +320,30 @@ def _sorted_bound(col, value, *, right: bool) -> np.ndarray:
         hi = np.where(open_ & ~go, mid, hi)
 
 
+def _target_slices(flat, label, n: int, presorted: bool):
+    """``(lo, count, mask)`` of the worlds ``flat: f32[W M 4]`` (``W = T·n``, task ``w // n``): each world's
+    first target row and target count when presorted (``mask`` None), else the target mask (``lo`` None)."""
+    lab = np.repeat(np.asarray(label).astype(flat.dtype), n)                      # [W]
+    if presorted:
+        col = flat[..., 3]
+        lo = _sorted_bound(col, lab, right=False)
+        return lo, _sorted_bound(col, lab, right=True) - lo, None
+    mask = flat[..., 3] == lab[:, None]
+    return None, mask.sum(axis=1), mask
+
+
+def _target_capacity(count, capacity: int = MIN_CAPACITY) -> int:
+    """The rows of :func:`target_rows`' buffer for these target counts: a power of two >= ``capacity``."""
+    return _pow2(max(int(np.max(count, initial=0)), 1), capacity)
+
+
+def target_capacity(points, label, *, presorted: bool = False) -> int:
+    """The buffer rows :func:`target_rows` would use for ``points: f32[T N M 4]``, without building it."""
+    pts = np.asarray(points)
+    t, n, m = pts.shape[:3]
+    return _target_capacity(_target_slices(pts.reshape(t * n, m, 4), label, n, presorted)[1])
+
+
 def target_rows(points, label, *, capacity: int = MIN_CAPACITY, presorted: bool = False):
     """Host: each world's rows of its task's queried label, in row order, at the front of a fixed buffer.
 
@@ -341,15 +365,8 @@ def target_rows(points, label, *, capacity: int = MIN_CAPACITY, presorted: bool 
     pts = np.asarray(points)
     t, n, m = pts.shape[:3]
     flat = pts.reshape(t * n, m, 4)
-    lab = np.repeat(np.asarray(label).astype(pts.dtype), n)                      # [W]
-    if presorted:
-        col = flat[..., 3]
-        lo = _sorted_bound(col, lab, right=False)
-        count = _sorted_bound(col, lab, right=True) - lo
-    else:
-        mask = flat[..., 3] == lab[:, None]
-        count = mask.sum(axis=1)
-    size = _pow2(max(int(count.max(initial=0)), 1), capacity)
+    lo, count, mask = _target_slices(flat, label, n, presorted)
+    size = _target_capacity(count, capacity)
     out = np.zeros((t * n, size, 4), np.float32)
     out[..., 3] = PAD_LABEL
     if presorted:
@@ -370,7 +387,7 @@ class _Buffers:
     chunks and calls (so recompiles stay bounded)."""
 
     def __init__(self, points, label, *, presorted: bool = False):
-        need = target_rows(points, label, presorted=presorted)[0].shape[-2]
+        need = target_capacity(points, label, presorted=presorted)
         fits = [c for c in _PLACEMENT_SIZES if need <= c <= 8 * need]
         self._use(min(fits) if fits else need)
 
@@ -429,7 +446,7 @@ class _Buffers:
 
 def placement_block(num_worlds: int, num_devices: int = 1) -> int:
     """Worlds per :func:`_placement` call for a chunk of ``num_worlds``: on one CPU device
-    :data:`PLACEMENT_BLOCK` (the kernel's own group size, :data:`~mdjax_kernels.instances.CPU_MAP_BATCH`: one
+    :data:`PLACEMENT_BLOCK` (8 groups of the kernel's :data:`~mdjax_kernels.instances.CPU_MAP_BATCH`: one
     block size for every chunk is one executable per capacity), :data:`MESH_BLOCK` per device on several,
     or the next power of two (a multiple of the device count) when the chunk has fewer worlds; elsewhere
     every world at once (the next power of two)."""
