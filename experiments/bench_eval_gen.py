@@ -350,7 +350,7 @@ def instrumented():
     st = Stages()
     targets = [(mdjax.tasks, "read_tasks", "read_tasks", False), (mdjax.io, "load_worlds", "load_worlds", False),
                (G, "per_sample_statistics", "per_sample_statistics", False),
-               (G._Buffers, "__init__", "buffer_sizing", True), (G._Buffers, "placement", "placement", True),
+               (G._Buffers, "placement", "placement", True),
                (G, "presence_chunk", "presence", True), (G, "metrics_chunk", "metrics", True),
                (G, "chamfer_chunk", "chamfer", True), (G, "summarise", "summarise", False),
                (G, "_summaries", "opr_energy", True), (G, "_semantic", "semantic", False),

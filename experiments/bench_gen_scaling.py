@@ -46,7 +46,7 @@ def workload(t: int, n: int, m: int, seed: int = 0):
 def path(pts, ctx, gt, gt_cloud=None):
     """One generative-path call; returns the arrays (blocked on)."""
     voxel = jnp.float32(VOXEL)
-    buffers = G._Buffers(pts, ctx.label, presorted=True)
+    buffers = G._Buffers()
     pl = buffers.placement(pts, G.placement_context(ctx, "instance"), voxel, True)
     pres = G._presence(pts, object_labels=DEFAULT_VOCAB.object_labels)
     target = jnp.asarray(0.5 * (gt[:, 0, :3] + gt[:, 0, 3:]))

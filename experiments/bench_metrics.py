@@ -56,6 +56,7 @@ from scipy import ndimage  # noqa: E402
 from mdjax_kernels.energy import placement_energy  # noqa: E402
 from mdjax_kernels.opr import opr_grid  # noqa: E402
 from mdjax import devices  # noqa: E402  (importing mdjax gives one host device per core)
+from mdjax import generative as G  # noqa: E402
 from mdjax.generative import _Buffers  # noqa: E402
 
 
@@ -206,16 +207,16 @@ def main(argv=None):
         t_transfer += (time.perf_counter() - t0) * t / args.chunk
         hctx = ctx_for(labels, gt)  # placement reads the host worlds: its targets are taken out on the host
         if buffers is None:  # size the buffers on the first chunk (growing on overflow), then keep them
-            buffers = _Buffers(pts, labels, presorted=presorted)
+            buffers = _Buffers()
             t0 = time.perf_counter()
             jax.block_until_ready(buffers.placement(pts, hctx, jnp.float32(VOXEL), presorted, mesh))
             first = time.perf_counter() - t0
-        sizes = (buffers.capacity, buffers.grid, buffers.losers)
+        sizes = dict(G._PLACEMENT_SIZES)   # per capacity (grid, losers): a new or grown one is a recompile
         t0 = time.perf_counter()
         out = buffers.placement(pts, hctx, jnp.float32(VOXEL), presorted, mesh)  # re-runs a chunk that overflows
         jax.block_until_ready(out)
         dt = time.perf_counter() - t0
-        if (buffers.capacity, buffers.grid, buffers.losers) != sizes:
+        if dict(G._PLACEMENT_SIZES) != sizes:
             # the chunk grew a buffer (a recompile): counted, and the chunk re-timed at steady state
             recompiles += 1
             growth_s += dt
@@ -253,7 +254,7 @@ def main(argv=None):
             t_ref_place += time.perf_counter() - t0
             ref_done += n_ref
         print(f"  chunk {lo // args.chunk + 1}/{math.ceil(args.tasks / args.chunk)}: placement {dt:.2f} s "
-              f"(capacity {buffers.capacity}, grid {buffers.grid}, losers {buffers.losers})", file=sys.stderr)
+              f"(blocks per capacity {dict(sorted(buffers.used.items()))})", file=sys.stderr)
     t_ref_place *= args.tasks / ref_done
     d, c, det, tgt = (np.concatenate(a) for a in (d_all, c_all, det_all, tgt_all))
     ks, taus = jnp.asarray(KS, jnp.int32), jnp.asarray(TAUS, jnp.float32)
@@ -299,8 +300,10 @@ def main(argv=None):
         "speedup_vs_numpy_from_d": t_ref_stats / t_ours_stats,
         "ours_us_per_sample_placement": t_ours_place / (args.tasks * args.samples) * 1e6,
         "ref_us_per_sample_placement": t_ref_place / (args.tasks * args.samples) * 1e6,
-        "compile_seconds_placement": compile_s, "capacity": buffers.capacity, "hash_grid": list(buffers.grid),
-        "losers": buffers.losers, "placement_recompiles_after_first_chunk": recompiles,
+        "compile_seconds_placement": compile_s, "capacity": max(G._PLACEMENT_SIZES),
+        "capacities": {str(c): {"hash_grid": list(g), "losers": l} for c, (g, l) in sorted(G._PLACEMENT_SIZES.items())},
+        "hash_grid": list(G._PLACEMENT_SIZES[max(G._PLACEMENT_SIZES)][0]),
+        "losers": G._PLACEMENT_SIZES[max(G._PLACEMENT_SIZES)][1], "placement_recompiles_after_first_chunk": recompiles,
         "placement_growth_seconds_untimed": growth_s, "compile_seconds_grid_energy": compile_stats,
         "chamfer": cham,
         "chamfer_ratio_vs_ckdtree": cham.get("chamfer_ratio_vs_ckdtree"),

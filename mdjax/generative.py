@@ -261,10 +261,10 @@ def placement_context(ctx: TaskContext, d_target: str) -> TaskContext:
 
 #: Process-wide placement sizes per target capacity: ``{C: (grid, losers)}``. The placement kernel sees
 #: only each world's target rows (:func:`target_rows`), so its shapes depend on the targets, not on M,
-#: N or T: later calls (the shards and sources of a long run) reuse a capacity an earlier call compiled
-#: when it is at most 8x what they need, and start from the grid and loser list it grew to, so a run
-#: compiles each (C, grid, losers, block) once; capacities are powers of two and the grid and the loser
-#: list only grow, so the number of executables is bounded by design.
+#: N or T: every block of worlds whose largest target count needs capacity C (a power of two) runs the
+#: one executable of (C, grid, losers, block), with the grid and loser list C's earlier blocks grew to;
+#: capacities are powers of two and the grid and the loser list only grow, so the number of
+#: executables is bounded by design.
 _PLACEMENT_SIZES: dict[int, tuple[tuple[int, int, int], int]] = {}
 #: Process-wide grid-Chamfer voxel capacities ``{(M, P, voxel): capacity}`` (same reasoning).
 _CHAMFER_CAPACITY: dict[tuple[int, int, float], int] = {}
@@ -337,11 +337,26 @@ def _target_capacity(count, capacity: int = MIN_CAPACITY) -> int:
     return _pow2(max(int(np.max(count, initial=0)), 1), capacity)
 
 
-def target_capacity(points, label, *, presorted: bool = False) -> int:
-    """The buffer rows :func:`target_rows` would use for ``points: f32[T N M 4]``, without building it."""
-    pts = np.asarray(points)
-    t, n, m = pts.shape[:3]
-    return _target_capacity(_target_slices(pts.reshape(t * n, m, 4), label, n, presorted)[1])
+def _fill_rows(out, flat, ids, lo, count, mask) -> None:
+    """Writes the target rows of the worlds ``ids`` (rows of ``flat``; -1: an empty padding world) into
+    ``out: f32[len(ids) C 4]`` (pre-filled with padding), slot k holding the k-th target row; ``lo`` /
+    ``mask`` as :func:`_target_slices` gives them."""
+    real = np.flatnonzero((ids >= 0))
+    if lo is not None:
+        for j in real[count[ids[real]] > 0]:
+            w = ids[j]
+            out[j, : count[w]] = flat[w, lo[w]: lo[w] + count[w]]
+        return
+    j_idx, m_idx = np.nonzero(mask[ids[real]])            # world-major, rows ascending within a world
+    c = count[ids[real]]
+    slot = np.arange(len(j_idx)) - np.repeat(np.cumsum(c) - c, c)
+    out[real[j_idx], slot] = flat[ids[real][j_idx], m_idx]
+
+
+def _empty_rows(num: int, size: int) -> np.ndarray:
+    out = np.zeros((num, size, 4), np.float32)
+    out[..., 3] = PAD_LABEL
+    return out
 
 
 def target_rows(points, label, *, capacity: int = MIN_CAPACITY, presorted: bool = False):
@@ -367,81 +382,90 @@ def target_rows(points, label, *, capacity: int = MIN_CAPACITY, presorted: bool 
     flat = pts.reshape(t * n, m, 4)
     lo, count, mask = _target_slices(flat, label, n, presorted)
     size = _target_capacity(count, capacity)
-    out = np.zeros((t * n, size, 4), np.float32)
-    out[..., 3] = PAD_LABEL
-    if presorted:
-        for w in np.flatnonzero(count):
-            out[w, : count[w]] = flat[w, lo[w]: lo[w] + count[w]]
-    else:
-        w_idx, m_idx = np.nonzero(mask)                      # world-major, rows ascending within a world
-        slot = np.arange(len(w_idx)) - np.repeat(np.cumsum(count) - count, count)
-        out[w_idx, slot] = flat[w_idx, m_idx]
+    out = _empty_rows(t * n, size)
+    _fill_rows(out, flat, np.arange(t * n), lo, count, mask)
     return out.reshape(t, n, size, 4), count.reshape(t, n)
 
 
+def sizes_of(capacity: int) -> tuple[tuple[int, int, int], int]:
+    """``(grid, losers)`` of a target capacity: :func:`_grid_for`'s and :data:`LOSER_SLOTS`, or the grown
+    ones if an earlier block of this process grew them (:data:`_PLACEMENT_SIZES`)."""
+    return _PLACEMENT_SIZES.setdefault(capacity, (_grid_for(capacity), LOSER_SLOTS))
+
+
 class _Buffers:
-    """Host-side placement sizes: the target capacity fitted to the data by one host pass over the worlds
-    given (:func:`target_rows`' counts; a power of two, or a larger capacity an earlier call compiled when
-    it is at most 8x the need), the hash grid of that capacity (:func:`_grid_for`) and the loser list, the
-    list and then the grid grown only when a block reports aliasing; all kept per capacity for later
-    chunks and calls (so recompiles stay bounded)."""
+    """Host-side placement sizes and the blocked placement of :meth:`placement`. The worlds of a call are
+    sorted by target count and cut into blocks (:func:`placement_block`); each block gets the smallest
+    power-of-two capacity (at least :data:`MIN_CAPACITY`) that holds its largest count, so a block of small
+    targets is not padded to the chunk's largest one. Per capacity the hash grid (:func:`_grid_for`) and
+    the loser list are kept process-wide (:data:`_PLACEMENT_SIZES`), the list and then the grid grown only
+    when a block reports aliasing; capacities are powers of two and the sizes only grow, so the number
+    of executables stays bounded. The results do not depend on any of these sizes (tested bit for bit
+    against one capacity for all worlds)."""
 
-    def __init__(self, points, label, *, presorted: bool = False):
-        need = target_capacity(points, label, presorted=presorted)
-        fits = [c for c in _PLACEMENT_SIZES if need <= c <= 8 * need]
-        self._use(min(fits) if fits else need)
+    def __init__(self):
+        self.used: dict[int, int] = {}   # capacity -> blocks run with it (the last call)
 
-    def _use(self, capacity: int):
-        self.capacity = capacity
-        self.grid, self.losers = _PLACEMENT_SIZES.get(capacity, (_grid_for(capacity), LOSER_SLOTS))
-        self._remember()
-
-    def _remember(self):
-        _PLACEMENT_SIZES[self.capacity] = (self.grid, self.losers)
+    @staticmethod
+    def _grow(capacity: int, extent) -> None:
+        grid, losers = sizes_of(capacity)
+        if int(np.max(extent)) > 1021:
+            validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
+                          f"{int(np.max(extent))} voxels")
+        if losers < min(MAX_LOSERS, capacity):
+            losers *= 2
+        else:
+            grid = tuple(min(2 * g, 1 << int(math.ceil(math.log2(max(int(e), 1))))) if e > g else g
+                         for g, e in zip(grid, extent))
+        _PLACEMENT_SIZES[capacity] = (grid, losers)
 
     def placement(self, points, ctx, voxel, presorted, mesh=None):
         """The chunk's :class:`Placement` (numpy, leading axes ``[T N]``) of ``points: f32[T N M 4]``: each
-        world's target rows are taken out on the host (:func:`target_rows`), then placed in blocks of
-        worlds (:func:`placement_block`; with ``mesh``, each block split over its devices). A block
-        without any target row is not run: its result is :func:`empty_placement`'s, the kernel's for it."""
-        targets, count = target_rows(points, np.asarray(ctx.label), capacity=self.capacity, presorted=presorted)
-        if targets.shape[-2] > self.capacity:   # a chunk with more target points than the sizing pass saw
-            self._use(targets.shape[-2])
-        t, n, c = targets.shape[:3]
+        world's target rows are taken out on the host (as :func:`target_rows` does), the worlds sorted by
+        target count (the padding to a whole number of blocks first) and placed in blocks
+        (:func:`placement_block`; with ``mesh``, each block split over its devices), each block at its own
+        capacity. A block without any target row is not run: its result is :func:`empty_placement`'s, the
+        kernel's for it."""
+        pts = np.asarray(points)
+        t, n, m = pts.shape[:3]
         w = t * n
+        flat = pts.reshape(w, m, 4)
+        lo, count, mask = _target_slices(flat, np.asarray(ctx.label), n, presorted)
         block = placement_block(w, devices.num_devices(mesh))
         total = int(math.ceil(w / block) * block)
+        order = np.concatenate([np.full(total - w, -1), np.argsort(count, kind="stable")])
 
-        def worlds(a):  # per-task rows repeated per world, padded with empty worlds (no target, no box)
+        def worlds(a):  # per-world rows in block order (a padding world: zeros, no box)
             a = np.repeat(np.asarray(a), n, axis=0)
-            return np.concatenate([a, np.zeros((total - w,) + a.shape[1:], a.dtype)])
+            return np.where((order >= 0).reshape((-1,) + (1,) * (a.ndim - 1)), a[np.maximum(order, 0)],
+                            np.zeros((), a.dtype))
 
-        flat = np.concatenate([targets.reshape(w, c, 4),
-                               np.broadcast_to(np.array([0, 0, 0, PAD_LABEL], np.float32), (total - w, c, 4))])
-        live = np.concatenate([count.reshape(w) > 0, np.zeros(total - w, bool)]).reshape(-1, block).any(axis=1)
-        lab, boxes, mask = worlds(ctx.label), worlds(ctx.gt_boxes), worlds(ctx.gt_mask)
-        empty = empty_placement(block)
-        while True:
-            parts = [devices.over_tasks(_placement, mesh, devices.put((flat[i:i + block], lab[i:i + block],
-                                                                       boxes[i:i + block], mask[i:i + block]),
-                                                                      mesh), (voxel,),
-                                        grid=self.grid, losers=self.losers) if run else empty
-                     for i, run in zip(range(0, total, block), live)]
-            out = Placement(*(np.concatenate([np.asarray(p[k]) for p in parts])[:w].reshape(t, n, *empty[k].shape[1:])
-                              for k in range(len(Placement._fields))))
-            if out.aliased.any():
-                extent = out.extent.reshape(-1, 3).max(axis=0)
-                if int(np.max(extent)) > 1021:
-                    validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
-                                  f"{int(np.max(extent))} voxels")
-                if self.losers < min(MAX_LOSERS, self.capacity):
-                    self.losers *= 2
-                else:
-                    self.grid = tuple(min(2 * g, 1 << int(math.ceil(math.log2(max(int(e), 1)))))
-                                      if e > g else g for g, e in zip(self.grid, extent))
-                self._remember()
+        lab, boxes, gmask = worlds(ctx.label), worlds(ctx.gt_boxes), worlds(ctx.gt_mask)
+        parts = list(empty_placement(total))
+        self.used = {}
+        for b in range(0, total, block):
+            ids = order[b:b + block]
+            most = int(count[ids[ids >= 0]].max(initial=0))
+            if most == 0:
                 continue
-            return out
+            cap = _pow2(most, MIN_CAPACITY)
+            rows = _empty_rows(block, cap)
+            _fill_rows(rows, flat, ids, lo, count, mask)
+            args = devices.put((rows, lab[b:b + block], boxes[b:b + block], gmask[b:b + block]), mesh)
+            while True:
+                grid, losers = sizes_of(cap)
+                out = devices.over_tasks(_placement, mesh, args, (voxel,), grid=grid, losers=losers)
+                aliased = np.asarray(out.aliased)
+                if not aliased.any():
+                    break
+                self._grow(cap, np.asarray(out.extent).reshape(-1, 3).max(axis=0))
+            self.used[cap] = self.used.get(cap, 0) + 1
+            for k, a in enumerate(out):
+                parts[k][b:b + block] = np.asarray(a)
+        keep = order >= 0
+        inv = np.empty(w, np.int64)
+        inv[order[keep]] = np.flatnonzero(keep)
+        return Placement(*(p[inv].reshape((t, n) + p.shape[1:]) for p in parts))
 
 
 def placement_block(num_worlds: int, num_devices: int = 1) -> int:
@@ -615,7 +639,7 @@ def per_sample_statistics(tasks: Sequence[Task], worlds: Worlds, cfg: GenConfig,
         if restored is not None:
             start_task, state = restored  # orbax step = tasks done (independent of the chunk size)
             print(f"resuming from checkpoint {ckpt.dir}: {start_task} tasks done", file=sys.stderr)
-    buffers = _Buffers(points_all, ctx_all.label, presorted=presorted)
+    buffers = _Buffers()
     fixed = gt_size is not None
     if not fixed:  # balanced chunks, all of one size: the last chunk is no smaller shape (no second compile)
         size = balanced_chunk(t_total - start_task, size, ndev)

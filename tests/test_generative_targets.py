@@ -113,10 +113,12 @@ def test_new_path_equals_the_kernel_on_full_worlds_bit_for_bit(presorted):
         pts = np.take_along_axis(pts, np.argsort(pts[..., 3], axis=-1, kind="stable")[..., None], axis=2)
     ctx = with_label(context(3), label)
     G._PLACEMENT_SIZES.clear()
-    buffers = G._Buffers(pts, label, presorted=presorted)
-    assert buffers.capacity == 128
+    buffers = G._Buffers()
     new = buffers.placement(pts, ctx, jnp.float32(VOXEL), presorted)
-    old = old_path(pts, ctx, buffers.capacity, buffers.grid, buffers.losers)
+    # 18 worlds: one block of 32 (14 padding worlds first) at the capacity of its largest count
+    assert buffers.used == {128: 1}
+    # one capacity for every world (the previous path): the same bits
+    old = old_path(pts, ctx, 128, *G.sizes_of(128))
     assert_same(new, old)
     assert not new.detected[1].any() and np.isinf(new.d[1]).all()
     # and against the brute-force instance count / detections
@@ -141,12 +143,32 @@ def test_placement_compiles_once_for_any_world_width():
     a, label = worlds(rng, t=2, n=4, m=700)
     b, _ = worlds(rng, t=2, n=4, m=1500)      # another M (another source or shard): the same executable
     ctx = with_label(context(2), label)
-    G._Buffers(a, label).placement(a, ctx, jnp.float32(VOXEL), False)
+    G._Buffers().placement(a, ctx, jnp.float32(VOXEL), False)
     size = G._placement._cache_size()
-    out = G._Buffers(b, label).placement(b, ctx, jnp.float32(VOXEL), False)
+    buffers = G._Buffers()
+    out = buffers.placement(b, ctx, jnp.float32(VOXEL), False)
     assert G._placement._cache_size() == size
-    buffers = G._Buffers(b, label)
-    assert_same(out, old_path(b, ctx, buffers.capacity, buffers.grid, buffers.losers))
+    (cap,) = buffers.used
+    assert_same(out, old_path(b, ctx, cap, *G.sizes_of(cap)))
+
+
+def test_blocks_get_their_own_capacity_and_the_same_bits():
+    """Worlds of very different target counts: each block of the count-sorted worlds runs at its own
+    capacity (a power of two >= its largest count), and the result equals one large capacity for every
+    world, bit for bit, in the callers' world order."""
+    rng = np.random.default_rng(5)
+    counts = rng.integers(0, 300, (4, 40))
+    counts[1, :5] = [0, 700, 3, 64, 65]
+    pts, label = worlds(rng, t=4, n=40, counts=counts.tolist(), m=1000)
+    ctx = with_label(context(4), label)
+    G._PLACEMENT_SIZES.clear()
+    buffers = G._Buffers()
+    new = buffers.placement(pts, ctx, jnp.float32(VOXEL), False)
+    # 160 worlds, 3 blocks of 64 (32 padding worlds first): the largest block needs 1024 (700 targets),
+    # the others fit far smaller capacities
+    assert max(buffers.used) == 1024 and min(buffers.used) <= 256 and sum(buffers.used.values()) == 3
+    assert_same(new, old_path(pts, ctx, 1024, *G.sizes_of(1024)))
+    np.testing.assert_array_equal(new.count, counts)
 
 
 def test_block_sizes_are_few_and_split_evenly_over_devices():
