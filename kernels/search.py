@@ -101,18 +101,45 @@ full_bits_np = bitset.full_np
 
 # -- graph helpers (host) ----------------------------------------------------
 
-def adjacency(edges: np.ndarray, *, num_nodes: int) -> tuple[np.ndarray, np.ndarray]:
+#: Values of ``backend`` in :func:`greedy_search` and :func:`adjacency`: ``"auto"`` is the compiled
+#: host twin (:mod:`mdjax_kernels.search_numba`) on the CPU backend when numba is installed, else the
+#: jitted kernel; both give the same bits.
+BACKENDS = ("auto", "jax", "numba")
+
+
+def _host_twin(backend: str):
+    """The numba module when ``backend`` resolves to it, else None (a ValueError names a bad value)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: one of {BACKENDS}, got {backend!r}")
+    if backend == "jax" or (backend == "auto" and jax.default_backend() != "cpu"):
+        return None
+    try:
+        from mdjax_kernels import search_numba
+    except ImportError:
+        if backend == "numba":
+            raise
+        return None
+    return search_numba
+
+
+def adjacency(edges: np.ndarray, *, num_nodes: int, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """Padded undirected adjacency of an edge list.
 
     Args:
       edges: i32[E 2] node pairs (undirected; no duplicates assumed).
       num_nodes: V.
+      backend: :data:`BACKENDS` (``"jax"`` here: the numpy sort; the numba twin is a counting sort with
+        the same output).
 
     Returns:
       ``(nbr, eid)``: i32[V D] neighbour ids and i32[V D] edge ids, ``-1``
-      padded, ``D`` = max degree (at least 1).
+      padded, ``D`` = max degree (at least 1); each node's entries in edge order, its
+      ``(a, b)`` pairs as ``a`` first, then those as ``b``.
     """
     edges = np.asarray(edges, np.int64).reshape(-1, 2)
+    twin = _host_twin(backend)
+    if twin is not None:
+        return twin.adjacency(np.ascontiguousarray(edges), int(num_nodes))
     e = edges.shape[0]
     src = np.concatenate([edges[:, 0], edges[:, 1]])
     dst = np.concatenate([edges[:, 1], edges[:, 0]])
@@ -345,7 +372,7 @@ def _candidate_inits(goal_bits: np.ndarray, init_bits: np.ndarray, refine: int) 
 
 
 def greedy_search(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start: int = 0,
-                  refine: int = 2) -> PathResult:
+                  refine: int = 2, backend: str = "auto") -> PathResult:
     """Greedy max-success path (host wrapper around the jitted kernel).
 
     Args:
@@ -357,6 +384,8 @@ def greedy_search(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start:
       init_bits: u32[W] participating worlds (e.g. start free ∧ planning split).
       start: start node id.
       refine: number of extra goal-masked passes (0 = plain greedy).
+      backend: :data:`BACKENDS`: each pass by the jitted :func:`greedy_labels` or by its compiled host
+        twin (:func:`mdjax_kernels.search_numba.greedy_labels`, the default on CPU); the same bits.
 
     Returns:
       :class:`PathResult`; ``count == 0`` and empty ``nodes`` for no path.
@@ -365,6 +394,19 @@ def greedy_search(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start:
     init_bits = np.asarray(init_bits, np.uint32)
     v_count, w = goal_bits.shape[0], init_bits.shape[0]
     inits = _candidate_inits(goal_bits, init_bits, refine)
+    twin = _host_twin(backend)
+    if twin is not None:
+        nbr, eid = np.ascontiguousarray(nbr, np.int32), np.ascontiguousarray(eid, np.int32)
+        ebits = np.ascontiguousarray(np.asarray(edge_bits, np.uint32).reshape(-1, w))
+        elen = np.ascontiguousarray(np.asarray(edge_len, np.float32).reshape(-1))
+        goal_c = np.ascontiguousarray(goal_bits)
+        if ebits.shape[0] == 0:   # no edge: one empty row, never read (eid is all -1)
+            ebits, elen = np.zeros((1, w), np.uint32), np.ones(1, np.float32)
+
+        def run(init, floor):
+            return GreedyLabels(*twin.greedy_labels(nbr, eid, ebits, elen, goal_c, np.ascontiguousarray(init),
+                                                    int(start), int(floor)))
+        return _best_of_passes(run, inits, goal_bits, v_count, w)
     # Pad every axis to a power of two (pad nodes unreachable, pad edges and
     # words empty) so that graphs of similar size share one compilation.
     nbr, eid = np.asarray(nbr, np.int32), np.asarray(eid, np.int32)
@@ -373,8 +415,16 @@ def greedy_search(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start:
     vp, dp, ep, wp = (_bucket(x) for x in (v_count, nbr.shape[1], ebits.shape[0], w))
     graph = (jnp.asarray(_pad(nbr, (vp, dp), -1)), jnp.asarray(_pad(eid, (vp, dp), -1)),
              jnp.asarray(_pad(ebits, (ep, wp), 0)), jnp.asarray(_pad(elen, (ep,), 1.0)))
-    goal_p = _pad(goal_bits, (vp, wp), 0)
-    goal_j = jnp.asarray(goal_p)
+    goal_j = jnp.asarray(_pad(goal_bits, (vp, wp), 0))
+
+    def run(init, floor):
+        return greedy_labels(*graph, goal_j, jnp.asarray(_pad(init, (wp,), 0)), jnp.int32(start), jnp.int32(floor))
+    return _best_of_passes(run, inits, goal_bits, v_count, w)
+
+
+def _best_of_passes(run, inits, goal_bits, v_count: int, w: int) -> PathResult:
+    """The best terminal over the passes ``run(init, floor) -> GreedyLabels`` (rows past ``v_count`` and
+    words past ``w`` are padding) of :func:`greedy_search`."""
     best, best_len, found = 0, np.inf, None
     # Passes run one after another (measured faster on CPU than vmapping
     # them); a later pass only looks for strictly better terminals, so it
@@ -382,12 +432,11 @@ def greedy_search(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, *, start:
     for p, init in enumerate(inits):
         if p > 0 and int(np.bitwise_count(init).sum()) <= best:
             continue
-        out = greedy_labels(*graph, goal_j, jnp.asarray(_pad(init, (wp,), 0)), jnp.int32(start),
-                            jnp.int32(best if p > 0 else 0))
+        out = run(init, best if p > 0 else 0)
         count = np.asarray(out.count)[:v_count]
-        labels = np.asarray(out.labels)[:v_count]
+        labels = np.asarray(out.labels)[:v_count, :w]
         dist = np.asarray(out.dist)[:v_count]
-        succ = np.where(count >= 0, np.bitwise_count(labels & goal_p[:v_count]).sum(-1).astype(np.int64), -1)
+        succ = np.where(count >= 0, np.bitwise_count(labels & goal_bits).sum(-1).astype(np.int64), -1)
         top = int(succ.max())
         if top <= 0:
             continue
