@@ -56,11 +56,14 @@ class Worlds:
 
     # -- constructors --------------------------------------------------------
     @classmethod
-    def from_numpy(cls, points, *, vocab: Vocabulary = DEFAULT_VOCAB, field: str = "points") -> "Worlds":
-        """From a ``[N M 4]`` or ``[T N M 4]`` array (validated)."""
+    def from_numpy(cls, points, *, vocab: Vocabulary = DEFAULT_VOCAB, field: str = "points",
+                   on_device: bool = True) -> "Worlds":
+        """From a ``[N M 4]`` or ``[T N M 4]`` array (validated). ``on_device=False`` keeps the validated
+        numpy array (for callers that read the worlds on the host, as :func:`mdjax.generative.per_sample_statistics`
+        does chunk by chunk: no copy of every world to the device and back)."""
         arr = validate.as_points(points, field=field, ranks=(3, 4), vocab=vocab)
         arr = np.where(_valid_np(arr, vocab)[..., None], arr, _pad_row(vocab))
-        return cls(jnp.asarray(arr), vocab)
+        return cls(jnp.asarray(arr) if on_device else arr, vocab)
 
     @classmethod
     def from_clouds(cls, clouds: Sequence, *, num_points: int | None = None, bucket: bool = True,

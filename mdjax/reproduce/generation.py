@@ -114,7 +114,7 @@ def stats(tasks: Sequence[Task], points: np.ndarray, gcfg, num_samples: int, gt_
     if points.shape[1] == 1 and any(m.level == "task" for m in metrics):
         points = np.repeat(points, num_samples, axis=1)   # a task-level metric may depend on N
     one = points.shape[1] == 1
-    st = per_sample_statistics(tasks, Worlds.from_numpy(points), dataclasses.replace(gcfg, ks=(1,)) if one
+    st = per_sample_statistics(tasks, Worlds.from_numpy(points, on_device=False), dataclasses.replace(gcfg, ks=(1,)) if one
                                else gcfg.validated(points.shape[1]), metrics, progress=False, gt_size=gt_size)
     st.pop("_chunks_run", None)
     st.pop("_devices", None)

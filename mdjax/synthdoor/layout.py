@@ -417,24 +417,29 @@ class Placer:
         rng = self.rng
         base = [to_world(parts_local, None, 0.0, w, d, rot=r) for r in range(4)]
         bfp = np.array([footprint(b) for b in base])                      # [4 4] at anchor (0, 0)
-        wall_rot = {"south": 0, "north": 2, "west": 3, "east": 1}
         g = 0.02
+        names = self._walls()
+        # per wall of ``names``: its rotation, whether it runs along x, and its fixed coordinate
+        # (index lookups; a per-candidate dict lookup over the wall names was a third of the call)
+        wall_rot = np.array([{"south": 0, "north": 2, "west": 3, "east": 1}[n] for n in names])
+        wall_horiz = np.array([n in ("south", "north") for n in names])
+        wall_fixed = np.array([{"south": g, "north": d - g, "west": g}.get(n, w - g) for n in names])
+        walls = None
         for _ in range(self.attempts):
             c = self.candidates
             if wall_class:
-                names = np.array(self._walls())
                 widx = rng.choice(4, size=c, p=(0.3, 0.3, 0.3, 0.1))
-                walls = names[widx]
-                rot = np.array([wall_rot[str(n)] for n in walls])
+                walls = widx
+                rot = wall_rot[widx]
                 fp = bfp[rot]
-                horiz = np.isin(walls, ("south", "north"))
+                horiz = wall_horiz[widx]
                 a0 = np.where(horiz, fp[:, 0], fp[:, 1])
                 a1 = np.where(horiz, fp[:, 2], fp[:, 3])
                 length = np.where(horiz, w, d)
                 lo, hi = g - a0, length - g - a1
                 ok = hi > lo
                 along = lo + rng.uniform(size=c) * np.maximum(hi - lo, 0)
-                fixed = np.select([walls == "south", walls == "north", walls == "west"], [g, d - g, g], w - g)
+                fixed = wall_fixed[widx]
                 ax = np.where(horiz, along, fixed)
                 ay = np.where(horiz, fixed, along)
             else:
@@ -456,7 +461,7 @@ class Placer:
             if good.any():
                 k = int(np.argmax(good))
                 parts = base[rot[k]] + np.array([ax[k], ay[k], 0.0, ax[k], ay[k], 0.0])
-                inst = Instance(name, label, parts, None if walls is None else str(walls[k]))
+                inst = Instance(name, label, parts, None if walls is None else names[int(walls[k])])
                 self.taken.append(footprint(parts))
                 self.taken_labels.append(label)
                 self.instances.append(inst)
