@@ -41,14 +41,26 @@ Per task, :func:`perception_batch`:
 Default lift settings (:data:`LIFT`): every pixel (``pixel_stride=1``; the
 SynthDoor render is ~1/4 of the paper's resolution per axis), the chain's
 0.05 m voxel and Open3D outlier defaults.
+
+Threads: the batch runs torch on one intra-op thread (:data:`TORCH_THREADS`; the previous
+count is restored on return). SynthDoor images are ~0.1 Mpx, too small for torch's threads to
+pay, and ``mdjax reproduce`` already runs one worker process per core: on the shared 2-core
+machine torch's two threads made the elementwise passes ~20x slower (``isfinite`` on
+f32[8 243 436]: 1.5 ms on one thread, 32-47 ms on two, measured under load), the chain's
+``lift`` stage 1.3-1.9 s per task against 0.43 s on one thread. The worlds do not depend on it:
+the chain's torch reductions run along a non-reduced axis split (one thread per output row), and
+its products contract 3 or the floor fit's few thousand observation pixels
+(tests/test_perception_source_equivalence.py checks the batch against the two-thread run).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 
 import numpy as np
+import torch
 
 from mdjax.synthdoor.generator import voxel_dedup
 from mdjax.synthdoor.prior import room_posterior
@@ -66,6 +78,22 @@ from perception.render_backends import (
 )
 
 LIFT = LiftSettings(pixel_stride=1)
+#: torch intra-op threads while a batch runs (module docstring, "Threads").
+TORCH_THREADS = 1
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int):
+    """Runs the block with ``n`` torch intra-op threads and restores the previous count."""
+    old = torch.get_num_threads()
+    if old == n:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -177,6 +205,14 @@ def perception_batch(rec, target: str | None, num_samples: int, rng: np.random.G
         chain failure (alignment, floor) — naming the field.
     """
     _check(rec, target, num_samples, floor, rng)
+    with _torch_threads(TORCH_THREADS):
+        return _batch(rec, target, num_samples, rng, observation=observation, bench_dir=bench_dir,
+                      outpainter=outpainter, depth_model=depth_model, segmenter=segmenter, settings=settings,
+                      floor=floor, lift_crop=lift_crop, conditioned=conditioned)
+
+
+def _batch(rec, target, num_samples, rng, *, observation, bench_dir, outpainter, depth_model, segmenter, settings,
+           floor, lift_crop, conditioned):
     outpainter = outpainter or RenderOutpainter()
     depth_model = depth_model or NoisyRenderedDepth()
     segmenter = segmenter or NoisyRenderedSegmentation()
@@ -261,4 +297,4 @@ def perception_source(task, context, num_worlds, rng, **params):
     return perception_batch(context, task.object, num_worlds, rng, **params).lifted
 
 
-__all__ = ["LIFT", "PerceptionBatch", "perception_batch", "perception_worlds", "perception_source", "to_world_frame"]
+__all__ = ["LIFT", "TORCH_THREADS", "PerceptionBatch", "perception_batch", "perception_worlds", "perception_source", "to_world_frame"]

@@ -179,14 +179,17 @@ def cast(origins, dirs, boxes, *, engine: str = "auto"):
     Returns:
       ``(t f64[R] or inf, box int[R] or −1, normal f64[R 3])``.
     """
+    return _cast(origins, dirs, boxes, engine=engine)
+
+
+def _cast(origins, dirs, boxes, *, engine: str, unit=None):
+    """:func:`cast`; ``unit``: optional ``(f64[R 3], f32[R 3])`` trimesh-unitised ``dirs`` (:func:`_view_rays`)."""
     if engine not in ("auto", "embree", "numpy"):
         raise ValueError(f"engine: expected auto | embree | numpy, got {engine!r}")
     if engine == "numpy" or (engine == "auto" and not has_embree()):
         return cast_boxes(origins, dirs, boxes)
-    from trimesh.ray.ray_pyembree import RayMeshIntersector
-
     mesh, _, face_box = boxes_mesh(boxes, np.zeros(len(boxes), np.int64))
-    loc, ray, tri = RayMeshIntersector(mesh).intersects_location(origins, dirs, multiple_hits=False)
+    loc, ray, tri = _first_hits(mesh, origins, dirs, unit)
     t = np.full(len(origins), np.inf)
     b = np.full(len(origins), -1, np.int64)
     nrm = np.zeros((len(origins), 3))
@@ -194,6 +197,68 @@ def cast(origins, dirs, boxes, *, engine: str = "auto"):
     b[ray] = face_box[tri]
     nrm[ray] = mesh.face_normals[tri]
     return t, b, nrm
+
+
+def _first_hits(mesh, origins, dirs, unit=None):
+    """``(locations f64[m 3], ray int[m], triangle int[m])`` of the rays' first hits on ``mesh``.
+
+    The same arrays as trimesh's ``RayMeshIntersector(mesh).intersects_location(origins, dirs,
+    multiple_hits=False)`` (trimesh 4.x ``ray_pyembree.intersects_id``), computed the same way —
+    its unitised directions (``unit``: reused across renders of one camera), the same embree scene
+    and query, the same ``planes_lines`` on the hit rays — without the passes that only its
+    multiple-hit loop needs (ray offsets, copies of all rays, the duplicate-hit bookkeeping: on the
+    first query no ray has a previous hit). tests/test_perception_source_equivalence.py compares
+    the two on real renders.
+    """
+    from trimesh import intersections, util
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    origins = np.asarray(origins, np.float64)
+    if unit is None:
+        du = util.unitize(np.array(dirs, dtype=np.float64))
+        du32 = du.astype(np.float32)
+    else:
+        du, du32 = unit
+    if origins.shape != du.shape:
+        raise ValueError("Ray origin and direction don't match!")
+    wrap = RayMeshIntersector(mesh)._scene
+    query = wrap.scene.run(((origins - wrap.origin) * wrap.scale).astype(np.float32), du32)
+    hit = query != -1
+    rays, tris = np.flatnonzero(hit), query[hit]
+    if len(rays) == 0:
+        return np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    loc, valid = intersections.planes_lines(plane_origins=mesh.triangles[:, 0, :][tris],
+                                            plane_normals=mesh.face_normals[tris],
+                                            line_origins=origins[rays], line_directions=du[rays])
+    return loc, rays[valid], tris[valid].astype(np.int64)
+
+
+#: rays of recently rendered cameras (:func:`_view_rays`), newest last.
+_RAYS: dict = {}
+_RAYS_KEEP = 4
+
+
+def _view_rays(K, cam_to_world, width: int, height: int):
+    """:func:`pixel_rays` of a camera with trimesh's unitised directions (f64 and f32), cached.
+
+    Every sample of a view renders through the same camera; the arrays are computed once per
+    camera (keyed by the bytes of ``K`` and ``cam_to_world`` and the size) and returned read-only.
+    """
+    from trimesh import util
+
+    K, c2w = np.asarray(K), np.asarray(cam_to_world)
+    key = (K.dtype.str, K.shape, K.tobytes(), c2w.dtype.str, c2w.shape, c2w.tobytes(), int(width), int(height))
+    hit = _RAYS.pop(key, None)
+    if hit is None:
+        o, d, zs = pixel_rays(K, c2w, width, height)
+        du = util.unitize(np.array(d, dtype=np.float64))
+        hit = (o, d, zs, du, du.astype(np.float32))
+        for a in hit:
+            a.setflags(write=False)
+        while len(_RAYS) >= _RAYS_KEEP:
+            _RAYS.pop(next(iter(_RAYS)))
+    _RAYS[key] = hit
+    return hit
 
 
 def render(boxes, labels, K, cam_to_world, width: int, height: int, *, rng: np.random.Generator,
@@ -210,8 +275,8 @@ def render(boxes, labels, K, cam_to_world, width: int, height: int, *, rng: np.r
       ``(rgb u8[H W 3], depth f32[H W] m (0 = no hit), label i8[H W] (−1 = no hit),
       hit f32[H W 3] world hit points (0 where none))``.
     """
-    o, d, zs = pixel_rays(K, cam_to_world, width, height)
-    t, b, nrm = cast(o, d, boxes, engine=engine)
+    o, d, zs, du, du32 = _view_rays(K, cam_to_world, width, height)
+    t, b, nrm = _cast(o, d, boxes, engine=engine, unit=(du, du32))
     ok = b >= 0
     lab = np.where(ok, np.asarray(labels)[np.maximum(b, 0)], -1)
     depth = np.where(ok, t * zs, 0.0)

@@ -1,0 +1,176 @@
+"""The ``perception`` world source's faster path against frozen copies of the code it replaced, bit
+for bit on real SynthDoor contexts (320 x 256, the benchmark's size): the cached camera rays and the
+lean first-hit embree cast of :mod:`mdjax.synthdoor.render`, and the one-thread torch scope of
+:func:`perception.synthdoor_sampler.perception_batch` (worlds, completions and diagnostics equal
+the two-thread run of the frozen render)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mdjax.synthdoor import generator as G
+from mdjax.synthdoor import render as R
+from mdjax.synthdoor.sampler import room_prior_sample
+from perception import render_backends as RB
+from perception import synthdoor_sampler as PS
+
+
+# -- frozen copies (mdjax/synthdoor/render.py before the speed-up) ------------------------------
+def _frozen_pixel_rays(K, cam_to_world, width, height):
+    u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
+    n = np.linalg.norm(d, axis=1)
+    dirs = (d / n[:, None]) @ cam_to_world[:3, :3].T
+    return np.broadcast_to(cam_to_world[:3, 3], dirs.shape).copy(), dirs, 1.0 / n
+
+
+def _frozen_cast(origins, dirs, boxes, *, engine="auto"):
+    if engine == "numpy" or (engine == "auto" and not R.has_embree()):
+        return R.cast_boxes(origins, dirs, boxes)
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    mesh, _, face_box = R.boxes_mesh(boxes, np.zeros(len(boxes), np.int64))
+    loc, ray, tri = RayMeshIntersector(mesh).intersects_location(origins, dirs, multiple_hits=False)
+    t = np.full(len(origins), np.inf)
+    b = np.full(len(origins), -1, np.int64)
+    nrm = np.zeros((len(origins), 3))
+    t[ray] = np.einsum("ij,ij->i", loc - origins[ray], dirs[ray])
+    b[ray] = face_box[tri]
+    nrm[ray] = mesh.face_normals[tri]
+    return t, b, nrm
+
+
+def _frozen_render(boxes, labels, K, cam_to_world, width, height, *, rng, tints=None, engine="auto"):
+    o, d, zs = _frozen_pixel_rays(K, cam_to_world, width, height)
+    t, b, nrm = _frozen_cast(o, d, boxes, engine=engine)
+    ok = b >= 0
+    lab = np.where(ok, np.asarray(labels)[np.maximum(b, 0)], -1)
+    depth = np.where(ok, t * zs, 0.0)
+    hit = np.where(ok[:, None], o + d * np.where(ok, t, 0.0)[:, None], 0.0)
+    base = R.COLOURS[np.maximum(lab, 0)]
+    if tints is not None:
+        base = base * np.asarray(tints)[np.maximum(b, 0)]
+    shade = 0.45 + 0.55 * np.abs(nrm @ R.LIGHT)
+    texture = 1.0 + 0.06 * np.sin(23.0 * hit[:, 0]) * np.sin(23.0 * hit[:, 1]) * np.sin(23.0 * hit[:, 2])
+    noise = rng.normal(0.0, 0.025, size=base.shape)
+    rgb = np.clip(base * (shade * texture)[:, None] + noise, 0, 1)
+    rgb = np.where(ok[:, None], rgb, 0.0)
+    shape = (height, width)
+    return ((rgb * 255).round().astype(np.uint8).reshape(*shape, 3), depth.astype(np.float32).reshape(shape),
+            lab.astype(np.int8).reshape(shape), hit.astype(np.float32).reshape(*shape, 3))
+
+
+# -- helpers --------------------------------------------------------------------------------------
+def _same(a, b, what):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape, (what, a.dtype, b.dtype, a.shape, b.shape)
+    assert a.tobytes() == b.tobytes(), what
+
+
+def _context(i, room):
+    ctx = G.generate_context(i, seed=5, room=room)
+    rec = G.context_record(ctx)
+    rec["visible_points"] = ctx.visible
+    return rec, (ctx.rgb, ctx.depth, ctx.label)
+
+
+@pytest.fixture(scope="module")
+def contexts():
+    return [_context(0, "bedroom"), _context(1, "kitchen")]
+
+
+def _completions(rec, count, seed):
+    """Room-prior completion scenes of ``rec`` with the widened camera they are rendered through."""
+    view = RB.RenderOutpainter().view(rec)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        _, inst, west, shell = room_prior_sample(rec, None, rng)
+        out.append(RB.completion_boxes(shell, inst, west))
+    return view, out
+
+
+# -- tests ----------------------------------------------------------------------------------------
+def test_render_equals_frozen_render_and_consumes_the_rng_alike(contexts):
+    for rec, _ in contexts:
+        view, scenes = _completions(rec, 3, seed=1)
+        cam = rec["camera"]
+        cams = [(view.K, view.cam_to_world, view.width, view.height),
+                (np.asarray(cam["K"]), np.asarray(cam["cam_to_world"]), int(cam["width"]), int(cam["height"]))]
+        for engine in ("auto", "numpy"):
+            for K, c2w, w, h in cams:
+                rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
+                for boxes, labels in scenes[: (3 if engine == "auto" else 1)]:
+                    tints = np.random.default_rng(3).uniform(0.8, 1.2, (len(boxes), 3))
+                    for tt in (None, tints):
+                        a = _frozen_render(boxes, labels, K, c2w, w, h, rng=rng_a, tints=tt, engine=engine)
+                        b = R.render(boxes, labels, K, c2w, w, h, rng=rng_b, tints=tt, engine=engine)
+                        for x, y, name in zip(a, b, ("rgb", "depth", "label", "hit")):
+                            _same(x, y, f"{engine} {name}")
+                assert rng_a.bit_generator.state == rng_b.bit_generator.state
+
+
+def test_cast_equals_frozen_cast_on_rays_from_anywhere(contexts):
+    rec, _ = contexts[0]
+    view, scenes = _completions(rec, 1, seed=2)
+    boxes, _ = scenes[0]
+    o, d, _ = R.pixel_rays(view.K, view.cam_to_world, view.width, view.height)
+    rng = np.random.default_rng(0)
+    o = o + rng.normal(0, 0.3, o.shape)  # origins that differ per ray; some inside boxes
+    d = d * rng.uniform(0.5, 2.0, (len(d), 1))  # directions that are not unit
+    for x, y, name in zip(_frozen_cast(o, d, boxes), R.cast(o, d, boxes), ("t", "box", "normal")):
+        _same(x, y, name)
+
+
+def test_cached_rays_are_pixel_rays_and_read_only(contexts):
+    rec, _ = contexts[1]
+    view = RB.RenderOutpainter().view(rec)
+    a = _frozen_pixel_rays(view.K, view.cam_to_world, view.width, view.height)
+    for _ in range(2):
+        b = R._view_rays(view.K, view.cam_to_world, view.width, view.height)
+        for x, y, name in zip(a, b, ("origins", "dirs", "zscale")):
+            _same(x, y, name)
+        assert not any(x.flags.writeable for x in b)
+    other = view.K.copy()
+    other[0, 2] += 1.0
+    _same(_frozen_pixel_rays(other, view.cam_to_world, view.width, view.height)[1],
+          R._view_rays(other, view.cam_to_world, view.width, view.height)[1], "dirs of another camera")
+
+
+def _batch_fields(pb):
+    out = {k: getattr(pb, k) for k in ("planted_scale", "planted_shift", "fit_scale", "fit_shift", "inlier_ratio",
+                                       "tilt_deg", "height_error")}
+    for i, (w, l) in enumerate(zip(pb.worlds, pb.lifted)):
+        out[f"world{i}"], out[f"lifted{i}"] = w, l
+    for i, c in enumerate(pb.completions):
+        for f in ("rgb", "depth", "label", "boxes", "box_labels"):
+            out[f"completion{i}.{f}"] = getattr(c, f)
+        out[f"completion{i}.tries"] = np.array([c.tries, c.target_pixels])
+    return out
+
+
+@pytest.mark.parametrize("floor", ["scene", "sample"])
+def test_perception_batch_equals_frozen_two_thread_run(contexts, monkeypatch, floor):
+    old_threads = torch.get_num_threads()
+    for (rec, obs), target in zip(contexts, ("bed", "refrigerator")):
+        rng = np.random.default_rng(11)
+        new = PS.perception_batch(rec, target, 3, rng, observation=obs, floor=floor)
+        state = rng.bit_generator.state
+        assert torch.get_num_threads() == old_threads  # restored
+        with monkeypatch.context() as m:
+            m.setattr(R, "render", _frozen_render)
+            m.setattr(PS, "TORCH_THREADS", 2)
+            rng = np.random.default_rng(11)
+            ref = PS.perception_batch(rec, target, 3, rng, observation=obs, floor=floor)
+        assert rng.bit_generator.state == state
+        a, b = _batch_fields(ref), _batch_fields(new)
+        assert a.keys() == b.keys()
+        for k in a:
+            _same(a[k], b[k], k)
+        for ca, cb in zip(ref.completions, new.completions):
+            assert len(ca.instances) == len(cb.instances)
+            for ia, ib in zip(ca.instances, cb.instances):
+                assert ia.label == ib.label
+                _same(ia.parts, ib.parts, "instance parts")
