@@ -10,6 +10,10 @@ Adding a table or figure: a ``table_<name>`` in :mod:`mdjax.reproduce.tables` li
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Callable
 
@@ -142,9 +146,40 @@ def _by_sampler_and_lambda(res: Path) -> tuple[dict, dict]:
     return by_sampler, CK.lambda_monotone_check(vals, ctx)
 
 
+def _side_writers() -> list[str]:
+    """The writers :func:`stage_report` runs in a spawned process beside the others: the figures (CPU-bound
+    matplotlib that reads only ``results/`` and ``bench/``: ~6 s of a quick run's ~10 s report, while the
+    main process runs the recordings' roadmap rebuilds), when this module's writer is the registered one
+    and there is a second CPU."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return ["figures"] if cpus >= 2 and OUTPUTS.get("figures") is _figures else []
+
+
+def _run_writer(name: str, out: str) -> list[str]:
+    """A registered writer in a fresh process (:func:`_side_writers`); its files as strings."""
+    return [str(p) for p in OUTPUTS[name](Path(out))]
+
+
 def stage_report(out: Path, cfg: ReproduceConfig, runtime: dict) -> dict:
-    """Runs every :data:`OUTPUTS` writer, then writes ``summary.json`` and ``index.html``."""
-    files = [Path(p) for fn in OUTPUTS.values() for p in fn(out)]
+    """Runs every :data:`OUTPUTS` writer (:func:`_side_writers` in a spawned process beside the rest), then
+    writes ``summary.json`` and ``index.html``. The files are listed in :data:`OUTPUTS` order either way."""
+    side = _side_writers()
+    written: dict[str, list] = {}
+    pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) if side else None
+    try:
+        futures = {name: pool.submit(_run_writer, name, str(out)) for name in side}
+        for name, fn in OUTPUTS.items():
+            if name not in futures:
+                written[name] = list(fn(out))
+        for name, fut in futures.items():
+            try:
+                written[name] = fut.result()
+            except BrokenProcessPool:   # the child could not start (e.g. an unguarded __main__): here instead
+                written[name] = list(OUTPUTS[name](out))
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    files = [Path(p) for name in OUTPUTS for p in written[name]]
     summary = summary_json(out, cfg, runtime)
     write_index(out, summary, [p for p in files if p.suffix == ".csv"], [p for p in files if p.suffix == ".png"])
     return summary
