@@ -242,12 +242,15 @@ class RenderOutpainter:
         rgb0, depth0, label0 = observation
         mask = view.crop_mask()
         want = DEFAULT_VOCAB.label_of(target) if (conditioned and target is not None) else None
+        # The crop's pixels are replaced by the observation below (rgb too when it is given): only
+        # the pixels outside it are cast (render draws the same noise either way).
+        pixels = None if rgb0 is None else ~mask
         for k in range(int(self.target_tries)):
             _, instances, west, shell = room_prior_sample(rec, target, rng, posterior=posterior,
                                                           conditioned=conditioned)
             boxes, labels = completion_boxes(shell, instances, west)
             rgb, depth, lab, _ = R.render(boxes, labels, view.K, view.cam_to_world, view.width, view.height,
-                                          rng=rng, engine=self.engine)
+                                          rng=rng, engine=self.engine, pixels=pixels)
             npx = int(((lab == want) & ~mask).sum()) if want is not None else 0
             if want is None or npx >= self.min_target_pixels:
                 break

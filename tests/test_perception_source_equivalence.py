@@ -1,6 +1,7 @@
 """The ``perception`` world source's faster path against frozen copies of the code it replaced, bit
 for bit on real SynthDoor contexts (320 x 256, the benchmark's size): the cached camera rays and the
-lean first-hit embree cast of :mod:`mdjax.synthdoor.render`, and the one-thread torch scope of
+lean first-hit embree cast of :mod:`mdjax.synthdoor.render`, its render of some pixels (the outpainter casts
+only the pixels outside the crop), and the one-thread torch scope of
 :func:`perception.synthdoor_sampler.perception_batch` (worlds, completions and diagnostics equal
 the two-thread run of the frozen render)."""
 
@@ -43,6 +44,7 @@ def _frozen_cast(origins, dirs, boxes, *, engine="auto"):
 
 
 def _frozen_render(boxes, labels, K, cam_to_world, width, height, *, rng, tints=None, engine="auto"):
+    """The old render (it cast every pixel)."""
     o, d, zs = _frozen_pixel_rays(K, cam_to_world, width, height)
     t, b, nrm = _frozen_cast(o, d, boxes, engine=engine)
     ok = b >= 0
@@ -112,6 +114,41 @@ def test_render_equals_frozen_render_and_consumes_the_rng_alike(contexts):
                 assert rng_a.bit_generator.state == rng_b.bit_generator.state
 
 
+def test_render_of_some_pixels_equals_the_full_frozen_render_there(contexts):
+    rec, _ = contexts[0]
+    view, scenes = _completions(rec, 2, seed=4)
+    crop = view.crop_mask()
+    ragged = np.random.default_rng(0).uniform(size=crop.shape) < 0.3
+    for engine in ("auto", "numpy"):
+        for boxes, labels in scenes[: (2 if engine == "auto" else 1)]:
+            for pixels in (~crop, ragged, np.zeros_like(crop)):
+                rng_a, rng_b = np.random.default_rng(9), np.random.default_rng(9)
+                a = _frozen_render(boxes, labels, view.K, view.cam_to_world, view.width, view.height, rng=rng_a,
+                                   engine=engine)
+                b = R.render(boxes, labels, view.K, view.cam_to_world, view.width, view.height, rng=rng_b,
+                             engine=engine, pixels=pixels)
+                assert rng_a.bit_generator.state == rng_b.bit_generator.state
+                for x, y, miss, name in zip(a, b, (0, 0, -1, 0), ("rgb", "depth", "label", "hit")):
+                    _same(x[pixels], y[pixels], f"{engine} {name}")
+                    assert (y[~pixels] == miss).all(), name
+    with pytest.raises(ValueError, match="pixels"):
+        R.render(*scenes[0], view.K, view.cam_to_world, view.width, view.height, rng=np.random.default_rng(0),
+                 pixels=crop[:-1])
+
+
+def test_outpaint_without_observed_rgb_equals_frozen_render(contexts, monkeypatch):
+    rec, (rgb, depth, label) = contexts[1]
+    op = RB.RenderOutpainter()
+    for obs in ((None, depth, label), (rgb, depth, label)):
+        new = op.outpaint(rec, "sink", np.random.default_rng(3), observation=obs)
+        with monkeypatch.context() as m:
+            m.setattr(R, "render", _frozen_render_all_pixels)
+            ref = op.outpaint(rec, "sink", np.random.default_rng(3), observation=obs)
+        for f in ("rgb", "depth", "label", "boxes", "box_labels"):
+            _same(getattr(ref, f), getattr(new, f), f)
+        assert (ref.tries, ref.target_pixels) == (new.tries, new.target_pixels)
+
+
 def test_cast_equals_frozen_cast_on_rays_from_anywhere(contexts):
     rec, _ = contexts[0]
     view, scenes = _completions(rec, 1, seed=2)
@@ -139,6 +176,11 @@ def test_cached_rays_are_pixel_rays_and_read_only(contexts):
           R._view_rays(other, view.cam_to_world, view.width, view.height)[1], "dirs of another camera")
 
 
+def _frozen_render_all_pixels(*args, pixels=None, **kw):
+    """The old render in place of the new one: the old outpainter asked for every pixel."""
+    return _frozen_render(*args, **kw)
+
+
 def _batch_fields(pb):
     out = {k: getattr(pb, k) for k in ("planted_scale", "planted_shift", "fit_scale", "fit_shift", "inlier_ratio",
                                        "tilt_deg", "height_error")}
@@ -160,7 +202,7 @@ def test_perception_batch_equals_frozen_two_thread_run(contexts, monkeypatch, fl
         state = rng.bit_generator.state
         assert torch.get_num_threads() == old_threads  # restored
         with monkeypatch.context() as m:
-            m.setattr(R, "render", _frozen_render)
+            m.setattr(R, "render", _frozen_render_all_pixels)
             m.setattr(PS, "TORCH_THREADS", 2)
             rng = np.random.default_rng(11)
             ref = PS.perception_batch(rec, target, 3, rng, observation=obs, floor=floor)

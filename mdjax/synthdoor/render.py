@@ -262,7 +262,7 @@ def _view_rays(K, cam_to_world, width: int, height: int):
 
 
 def render(boxes, labels, K, cam_to_world, width: int, height: int, *, rng: np.random.Generator,
-           tints=None, engine: str = "auto"):
+           tints=None, engine: str = "auto", pixels=None):
     """Renders RGB, z-depth and label images of a box scene.
 
     Args:
@@ -270,28 +270,48 @@ def render(boxes, labels, K, cam_to_world, width: int, height: int, *, rng: np.r
       K: f[3 3]; cam_to_world: f[4 4] (module docstring).
       rng: numpy Generator for the texture noise.
       tints: optional f[B 3] multiplicative colour per box (instance variation).
+      pixels: optional bool[H W]: cast only these pixels; the others come back as no hit (rgb 0,
+        depth 0, label −1, hit 0). The noise is drawn for every pixel either way (the same draw
+        from ``rng``), and each pixel's values depend on its own ray only, so the cast pixels are
+        the same as in a full render.
 
     Returns:
       ``(rgb u8[H W 3], depth f32[H W] m (0 = no hit), label i8[H W] (−1 = no hit),
       hit f32[H W 3] world hit points (0 where none))``.
     """
     o, d, zs, du, du32 = _view_rays(K, cam_to_world, width, height)
+    n = len(o)
+    if pixels is not None:
+        pixels = np.asarray(pixels)
+        if pixels.shape != (height, width) or pixels.dtype != bool:
+            raise ValueError(f"pixels: expected bool[{height} {width}], got {pixels.dtype} {pixels.shape}")
+        sel = np.flatnonzero(pixels.reshape(-1))
+        o, d, zs, du, du32 = o[sel], d[sel], zs[sel], du[sel], du32[sel]
     t, b, nrm = _cast(o, d, boxes, engine=engine, unit=(du, du32))
-    ok = b >= 0
-    lab = np.where(ok, np.asarray(labels)[np.maximum(b, 0)], -1)
-    depth = np.where(ok, t * zs, 0.0)
-    hit = np.where(ok[:, None], o + d * np.where(ok, t, 0.0)[:, None], 0.0)
-    base = COLOURS[np.maximum(lab, 0)]
+    # Per pixel the full-image expressions (same operations, same order), evaluated on the hit
+    # pixels only: a missed pixel is 0 / −1 in every output whatever its ray.
+    ok = np.flatnonzero(b >= 0)
+    b, th = b[ok], t[ok]
+    lab_h = np.asarray(labels)[b]
+    hit_h = o[ok] + d[ok] * th[:, None]
+    base = COLOURS[np.maximum(lab_h, 0)]
     if tints is not None:
-        base = base * np.asarray(tints)[np.maximum(b, 0)]
-    shade = 0.45 + 0.55 * np.abs(nrm @ LIGHT)
-    texture = 1.0 + 0.06 * np.sin(23.0 * hit[:, 0]) * np.sin(23.0 * hit[:, 1]) * np.sin(23.0 * hit[:, 2])
-    noise = rng.normal(0.0, 0.025, size=base.shape)
-    rgb = np.clip(base * (shade * texture)[:, None] + noise, 0, 1)
-    rgb = np.where(ok[:, None], rgb, 0.0)
+        base = base * np.asarray(tints)[b]
+    shade = 0.45 + 0.55 * np.abs(nrm[ok] @ LIGHT)
+    texture = 1.0 + 0.06 * np.sin(23.0 * hit_h[:, 0]) * np.sin(23.0 * hit_h[:, 1]) * np.sin(23.0 * hit_h[:, 2])
+    noise = rng.normal(0.0, 0.025, size=(n, 3))
+    px = ok if pixels is None else sel[ok]
+    rgb_h = np.clip(base * (shade * texture)[:, None] + noise[px], 0, 1)
+    rgb = np.zeros((n, 3), np.uint8)
+    rgb[px] = (rgb_h * 255).round().astype(np.uint8)
+    depth = np.zeros(n, np.float32)
+    depth[px] = (th * zs[ok]).astype(np.float32)
+    lab = np.full(n, -1, np.int8)
+    lab[px] = lab_h.astype(np.int8)
+    hit = np.zeros((n, 3), np.float32)
+    hit[px] = hit_h.astype(np.float32)
     shape = (height, width)
-    return ((rgb * 255).round().astype(np.uint8).reshape(*shape, 3), depth.astype(np.float32).reshape(shape),
-            lab.astype(np.int8).reshape(shape), hit.astype(np.float32).reshape(*shape, 3))
+    return rgb.reshape(*shape, 3), depth.reshape(shape), lab.reshape(shape), hit.reshape(*shape, 3)
 
 
 def polygon_hits_rect(poly2d, rect) -> bool:
