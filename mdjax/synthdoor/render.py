@@ -19,6 +19,7 @@ hits.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 MATTERPORT_SIZE = (1280, 1024)
@@ -183,37 +184,25 @@ def cast(origins, dirs, boxes, *, engine: str = "auto"):
 
 
 def _cast(origins, dirs, boxes, *, engine: str, unit=None):
-    """:func:`cast`; ``unit``: optional ``(f64[R 3], f32[R 3])`` trimesh-unitised ``dirs`` (:func:`_view_rays`)."""
+    """:func:`cast`; ``unit``: optional ``(f64[R 3], f32[R 3])`` trimesh-unitised ``dirs`` (:func:`_view_rays`).
+
+    The embree path gives the same arrays as trimesh's ``RayMeshIntersector(mesh).intersects_location(
+    origins, dirs, multiple_hits=False)`` followed by the distance along ``dirs`` (trimesh 4.x
+    ``ray_pyembree.intersects_id``): its unitised directions (reused across the renders of one
+    camera), the same embree scene and query, then :func:`_plane_hits` in place of its
+    ``planes_lines`` on the hit rays and without the passes only its multiple-hit loop needs (ray
+    offsets, copies of all rays, duplicate-hit bookkeeping: on a first query no ray has a previous
+    hit). tests/test_perception_source_equivalence.py compares the two bit for bit.
+    """
     if engine not in ("auto", "embree", "numpy"):
         raise ValueError(f"engine: expected auto | embree | numpy, got {engine!r}")
     if engine == "numpy" or (engine == "auto" and not has_embree()):
         return cast_boxes(origins, dirs, boxes)
-    mesh, _, face_box = boxes_mesh(boxes, np.zeros(len(boxes), np.int64))
-    loc, ray, tri = _first_hits(mesh, origins, dirs, unit)
-    t = np.full(len(origins), np.inf)
-    b = np.full(len(origins), -1, np.int64)
-    nrm = np.zeros((len(origins), 3))
-    t[ray] = np.einsum("ij,ij->i", loc - origins[ray], dirs[ray])
-    b[ray] = face_box[tri]
-    nrm[ray] = mesh.face_normals[tri]
-    return t, b, nrm
-
-
-def _first_hits(mesh, origins, dirs, unit=None):
-    """``(locations f64[m 3], ray int[m], triangle int[m])`` of the rays' first hits on ``mesh``.
-
-    The same arrays as trimesh's ``RayMeshIntersector(mesh).intersects_location(origins, dirs,
-    multiple_hits=False)`` (trimesh 4.x ``ray_pyembree.intersects_id``), computed the same way —
-    its unitised directions (``unit``: reused across renders of one camera), the same embree scene
-    and query, the same ``planes_lines`` on the hit rays — without the passes that only its
-    multiple-hit loop needs (ray offsets, copies of all rays, the duplicate-hit bookkeeping: on the
-    first query no ray has a previous hit). tests/test_perception_source_equivalence.py compares
-    the two on real renders.
-    """
-    from trimesh import intersections, util
+    from trimesh import util
     from trimesh.ray.ray_pyembree import RayMeshIntersector
 
     origins = np.asarray(origins, np.float64)
+    dirs = np.asarray(dirs, np.float64)
     if unit is None:
         du = util.unitize(np.array(dirs, dtype=np.float64))
         du32 = du.astype(np.float32)
@@ -221,16 +210,60 @@ def _first_hits(mesh, origins, dirs, unit=None):
         du, du32 = unit
     if origins.shape != du.shape:
         raise ValueError("Ray origin and direction don't match!")
+    mesh, _, face_box = boxes_mesh(boxes, np.zeros(len(boxes), np.int64))
     wrap = RayMeshIntersector(mesh)._scene
     query = wrap.scene.run(((origins - wrap.origin) * wrap.scale).astype(np.float32), du32)
-    hit = query != -1
-    rays, tris = np.flatnonzero(hit), query[hit]
-    if len(rays) == 0:
-        return np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64)
-    loc, valid = intersections.planes_lines(plane_origins=mesh.triangles[:, 0, :][tris],
-                                            plane_normals=mesh.face_normals[tris],
-                                            line_origins=origins[rays], line_directions=du[rays])
-    return loc, rays[valid], tris[valid].astype(np.int64)
+    n = len(origins)
+    t = np.full(n, np.inf)
+    b = np.full(n, -1, np.int64)
+    nrm = np.zeros((n, 3))
+    rays = np.empty(n, np.int64)
+    diff, dsel = np.empty((n, 3)), np.empty((n, 3))
+    m = _plane_hits(np.ascontiguousarray(query), np.ascontiguousarray(origins), np.ascontiguousarray(du),
+                    np.ascontiguousarray(dirs), np.ascontiguousarray(mesh.vertices, np.float64),
+                    np.ascontiguousarray(mesh.faces, np.int64), np.ascontiguousarray(mesh.face_normals, np.float64),
+                    face_box, rays, diff, dsel, b, nrm)
+    t[rays[:m]] = np.einsum("ij,ij->i", diff[:m], dsel[:m])
+    return t, b, nrm
+
+
+@numba.njit(cache=True, nogil=True)
+def _plane_hits(query, origins, unit, dirs, vertices, faces, normals, face_box, rays, diff, dsel, box, nrm):
+    """Where each ray meets the plane of the triangle embree hit: trimesh's ``planes_lines``, one pass.
+
+    For ray ``r`` hitting face ``f`` (``query[r] >= 0``), with ``u`` its unit direction, ``o`` its
+    origin, ``p`` the face's first vertex and ``n`` its normal: ``den = u·n`` and ``num = (p − o)·n``
+    (each ``((0 + x0 y0) + x1 y1) + x2 y2``, the order of trimesh's ``diagonal_dot``, a BLAS
+    ``gemv`` with ones; for a box mesh two of the three products are ±0, so every order is
+    exact), the ray is dropped unless ``|den| > 1e-5``, ``loc = u · (num / den) + o`` (two roundings,
+    as numpy's multiply then add). Writes the kept rays' ``r`` (ascending), ``loc − o`` and ``dirs[r]``
+    to rows ``0..m−1`` of ``rays``, ``diff``, ``dsel``, and ``box[r] = face_box[f]``, ``nrm[r] = n``;
+    returns ``m``. The distance ``einsum("ij,ij->i", diff, dsel)`` stays in numpy (its summation
+    order is numpy's own).
+    """
+    m = 0
+    for r in range(query.shape[0]):
+        f = query[r]
+        if f < 0:
+            continue
+        n0, n1, n2 = normals[f, 0], normals[f, 1], normals[f, 2]
+        u0, u1, u2 = unit[r, 0], unit[r, 1], unit[r, 2]
+        den = ((0.0 + u0 * n0) + u1 * n1) + u2 * n2
+        if not abs(den) > 1e-5:
+            continue
+        o0, o1, o2 = origins[r, 0], origins[r, 1], origins[r, 2]
+        v = faces[f, 0]
+        num = ((0.0 + (vertices[v, 0] - o0) * n0) + (vertices[v, 1] - o1) * n1) + (vertices[v, 2] - o2) * n2
+        dist = num / den
+        diff[m, 0] = (u0 * dist + o0) - o0
+        diff[m, 1] = (u1 * dist + o1) - o1
+        diff[m, 2] = (u2 * dist + o2) - o2
+        dsel[m, 0], dsel[m, 1], dsel[m, 2] = dirs[r, 0], dirs[r, 1], dirs[r, 2]
+        rays[m] = r
+        box[r] = face_box[f]
+        nrm[r, 0], nrm[r, 1], nrm[r, 2] = n0, n1, n2
+        m += 1
+    return m
 
 
 #: rays of recently rendered cameras (:func:`_view_rays`), newest last.
