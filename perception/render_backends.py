@@ -62,6 +62,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from mdjax.validate import fail
@@ -359,13 +360,30 @@ def confuse(labels, confusion: np.ndarray, rng: np.random.Generator) -> np.ndarr
     if lab.size and (lab.min() < -1 or lab.max() >= L):
         fail("labels", f"labels in {{-1}} ∪ [0, {L - 1}]", (int(lab.min()), int(lab.max())))
     flat = lab.reshape(-1).astype(np.int64)
-    ok = flat >= 0
     cum = np.cumsum(confusion, 1)
     cum[:, -1] = 1.0
-    u = rng.uniform(size=int(ok.sum()))
-    out = flat.copy()
-    out[ok] = (u[:, None] >= cum[flat[ok]]).sum(1)
+    u = rng.uniform(size=int(np.count_nonzero(flat >= 0)))
+    out = np.empty_like(flat)
+    _draw_labels(flat, np.ascontiguousarray(cum), u, out)
     return out.reshape(lab.shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def _draw_labels(flat, cum, u, out):
+    """``out[p] = #{k : u_j >= cum[flat[p], k]}`` for the ``j``-th labelled pixel ``p`` (``flat[p] >= 0``, in
+    order), ``out[p] = flat[p]`` for the others: ``(u[:, None] >= cum[flat[ok]]).sum(1)`` in one pass
+    without the ``[n L]`` comparison matrix (integer counts: the same values)."""
+    j = 0
+    for p in range(flat.shape[0]):
+        lab = flat[p]
+        if lab < 0:
+            out[p] = lab
+            continue
+        c = 0
+        for k in range(cum.shape[1]):
+            c += u[j] >= cum[lab, k]
+        out[p] = c
+        j += 1
 
 
 @dataclasses.dataclass

@@ -1,7 +1,7 @@
 """The ``perception`` world source's faster path against frozen copies of the code it replaced, bit
 for bit on real SynthDoor contexts (320 x 256, the benchmark's size): the cached camera rays and the
 lean first-hit embree cast of :mod:`mdjax.synthdoor.render`, its render of some pixels (the outpainter casts
-only the pixels outside the crop), and the one-thread torch scope of
+only the pixels outside the crop), the compiled label confusion, and the one-thread torch scope of
 :func:`perception.synthdoor_sampler.perception_batch` (worlds, completions and diagnostics equal
 the two-thread run of the frozen render)."""
 
@@ -62,6 +62,19 @@ def _frozen_render(boxes, labels, K, cam_to_world, width, height, *, rng, tints=
     shape = (height, width)
     return ((rgb * 255).round().astype(np.uint8).reshape(*shape, 3), depth.astype(np.float32).reshape(shape),
             lab.astype(np.int8).reshape(shape), hit.astype(np.float32).reshape(*shape, 3))
+
+
+# -- frozen copy (perception/render_backends.py before the speed-up) ---------------------------------
+def _frozen_confuse(labels, confusion, rng):
+    lab = np.asarray(labels)
+    flat = lab.reshape(-1).astype(np.int64)
+    ok = flat >= 0
+    cum = np.cumsum(confusion, 1)
+    cum[:, -1] = 1.0
+    u = rng.uniform(size=int(ok.sum()))
+    out = flat.copy()
+    out[ok] = (u[:, None] >= cum[flat[ok]]).sum(1)
+    return out.reshape(lab.shape)
 
 
 # -- helpers --------------------------------------------------------------------------------------
@@ -147,6 +160,19 @@ def test_outpaint_without_observed_rgb_equals_frozen_render(contexts, monkeypatc
         for f in ("rgb", "depth", "label", "boxes", "box_labels"):
             _same(getattr(ref, f), getattr(new, f), f)
         assert (ref.tries, ref.target_pixels) == (new.tries, new.target_pixels)
+
+
+def test_confuse_equals_frozen_confuse(contexts):
+    _, (_, _, label) = contexts[0]
+    rng = np.random.default_rng(0)
+    ragged = rng.integers(-1, 12, (37, 53)).astype(np.int8)
+    skewed = rng.dirichlet(np.full(12, 0.3), 12)  # rows with near-zero entries
+    skewed[3] = np.eye(12)[5]  # a row with exact zeros and a one
+    for lab in (label, ragged, np.full((4, 5), -1)):
+        for conf in (RB.confusion_matrix(0.02), RB.confusion_matrix(0.5), skewed):
+            rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+            _same(_frozen_confuse(lab, conf, rng_a), RB.confuse(lab, conf, rng_b), "labels")
+            assert rng_a.bit_generator.state == rng_b.bit_generator.state
 
 
 def test_cast_equals_frozen_cast_on_rays_from_anywhere(contexts):
