@@ -439,7 +439,24 @@ def _nn_sq_pruned(Q: _Side, D: _Side, *, form, step=PRUNED_STEP):
         _, rowmin = lax.while_loop(cond, body, (jnp.int32(0), rowmin0))
         return jnp.where(live, rowmin, jnp.inf)
 
-    return lax.map(one, (Q.xyz, Q.pen, Q.mu, qlo, qhi))
+    # Only the query blocks with a live row are searched (a block without one
+    # returns +inf rows, as the loop above would): padded clouds and voxel
+    # capacities leave most blocks empty. Their indices, in block order,
+    # come from one small sort; a while loop visits the first ``nlive``.
+    nq = Q.pen.shape[0]
+    qlive = jnp.any(Q.pen == 0, axis=1)
+    nlive = jnp.sum(qlive).astype(jnp.int32)
+    lidx = lax.sort((jnp.where(qlive, 0, 1).astype(jnp.int32), jnp.arange(nq, dtype=jnp.int32)),
+                    num_keys=1)[1]
+
+    def visit(state):
+        i, out = state
+        j = lidx[i]
+        row = one((Q.xyz[j], Q.pen[j], Q.mu[j], qlo[j], qhi[j]))
+        return i + 1, lax.dynamic_update_index_in_dim(out, row, j, axis=0)
+
+    out0 = jnp.full(Q.pen.shape, jnp.inf, Q.xyz.dtype)
+    return lax.while_loop(lambda s: s[0] < nlive, visit, (jnp.int32(0), out0))[1]
 
 
 def default_leaf():
@@ -463,6 +480,13 @@ def _directional_mean(minsq, w):
 def _weighted_cd(A: _Side, B: _Side, *, form, search="pruned"):
     if search == "dense":
         ra, rb = _nn_sq_dense(A, B, form=form)
+    elif A.pen.shape == B.pen.shape:
+        # Equal shapes (grid mode: both sides have the voxel capacity's rows):
+        # both directions through one compiled search, mapped over the pair.
+        Q = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), A, B)
+        D = jax.tree_util.tree_map(lambda a, b: jnp.stack([b, a]), A, B)
+        r = lax.map(lambda qd: _nn_sq_pruned(qd[0], qd[1], form=form), (Q, D))
+        ra, rb = r[0], r[1]
     else:
         ra, rb = _nn_sq_pruned(A, B, form=form), _nn_sq_pruned(B, A, form=form)
     cd = _directional_mean(ra, A.w) + _directional_mean(rb, B.w)
