@@ -91,15 +91,35 @@ def ransac_affine(pred, reference, mask=None, *, threshold: float = 0.15, num_hy
     g, vg = _checks.as_depth(reference, field="reference")
     if g.shape[1:] != p.shape[1:] or g.shape[0] not in (1, p.shape[0]):
         fail("reference", f"shape [H W] or [B H W] matching pred {tuple(p.shape)}", f"shape {tuple(g.shape)}")
+    _check_ransac(threshold, num_hypotheses, num_samples)
+    m = None if mask is None else _checks.as_mask(mask, shape=tuple(p.shape), field="mask")
+    return _ransac_checked(p, vp, g, vg, m, threshold=threshold, num_hypotheses=num_hypotheses,
+                          num_samples=num_samples, positive_scale=positive_scale, seed=seed)
+
+
+def _check_ransac(threshold, num_hypotheses, num_samples) -> None:
+    """The hyperparameter checks of :func:`ransac_affine` (``ValueError`` naming the field)."""
     if not threshold > 0:
         fail("threshold", "a positive residual in metres", threshold)
     if int(num_hypotheses) < 1 or int(num_samples) < 2:
         fail("num_hypotheses/num_samples", ">= 1 and >= 2", (num_hypotheses, num_samples))
+
+
+def _ransac_checked(p, vp, g, vg, mask, *, threshold: float, num_hypotheses: int, num_samples: int,
+                   positive_scale: bool = True, seed: int = 0) -> AffineFit:
+    """:func:`ransac_affine` on inputs already through its checks (the lifting chain checks each input once).
+
+    Args:
+      p, vp: ``(depth f32[B H W], valid bool[B H W])`` of ``_checks.as_depth(pred)``.
+      g, vg: the same of the reference, ``[1 H W]`` or ``[B H W]``.
+      mask: None or bool[B H W] (``_checks.as_mask``).
+      threshold, num_hypotheses, num_samples: through :func:`_check_ransac`.
+    """
     b = p.shape[0]
     g, vg = g.expand_as(p), vg.expand_as(p)
     valid = vp & vg
     if mask is not None:
-        valid = valid & _checks.as_mask(mask, shape=tuple(p.shape), field="mask")
+        valid = valid & mask
     valid = valid.reshape(b, -1)
     n = valid.sum(1)
     if bool((n < 2).any()):
@@ -161,11 +181,11 @@ def _count_fits(s, t, ps, gs, thr, out):
 
 def _lstsq(p, g, w, s_fallback, t_fallback):
     """Closed-form least squares of ``g ≈ s p + t`` over entries with ``w`` (bool[B P])."""
-    wd = w.double()
-    pd, gd = p.double() * wd, g.double() * wd
+    wd, p, g = w.double(), p.double(), g.double()
+    pd, gd = p * wd, g * wd
     n = wd.sum(1)
     sp, sg = pd.sum(1), gd.sum(1)
-    spp, spg = (pd * p.double()).sum(1), (pd * g.double()).sum(1)
+    spp, spg = (pd * p).sum(1), (pd * g).sum(1)
     den = n * spp - sp * sp
     ok = (n >= 2) & (den.abs() > 1e-12 * torch.clamp(n * spp, min=1e-30))
     s = torch.where(ok, (n * spg - sp * sg) / torch.where(ok, den, torch.ones_like(den)), s_fallback.double())
@@ -178,5 +198,10 @@ def apply_affine(depth, fit: AffineFit) -> torch.Tensor:
     d, valid = _checks.as_depth(depth)
     if d.shape[0] != fit.scale.shape[0]:
         fail("depth", f"{fit.scale.shape[0]} maps (one per fit)", f"shape {tuple(d.shape)}")
+    return _apply_checked(d, valid, fit)
+
+
+def _apply_checked(d, valid, fit: AffineFit) -> torch.Tensor:
+    """:func:`apply_affine` of ``(d, valid)`` from ``_checks.as_depth`` (one map per fit)."""
     out = fit.scale[:, None, None] * d + fit.shift[:, None, None]
     return torch.where(valid & (out > 0), out, torch.zeros((), dtype=out.dtype))

@@ -50,7 +50,7 @@ import torch
 from mdjax.validate import fail
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 from perception import _checks
-from perception.align import AffineFit, apply_affine, ransac_affine
+from perception.align import AffineFit, _apply_checked, _check_ransac, _ransac_checked
 from perception.camera import Intrinsics
 from perception.filter import remove_statistical_outliers, trimmed_grid_cloud, voxel_downsample
 from perception.floor import FloorPlane, fit_floor, floor_frame, to_world
@@ -188,7 +188,7 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
     raw = raw if raw.ndim == 3 else raw[None]
     full = tuple(raw.shape)
     lab, lowest, _ = _checks.as_labels(labels, shape=full, num_labels=vocab.num_labels, return_range=True)
-    d, _ = _checks.as_depth(raw[:, ::s, ::s])  # validity is checked on the pixels that are lifted
+    d, vd = _checks.as_depth(raw[:, ::s, ::s])  # validity is checked on the pixels that are lifted
     # a sample without labelled pixels needs a -1 somewhere: no per-sample pass when none is
     top = lab.reshape(full[0], -1).amax(1) if lowest < 0 else torch.zeros(1, dtype=torch.int64)
     if bool((top < 0).any()):
@@ -203,13 +203,17 @@ def lift_samples(depth, labels, intr: Intrinsics, *, reference=None, reference_m
         ref = ref if ref.ndim != 2 else ref[None]
         if ref.ndim != 3 or tuple(ref.shape[1:]) != full[1:] or ref.shape[0] not in (1, full[0]):
             fail("reference", f"shape [H W] or [B H W] matching depth {full}", f"shape {tuple(ref.shape)}")
-        ref, _ = _checks.as_depth(ref[:, ::s, ::s], field="reference")
+        ref, vref = _checks.as_depth(ref[:, ::s, ::s], field="reference")
         msk = None
         if reference_mask is not None:
             msk = _checks.as_mask(reference_mask, shape=full, field="reference_mask")[:, ::s, ::s]
-        fit = ransac_affine(d, ref, msk, threshold=settings.align_threshold,
-                            num_hypotheses=settings.align_hypotheses, num_samples=settings.align_samples, seed=seed)
-        d = apply_affine(d, fit)
+        # each input was checked once above: the alignment takes the checked tensors (the same
+        # values ransac_affine / apply_affine would re-derive: d is 0 exactly where vd is False)
+        _check_ransac(settings.align_threshold, settings.align_hypotheses, settings.align_samples)
+        fit = _ransac_checked(d, vd, ref, vref, msk, threshold=settings.align_threshold,
+                             num_hypotheses=settings.align_hypotheses, num_samples=settings.align_samples,
+                             seed=seed)
+        d = _apply_checked(d, vd, fit)
     clock.lap("align")
     rays = pixel_rays(full[1], full[2], intr, stride=s, unit=settings.depth_is_ray)
     valid = d > 0

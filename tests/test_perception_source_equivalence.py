@@ -1,7 +1,8 @@
 """The ``perception`` world source's faster path against frozen copies of the code it replaced, bit
 for bit on real SynthDoor contexts (320 x 256, the benchmark's size): the cached camera rays and the
 lean first-hit embree cast of :mod:`mdjax.synthdoor.render`, its render of some pixels (the outpainter casts
-only the pixels outside the crop), the compiled label confusion, and the one-thread torch scope of
+only the pixels outside the crop), the compiled label confusion, the alignment on the chain's
+once-checked inputs, and the one-thread torch scope of
 :func:`perception.synthdoor_sampler.perception_batch` (worlds, completions and diagnostics equal
 the two-thread run of the frozen render)."""
 
@@ -75,6 +76,19 @@ def _frozen_confuse(labels, confusion, rng):
     out = flat.copy()
     out[ok] = (u[:, None] >= cum[flat[ok]]).sum(1)
     return out.reshape(lab.shape)
+
+
+def _frozen_lstsq(p, g, w, s_fallback, t_fallback):
+    wd = w.double()
+    pd, gd = p.double() * wd, g.double() * wd
+    n = wd.sum(1)
+    sp, sg = pd.sum(1), gd.sum(1)
+    spp, spg = (pd * p.double()).sum(1), (pd * g.double()).sum(1)
+    den = n * spp - sp * sp
+    ok = (n >= 2) & (den.abs() > 1e-12 * torch.clamp(n * spp, min=1e-30))
+    s = torch.where(ok, (n * spg - sp * sg) / torch.where(ok, den, torch.ones_like(den)), s_fallback.double())
+    t = torch.where(ok, (sg - s * sp) / torch.clamp(n, min=1), t_fallback.double())
+    return s, t
 
 
 # -- helpers --------------------------------------------------------------------------------------
@@ -173,6 +187,38 @@ def test_confuse_equals_frozen_confuse(contexts):
             rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
             _same(_frozen_confuse(lab, conf, rng_a), RB.confuse(lab, conf, rng_b), "labels")
             assert rng_a.bit_generator.state == rng_b.bit_generator.state
+
+
+def _alignment_batch(rec, obs):
+    """Real alignment inputs: 3 noisy predicted depths of completions, the observed crop as reference."""
+    view, scenes = _completions(rec, 3, seed=6)
+    rng = np.random.default_rng(8)
+    preds = []
+    for boxes, labels in scenes:
+        _, depth, _, _ = R.render(boxes, labels, view.K, view.cam_to_world, view.width, view.height, rng=rng)
+        depth[view.crop_mask()] = view.embed(obs[1].astype(np.float32))[view.crop_mask()]
+        preds.append(RB.NoisyRenderedDepth().predict(depth, rng)[0])
+    return np.stack(preds), view.embed(obs[1].astype(np.float32)), view.crop_mask()
+
+
+def test_alignment_on_checked_inputs_equals_ransac_affine(contexts):
+    from perception import _checks, align
+
+    for rec, obs in contexts:
+        pred, ref, mask = _alignment_batch(rec, obs)
+        kw = dict(threshold=0.15, num_hypotheses=256, num_samples=1024, seed=3)
+        a = align.ransac_affine(pred, ref, mask, **kw)
+        d, vd = _checks.as_depth(pred)
+        g, vg = _checks.as_depth(ref)
+        b = align._ransac_checked(d, vd, g, vg, _checks.as_mask(mask, shape=tuple(d.shape), field="mask"), **kw)
+        for f in ("scale", "shift", "inlier_ratio", "num_shared"):
+            _same(getattr(a, f).numpy(), getattr(b, f).numpy(), f)
+        _same(align.apply_affine(pred, a).numpy(), align._apply_checked(d, vd, b).numpy(), "aligned depth")
+        # the least-squares refit with its conversions hoisted, against the frozen one
+        p2, g2 = d.reshape(3, -1), g.expand_as(d).reshape(3, -1)
+        w = (vd & vg & torch.from_numpy(mask)).reshape(3, -1) & ((a.scale[:, None] * p2 + a.shift[:, None] - g2).abs() < 0.15)
+        for x, y in zip(_frozen_lstsq(p2, g2, w, a.scale, a.shift), align._lstsq(p2, g2, w, a.scale, a.shift)):
+            _same(x.numpy(), y.numpy(), "lstsq")
 
 
 def test_cast_equals_frozen_cast_on_rays_from_anywhere(contexts):
