@@ -237,15 +237,23 @@ def test_cached_rays_are_pixel_rays_and_read_only(contexts):
     rec, _ = contexts[1]
     view = RB.RenderOutpainter().view(rec)
     a = _frozen_pixel_rays(view.K, view.cam_to_world, view.width, view.height)
+    masks = [~view.crop_mask(), np.random.default_rng(0).uniform(size=(view.height, view.width)) < 0.5]
     for _ in range(2):
-        b = R._view_rays(view.K, view.cam_to_world, view.width, view.height)
+        sel, *b = R._view_rays(view.K, view.cam_to_world, view.width, view.height)
+        assert sel is None
         for x, y, name in zip(a, b, ("origins", "dirs", "zscale")):
             _same(x, y, name)
         assert not any(x.flags.writeable for x in b)
+        for m in masks + masks[::-1]:
+            sel, *c = R._view_rays(view.K, view.cam_to_world, view.width, view.height, m)
+            _same(sel, np.flatnonzero(m.reshape(-1)), "selection")
+            for x, y, name in zip(a, c, ("origins", "dirs", "zscale")):
+                _same(x[sel], y, name + " of the selection")
+            assert not any(x.flags.writeable for x in c)
     other = view.K.copy()
     other[0, 2] += 1.0
     _same(_frozen_pixel_rays(other, view.cam_to_world, view.width, view.height)[1],
-          R._view_rays(other, view.cam_to_world, view.width, view.height)[1], "dirs of another camera")
+          R._view_rays(other, view.cam_to_world, view.width, view.height)[2], "dirs of another camera")
 
 
 def _frozen_render_all_pixels(*args, pixels=None, **kw):

@@ -269,29 +269,50 @@ def _plane_hits(query, origins, unit, dirs, vertices, faces, normals, face_box, 
 #: rays of recently rendered cameras (:func:`_view_rays`), newest last.
 _RAYS: dict = {}
 _RAYS_KEEP = 4
+#: pixel selections kept per camera.
+_SELECTIONS_KEEP = 2
 
 
-def _view_rays(K, cam_to_world, width: int, height: int):
+def _view_rays(K, cam_to_world, width: int, height: int, pixels=None):
     """:func:`pixel_rays` of a camera with trimesh's unitised directions (f64 and f32), cached.
 
-    Every sample of a view renders through the same camera; the arrays are computed once per
-    camera (keyed by the bytes of ``K`` and ``cam_to_world`` and the size) and returned read-only.
+    Every sample of a view renders through the same camera (and the outpainter through the same
+    pixels): the arrays are computed once per camera (keyed by the bytes of ``K`` and
+    ``cam_to_world`` and the size) and per ``pixels`` mask, and returned read-only.
+
+    Returns:
+      ``(sel, origins, dirs, zscale, unit f64, unit f32)``: ``sel`` i64[R] the flat pixel index of
+      each row (None with ``pixels=None``: every pixel, row-major), then the rows of those pixels.
     """
     from trimesh import util
 
     K, c2w = np.asarray(K), np.asarray(cam_to_world)
     key = (K.dtype.str, K.shape, K.tobytes(), c2w.dtype.str, c2w.shape, c2w.tobytes(), int(width), int(height))
-    hit = _RAYS.pop(key, None)
-    if hit is None:
+    entry = _RAYS.pop(key, None)
+    if entry is None:
         o, d, zs = pixel_rays(K, c2w, width, height)
         du = util.unitize(np.array(d, dtype=np.float64))
-        hit = (o, d, zs, du, du.astype(np.float32))
-        for a in hit:
+        full = (None, o, d, zs, du, du.astype(np.float32))
+        for a in full[1:]:
             a.setflags(write=False)
+        entry = (full, {})
         while len(_RAYS) >= _RAYS_KEEP:
             _RAYS.pop(next(iter(_RAYS)))
-    _RAYS[key] = hit
-    return hit
+    _RAYS[key] = entry
+    full, selections = entry
+    if pixels is None:
+        return full
+    mkey = np.packbits(pixels.reshape(-1)).tobytes()
+    got = selections.pop(mkey, None)
+    if got is None:
+        sel = np.flatnonzero(pixels.reshape(-1))
+        got = (sel,) + tuple(np.take(a, sel, axis=0) for a in full[1:])
+        for a in got:
+            a.setflags(write=False)
+        while len(selections) >= _SELECTIONS_KEEP:
+            selections.pop(next(iter(selections)))
+    selections[mkey] = got
+    return got
 
 
 def render(boxes, labels, K, cam_to_world, width: int, height: int, *, rng: np.random.Generator,
@@ -312,14 +333,12 @@ def render(boxes, labels, K, cam_to_world, width: int, height: int, *, rng: np.r
       ``(rgb u8[H W 3], depth f32[H W] m (0 = no hit), label i8[H W] (−1 = no hit),
       hit f32[H W 3] world hit points (0 where none))``.
     """
-    o, d, zs, du, du32 = _view_rays(K, cam_to_world, width, height)
-    n = len(o)
     if pixels is not None:
         pixels = np.asarray(pixels)
         if pixels.shape != (height, width) or pixels.dtype != bool:
             raise ValueError(f"pixels: expected bool[{height} {width}], got {pixels.dtype} {pixels.shape}")
-        sel = np.flatnonzero(pixels.reshape(-1))
-        o, d, zs, du, du32 = o[sel], d[sel], zs[sel], du[sel], du32[sel]
+    n = int(height) * int(width)
+    sel, o, d, zs, du, du32 = _view_rays(K, cam_to_world, width, height, pixels)
     t, b, nrm = _cast(o, d, boxes, engine=engine, unit=(du, du32))
     # Per pixel the full-image expressions (same operations, same order), evaluated on the hit
     # pixels only: a missed pixel is 0 / −1 in every output whatever its ray.
