@@ -6,9 +6,9 @@ For one world and a queried label:
    slots (static). When the world is label-sorted (``presorted=True``, the
    layout :class:`mdjax.Worlds` builds) this is a two-level search that reads
    ~M/128 + 256 rows (:func:`_label_range`) and a slice;
-   otherwise a prefix-sum compaction. The true count is returned so the host
-   can detect overflow and retry with a larger buffer (as jax-md does for
-   neighbour lists).
+   otherwise a prefix-sum compaction (each match scattered to its rank). The
+   true count is returned so the host can detect overflow and retry with a
+   larger buffer (as jax-md does for neighbour lists).
 2. Each point gets the voxel index ``floor(x / voxel)`` in the world frame.
    Two points are connected when their voxels are equal or 26-neighbours
    (Chebyshev distance ≤ 1). Occupied voxels are hashed into a static local
@@ -28,7 +28,10 @@ For one world and a queried label:
    with hooking (each node also pushes the smallest label it sees to its
    current root, as in Shiloach–Vishkin) and pointer jumping, until a fixed
    point; hooking makes the number of rounds grow like log(component size)
-   in practice instead of its diameter.
+   in practice instead of its diameter. The first :data:`WARM_ROUNDS` rounds
+   read only :data:`WARM_WIDTH` of the 26 neighbours (a subset of the edges:
+   labels stay within their component), so the full rounds that follow start
+   near the fixed point; the fixed point, hence every label, is the same.
 3. One AABB per component. ``d`` is the smallest AABB-to-AABB Euclidean gap
    (0 when overlapping) from any component to any GT box; ``d = inf`` when the
    world has no target point. The component attaining ``d`` (ties broken by
@@ -138,10 +141,12 @@ def target_slots(points, label, *, capacity: int, presorted: bool):
         idx = start + k
         live = k < count
     else:
-        csum = _prefix_sum((labels(points) == label).astype(jnp.int32))
+        match = labels(points) == label
+        csum = _prefix_sum(match.astype(jnp.int32))
         count = csum[-1]
-        # slot k holds the (k+1)-th match: a binary search in the prefix sum (no scatter)
-        idx = jnp.searchsorted(csum, k + 1, side="left", method="scan").astype(jnp.int32)
+        # slot k holds the (k+1)-th match: every match scattered to its rank (ranks past P dropped)
+        idx = jnp.zeros((capacity,), jnp.int32).at[jnp.where(match, csum - 1, capacity)].set(
+            jnp.arange(m, dtype=jnp.int32), mode="drop")
         live = k < count
     return jnp.where(live, jnp.minimum(idx, m - 1), 0), live, count
 
@@ -233,7 +238,7 @@ def voxel_graph(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAULT_GRID,
     # the dense list of losing points (slot order); beyond `losers` of them the result is aliased
     csum = jnp.cumsum(lose.astype(jnp.int32))
     k = jnp.arange(losers, dtype=jnp.int32)
-    lslot = jnp.minimum(jnp.searchsorted(csum, k + 1, side="left", method="scan").astype(jnp.int32), p - 1)
+    lslot = jnp.full((losers,), p - 1, jnp.int32).at[jnp.where(lose, csum - 1, losers)].set(ar, mode="drop")
     lok = k < csum[-1]
     aliased = (csum[-1] > losers) | jnp.any(extent > _MAX_EXTENT)
     rep = jnp.where(win, own, ar)  # a voxel's winner slot; a loser is its own node
@@ -242,16 +247,48 @@ def voxel_graph(xyz, live, voxel, *, grid: tuple[int, int, int] = DEFAULT_GRID,
     return VoxelGraph(rep, nbr, rel, live, lslot, lok, csum[-1], extent, aliased)
 
 
+#: Rounds of :func:`propagate` over :data:`WARM_WIDTH` neighbours per slot before the full rounds.
+#: bench_metrics' rooms (capacity 512, groups of 8): ~4.5 full rounds per group before, ~1.4 after;
+#: a full round costs ~22 us per world on XLA:CPU, a narrow one ~10 us (one thread; the gathers
+#: dominate both), so the propagation takes ~16 % less (tests/test_instances_speed_equivalence.py).
+WARM_ROUNDS = 4
+WARM_WIDTH = 8
+
+
+def _some_neighbours(nbr, rep, k):
+    """``i32[P k]``: per slot, of each of ``k`` groups of the 26 neighbour columns, the first entry that is
+    not its own ``rep`` (``rep`` if none): a subset of the slot's edges, most of them real ones."""
+    out = []
+    for cols in np.array_split(np.arange(nbr.shape[1]), k):
+        v = rep
+        for c in cols[::-1]:
+            v = jnp.where(nbr[:, c] != rep, nbr[:, c], v)
+        out.append(v)
+    return jnp.stack(out, axis=1)
+
+
 def propagate(g: VoxelGraph, *, with_losers: bool = True):
     """Component labels ``i32[P]`` of :func:`voxel_graph`'s graph: min-label propagation with hooking and
     pointer jumping until a fixed point. ``with_losers=False`` (static) leaves out the dense loser
-    edges: the same labels exactly when ``g.num_losers == 0`` (every loser term is then the identity)."""
+    edges: the same labels exactly when ``g.num_losers == 0`` (every loser term is then the identity).
+
+    The first :data:`WARM_ROUNDS` rounds pull over :func:`_some_neighbours` only (no loser edges, no
+    convergence test); the while loop over every edge then runs to the fixed point from there. The
+    labels are the same as from ``rep`` directly: every round keeps each label a node of its slot's
+    component with ``lab[v] <= v`` for the nodes, so wherever the edges are symmetric (always, but for
+    more than ``L`` losers, where the result is ``aliased`` and re-run by the host) the fixed point is
+    each component's smallest ``rep``, whatever the start."""
     p = g.rep.shape[0]
     big = jnp.int32(p)
     if with_losers:
         lrel = g.rel[g.lslot]
         adj = (jnp.all(jnp.abs(g.rel[:, None, :] - lrel[None, :, :]) <= 1, axis=-1)
                & g.lok[None, :] & g.live[:, None])
+
+    def hook(lab, best):
+        new = jnp.minimum(lab.at[lab].min(best), best)  # hook: push it to the current root too
+        new = new[new]  # shortcut (pointer jumping)
+        return new[new]
 
     def step(state):
         lab, _ = state
@@ -260,12 +297,15 @@ def propagate(g: VoxelGraph, *, with_losers: bool = True):
             pull = jnp.min(jnp.where(adj, lab[g.lslot][None, :], big), axis=1)   # losers -> every point
             push = jnp.min(jnp.where(adj, lab[:, None], big), axis=0)             # every point -> losers
             best = jnp.minimum(best, pull).at[g.lslot].min(jnp.where(g.lok, push, big))
-        new = jnp.minimum(lab.at[lab].min(best), best)  # hook: push it to the current root too
-        new = new[new]  # shortcut (pointer jumping)
-        new = new[new]
+        new = hook(lab, best)
         return new, jnp.any(new != lab)
 
-    lab, _ = jax.lax.while_loop(lambda s: s[1], step, (g.rep, jnp.array(True)))
+    lab = g.rep
+    if WARM_ROUNDS:
+        sub = _some_neighbours(g.nbr, g.rep, WARM_WIDTH)
+        for _ in range(WARM_ROUNDS):
+            lab = hook(lab, jnp.minimum(lab, jnp.min(lab[sub], axis=1)))
+    lab, _ = jax.lax.while_loop(lambda s: s[1], step, (lab, jnp.array(True)))
     return lab
 
 
