@@ -341,29 +341,57 @@ def render(boxes, labels, K, cam_to_world, width: int, height: int, *, rng: np.r
     sel, o, d, zs, du, du32 = _view_rays(K, cam_to_world, width, height, pixels)
     t, b, nrm = _cast(o, d, boxes, engine=engine, unit=(du, du32))
     # Per pixel the full-image expressions (same operations, same order), evaluated on the hit
-    # pixels only: a missed pixel is 0 / −1 in every output whatever its ray.
+    # pixels only: a missed pixel is 0 / −1 in every output whatever its ray. The elementwise
+    # arithmetic runs in two compiled passes around numpy's sin (_hit_shading, _compose).
     ok = np.flatnonzero(b >= 0)
-    b, th = b[ok], t[ok]
-    lab_h = np.asarray(labels)[b]
-    hit_h = o[ok] + d[ok] * th[:, None]
+    bh = b[ok]
+    lab_h = np.asarray(labels)[bh]
     base = COLOURS[np.maximum(lab_h, 0)]
     if tints is not None:
-        base = base * np.asarray(tints)[b]
-    shade = 0.45 + 0.55 * np.abs(nrm[ok] @ LIGHT)
+        base = base * np.asarray(tints)[bh]
+    hit_h, shade = np.empty((len(ok), 3)), np.empty(len(ok))
+    _hit_shading(ok, o, d, t, nrm, LIGHT, hit_h, shade)
     texture = 1.0 + 0.06 * np.sin(23.0 * hit_h[:, 0]) * np.sin(23.0 * hit_h[:, 1]) * np.sin(23.0 * hit_h[:, 2])
     noise = rng.normal(0.0, 0.025, size=(n, 3))
     px = ok if pixels is None else sel[ok]
-    rgb_h = np.clip(base * (shade * texture)[:, None] + noise[px], 0, 1)
     rgb = np.zeros((n, 3), np.uint8)
-    rgb[px] = (rgb_h * 255).round().astype(np.uint8)
     depth = np.zeros(n, np.float32)
-    depth[px] = (th * zs[ok]).astype(np.float32)
     lab = np.full(n, -1, np.int8)
-    lab[px] = lab_h.astype(np.int8)
     hit = np.zeros((n, 3), np.float32)
-    hit[px] = hit_h.astype(np.float32)
+    _compose(ok, px, np.ascontiguousarray(base, np.float64), shade, texture, noise, t, zs,
+             np.ascontiguousarray(lab_h, np.int64), hit_h, rgb, depth, lab, hit)
     shape = (height, width)
     return rgb.reshape(*shape, 3), depth.reshape(shape), lab.reshape(shape), hit.reshape(*shape, 3)
+
+
+@numba.njit(cache=True, nogil=True)
+def _hit_shading(ok, o, d, t, nrm, light, hit, shade):
+    """For the hit rows ``r = ok[j]``: ``hit[j] = o[r] + d[r] * t[r]`` and
+    ``shade[j] = 0.45 + 0.55 |nrm[r] · light|`` (numpy's ``nrm @ LIGHT``, a BLAS gemv summing
+    ``((0 + x0 y0) + x1 y1) + x2 y2``; box normals have two ±0 components, so any order is exact)."""
+    for j in range(ok.shape[0]):
+        r = ok[j]
+        tr = t[r]
+        for c in range(3):
+            hit[j, c] = o[r, c] + d[r, c] * tr
+        dot = ((0.0 + nrm[r, 0] * light[0]) + nrm[r, 1] * light[1]) + nrm[r, 2] * light[2]
+        shade[j] = 0.45 + 0.55 * abs(dot)
+
+
+@numba.njit(cache=True, nogil=True)
+def _compose(ok, px, base, shade, texture, noise, t, zs, lab_h, hit_h, rgb, depth, lab, hit):
+    """Writes pixel ``p = px[j]`` of hit row ``r = ok[j]``: ``rgb = round(255 clip(base (shade texture)
+    + noise[p], 0, 1))`` (round half to even, as numpy's ``round``), ``depth = f32(t[r] zs[r])``,
+    ``lab = i8(lab_h)``, ``hit = f32(hit_h)`` — render's numpy expressions, each rounding the same."""
+    for j in range(ok.shape[0]):
+        r, p = ok[j], px[j]
+        st = shade[j] * texture[j]
+        for c in range(3):
+            v = min(max(base[j, c] * st + noise[p, c], 0.0), 1.0)
+            rgb[p, c] = np.uint8(np.rint(v * 255.0))
+            hit[p, c] = np.float32(hit_h[j, c])
+        depth[p] = np.float32(t[r] * zs[r])
+        lab[p] = np.int8(lab_h[j])
 
 
 def polygon_hits_rect(poly2d, rect) -> bool:
