@@ -423,7 +423,14 @@ def _placement_finish(xyz, live, count, comp, g: VoxelGraph, gt_boxes, gt_mask) 
     return Placement(d, centre, detected, jnp.sum(root).astype(jnp.int32), count, g.extent, g.aliased)
 
 
-#: Worlds per step of the sequential map in :func:`placement_batch` on CPU.
+#: Worlds per step of the sequential map in :func:`placement_batch` on CPU (each step vmapped). One:
+#: every world runs its own propagation loop and hash table (a group of 8 ran every world until its
+#: slowest one converged, with batched gathers over 8 tables at once). bench_metrics A/B (2 host
+#: devices, machine loaded by other jobs): ours_us_per_sample_placement 286 -> 220 and 298 -> 229,
+#: speedup_vs_numpy 1.43 -> 1.67 and 1.43 -> 1.89; kernel alone (64 worlds, one thread) 253 -> 176 us.
+CPU_MAP_GROUP = 1
+#: The worlds granule :mod:`mdjax.generative` sizes its one-device placement calls by
+#: (``PLACEMENT_BLOCK = 8 * CPU_MAP_BATCH``); the kernel's own groups are :data:`CPU_MAP_GROUP`.
 CPU_MAP_BATCH = 8
 
 
@@ -439,7 +446,7 @@ def placement_batch(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, p
       voxel, capacity, presorted, grid, losers: as in :func:`placement`.
       map_batch: static; the T·N worlds are visited by ``lax.map`` in groups
         of this many (each group vmapped). ``None`` picks
-        :data:`CPU_MAP_BATCH` on CPU, where one vmap over every world
+        :data:`CPU_MAP_GROUP` on CPU, where one vmap over every world
         batches the while loop and the scatters of the components into one
         slow program (≈ 3× slower, measured by ``experiments/bench_metrics.py``),
         and a single vmap over all worlds on accelerators. Each group takes the
@@ -451,7 +458,7 @@ def placement_batch(points, label, gt_boxes, gt_mask, *, voxel, capacity: int, p
     """
     t, n = points.shape[:2]
     if map_batch is None:
-        map_batch = CPU_MAP_BATCH if jax.default_backend() == "cpu" else t * n
+        map_batch = CPU_MAP_GROUP if jax.default_backend() == "cpu" else t * n
 
     def per_group(x):  # a batch of worlds: vmapped graph, one loser cond for the batch, vmapped finish
         pts, lab, gb, gm = x
