@@ -276,9 +276,11 @@ MAX_LOSERS = 256
 CELLS_PER_SLOT = 128
 #: Smallest target capacity (rows of :func:`target_rows`' buffer).
 MIN_CAPACITY = 64
-#: Worlds per placement call on one CPU device (:func:`placement_block`): 8 groups of the kernel
-#: (:data:`~mdjax_kernels.instances.CPU_MAP_BATCH` worlds each). One group per call was dispatch-bound:
-#: bench_metrics on one device 236 -> 199 us per world (same run as 174 us before the host targets).
+#: Worlds per placement call on one CPU device (:func:`placement_block`): 64 (8 x
+#: :data:`~mdjax_kernels.instances.CPU_MAP_BATCH`; the kernel itself now steps one world at a time,
+#: :data:`~mdjax_kernels.instances.CPU_MAP_GROUP`). 8 worlds per call was dispatch-bound: bench_metrics
+#: on one device 236 -> 199 us per world (same run as 174 us before the host targets). Not re-tuned since
+#: the kernel's one-world steps.
 PLACEMENT_BLOCK = 8 * CPU_MAP_BATCH
 #: Worlds per placement call and device when a call is split over several host devices: every call
 #: waits for its slowest device, so fewer, larger calls (bench_metrics on 2 devices: blocks of 8 per
@@ -470,7 +472,7 @@ class _Buffers:
 
 def placement_block(num_worlds: int, num_devices: int = 1) -> int:
     """Worlds per :func:`_placement` call for a chunk of ``num_worlds``: on one CPU device
-    :data:`PLACEMENT_BLOCK` (8 groups of the kernel's :data:`~mdjax_kernels.instances.CPU_MAP_BATCH`: one
+    :data:`PLACEMENT_BLOCK` (64 worlds: one
     block size for every chunk is one executable per capacity), :data:`MESH_BLOCK` per device on several,
     or the next power of two (a multiple of the device count) when the chunk has fewer worlds; elsewhere
     every world at once (the next power of two)."""
