@@ -44,6 +44,14 @@ def _before(c1, d1, i1, c2, d2, i2):
     return i1 < i2
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _swap(hc, hd, hi, a, b):
+    """Swaps heap entries ``a`` and ``b`` (count, length and node arrays)."""
+    hc[a], hc[b] = hc[b], hc[a]
+    hd[a], hd[b] = hd[b], hd[a]
+    hi[a], hi[b] = hi[b], hi[a]
+
+
 @numba.njit(cache=True, nogil=True)
 def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, floor):
     """:func:`mdjax_kernels.search.greedy_labels` on numpy arrays (the same arguments, unpadded allowed);
@@ -85,9 +93,7 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, fl
                     b = a + 1
                 if not _before(hc[b], hd[b], hi[b], hc[j], hd[j], hi[j]):
                     break
-                hc[j], hc[b] = hc[b], hc[j]
-                hd[j], hd[b] = hd[b], hd[j]
-                hi[j], hi[b] = hi[b], hi[j]
+                _swap(hc, hd, hi, j, b)
                 j = b
         if done[v] or count[v] != c or dist[v] != d:
             continue
@@ -128,9 +134,7 @@ def greedy_labels(nbr, eid, edge_bits, edge_len, goal_bits, init_bits, start, fl
                     q = (j - 1) // 2
                     if not _before(hc[j], hd[j], hi[j], hc[q], hd[q], hi[q]):
                         break
-                    hc[j], hc[q] = hc[q], hc[j]
-                    hd[j], hd[q] = hd[q], hd[j]
-                    hi[j], hi[q] = hi[q], hi[j]
+                    _swap(hc, hd, hi, j, q)
                     j = q
     # tentative nodes: their label rebuilt from the (settled) parent, as the kernel does after its loop
     for u in range(v_count):

@@ -343,7 +343,7 @@ def _fill_rows(out, flat, ids, lo, count, mask) -> None:
     """Writes the target rows of the worlds ``ids`` (rows of ``flat``; -1: an empty padding world) into
     ``out: f32[len(ids) C 4]`` (pre-filled with padding), slot k holding the k-th target row; ``lo`` /
     ``mask`` as :func:`_target_slices` gives them."""
-    real = np.flatnonzero((ids >= 0))
+    real = np.flatnonzero(ids >= 0)
     if lo is not None:
         for j in real[count[ids[real]] > 0]:
             w = ids[j]
@@ -395,6 +395,21 @@ def sizes_of(capacity: int) -> tuple[tuple[int, int, int], int]:
     return _PLACEMENT_SIZES.setdefault(capacity, (_grid_for(capacity), LOSER_SLOTS))
 
 
+def _grow_sizes(capacity: int, extent) -> None:
+    """After an aliased block at ``capacity`` (voxel ``extent`` per axis): its loser list doubled, or once
+    that is full its hash grid widened along the axes the targets outspan (:data:`_PLACEMENT_SIZES`)."""
+    grid, losers = sizes_of(capacity)
+    if int(np.max(extent)) > 1021:
+        validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
+                      f"{int(np.max(extent))} voxels")
+    if losers < min(MAX_LOSERS, capacity):
+        losers *= 2
+    else:
+        grid = tuple(min(2 * g, 1 << int(math.ceil(math.log2(max(int(e), 1))))) if e > g else g
+                     for g, e in zip(grid, extent))
+    _PLACEMENT_SIZES[capacity] = (grid, losers)
+
+
 class _Buffers:
     """Host-side placement sizes and the blocked placement of :meth:`placement`. The worlds of a call are
     sorted by target count and cut into blocks (:func:`placement_block`); each block gets the smallest
@@ -407,19 +422,6 @@ class _Buffers:
 
     def __init__(self):
         self.used: dict[int, int] = {}   # capacity -> blocks run with it (the last call)
-
-    @staticmethod
-    def _grow(capacity: int, extent) -> None:
-        grid, losers = sizes_of(capacity)
-        if int(np.max(extent)) > 1021:
-            validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
-                          f"{int(np.max(extent))} voxels")
-        if losers < min(MAX_LOSERS, capacity):
-            losers *= 2
-        else:
-            grid = tuple(min(2 * g, 1 << int(math.ceil(math.log2(max(int(e), 1))))) if e > g else g
-                         for g, e in zip(grid, extent))
-        _PLACEMENT_SIZES[capacity] = (grid, losers)
 
     def placement(self, points, ctx, voxel, presorted, mesh=None):
         """The chunk's :class:`Placement` (numpy, leading axes ``[T N]``) of ``points: f32[T N M 4]``: each
@@ -447,20 +449,19 @@ class _Buffers:
         self.used = {}
         for b in range(0, total, block):
             ids = order[b:b + block]
-            most = int(count[ids[ids >= 0]].max(initial=0))
-            if most == 0:
+            counts = count[ids[ids >= 0]]
+            if not counts.any():
                 continue
-            cap = _pow2(most, MIN_CAPACITY)
+            cap = _target_capacity(counts)
             rows = _empty_rows(block, cap)
             _fill_rows(rows, flat, ids, lo, count, mask)
             args = devices.put((rows, lab[b:b + block], boxes[b:b + block], gmask[b:b + block]), mesh)
             while True:
                 grid, losers = sizes_of(cap)
                 out = devices.over_tasks(_placement, mesh, args, (voxel,), grid=grid, losers=losers)
-                aliased = np.asarray(out.aliased)
-                if not aliased.any():
+                if not np.asarray(out.aliased).any():
                     break
-                self._grow(cap, np.asarray(out.extent).reshape(-1, 3).max(axis=0))
+                _grow_sizes(cap, np.asarray(out.extent).reshape(-1, 3).max(axis=0))
             self.used[cap] = self.used.get(cap, 0) + 1
             for k, a in enumerate(out):
                 parts[k][b:b + block] = np.asarray(a)

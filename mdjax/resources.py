@@ -59,6 +59,11 @@ def available_memory() -> int:
     return min(values)
 
 
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity set where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def budget() -> int:
     """Bytes one call may plan to use: :data:`BUDGET_FRACTION` of :func:`available_memory`."""
     return int(available_memory() * BUDGET_FRACTION)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -151,8 +150,9 @@ def _side_writers() -> list[str]:
     matplotlib that reads only ``results/`` and ``bench/``: ~6 s of a quick run's ~10 s report, while the
     main process runs the recordings' roadmap rebuilds), when this module's writer is the registered one
     and there is a second CPU."""
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return ["figures"] if cpus >= 2 and OUTPUTS.get("figures") is _figures else []
+    from mdjax.resources import usable_cpus
+
+    return ["figures"] if usable_cpus() >= 2 and OUTPUTS.get("figures") is _figures else []
 
 
 def _run_writer(name: str, out: str) -> list[str]:

@@ -16,7 +16,6 @@ worker starts. A worker's error stops the stage (finished shards stay on disk; t
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 import pickle
 import queue as queue_mod
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
@@ -32,10 +31,9 @@ _STATE: dict = {}
 
 def auto_workers(num_sources: int) -> int:
     """Workers for ``--workers 0``: one per CPU (at most 4), as many as memory allows, at most one per source."""
-    from mdjax.resources import available_memory
+    from mdjax.resources import available_memory, usable_cpus
 
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, min(cpus, 4, num_sources, available_memory() // WORKER_BYTES))
+    return max(1, min(usable_cpus(), 4, num_sources, available_memory() // WORKER_BYTES))
 
 
 def cost(cfg, method: str) -> float:
