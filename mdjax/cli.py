@@ -15,16 +15,21 @@ app.add_typer(eval_app, name="eval")
 
 
 @app.callback()
-def _main(compile_cache: str = typer.Option(
+def _main(ctx: typer.Context, compile_cache: str = typer.Option(
         None, "--compile-cache", envvar="MDJAX_COMPILE_CACHE", show_default="~/.cache/mdjax/jax",
         help="Directory of JAX's persistent compilation cache ('off': none): a later run of the same shapes "
              "loads its compiled kernels instead of compiling them. Results do not depend on it.")) -> None:
     from mdjax import compile_cache as cc
+    from mdjax import trace_cache
 
     try:
-        cc.configure(compile_cache)
+        path = cc.configure(compile_cache)
     except ValueError as e:
         raise typer.BadParameter(str(e), param_hint="--compile-cache") from None
+    # traced kernels beside the compiled ones (mdjax.trace_cache), for this command only
+    scope = trace_cache.active(trace_cache.for_compile_cache(path))
+    scope.__enter__()
+    ctx.call_on_close(lambda: scope.__exit__(None, None, None))
 
 
 def _register_all() -> None:

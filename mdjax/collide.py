@@ -35,7 +35,7 @@ from mdjax_kernels import bitset
 from mdjax_kernels import collision as kc
 from mdjax_kernels import occupancy as ko
 from mdjax_kernels import roadmap as kr
-from mdjax import devices, validate
+from mdjax import devices, trace_cache, validate
 from mdjax.tasks import SearchVolume
 from mdjax.vocab import DEFAULT_VOCAB, Vocabulary
 from mdjax.worlds import Worlds, bucket_size
@@ -392,6 +392,7 @@ def _pad_polygon(poly: np.ndarray) -> np.ndarray:
 POINT_CHUNK = 8192
 
 
+@trace_cache.cached(static_argnames=("shape", "voxel"))
 @functools.partial(jax.jit, static_argnames=("shape", "voxel"), donate_argnums=(0, 1, 2))
 def _scatter_chunk_jit(occ, flo, tgt, points, origin, floor_label, target_label, z_lo, z_hi, *, shape, voxel):
     """ORs one chunk of rows (f32[N POINT_CHUNK 4]) into the three bool[N H W] grids."""
@@ -433,6 +434,7 @@ def _occupancy_chunked(pts: np.ndarray, origin, floor_label, target_label, z_lo,
     return tuple(jnp.concatenate([jax.device_put(g[k], devs[0]) for g in grids], 0) for k in range(3))
 
 
+@trace_cache.cached(static_argnames=("shape", "voxel", "subdiv", "ext", "levels", "run_levels", "cspace"))
 @functools.partial(jax.jit, static_argnames=("shape", "voxel", "subdiv", "ext", "levels", "run_levels",
                                              "cspace"))
 def _build_cspace_jit(occ, flo, tgt, origin, polygon, table, *, shape, voxel, subdiv, ext, levels, run_levels,
@@ -501,6 +503,7 @@ def build_cspace(worlds, volume: SearchVolume | dict | None = None, *, label: in
                   z=jnp.asarray(vol.z), num_worlds=n, robot=robot, grid=grid, label=jnp.int32(lab))
 
 
+@trace_cache.cached(static_argnames=())
 @jax.jit
 def _collision_words_jit(configs, cs):
     return cs.check_words(configs)
@@ -568,6 +571,7 @@ def check_roadmap_size(num_nodes: int, *, oversample: int = 4, num_worlds: int =
                       what="a roadmap", hint=f"{int(num_nodes)} nodes (k-NN over all node pairs)")
 
 
+@trace_cache.cached(static_argnames=("num_nodes", "oversample"))
 @functools.partial(jax.jit, static_argnames=("num_nodes", "oversample"))
 def _nodes_jit(key, start, cs, *, num_nodes, oversample):
     cand = kr.sample_nodes(key, cs.free_floor, cs.origin, num=(num_nodes - 1) * oversample, voxel=cs.grid.voxel)
@@ -575,6 +579,7 @@ def _nodes_jit(key, start, cs, *, num_nodes, oversample):
     return kr.select_nodes(start, cand, words, num_nodes=num_nodes, num_worlds=cs.num_worlds)
 
 
+@trace_cache.cached(static_argnames=("k",))
 @functools.partial(jax.jit, static_argnames=("k",))
 def _knn_rows_jit(nodes, rows, rot_weight, *, k):
     return kr.knn_rows(nodes, rows, k=k, rot_weight=rot_weight)
@@ -599,6 +604,7 @@ def roadmap_knn(nodes, k: int, rot_weight: float) -> np.ndarray:
 SUPER_BLOCK = 8 * CHUNK_BLOCK
 
 
+@trace_cache.cached(static_argnames=("chunk", "block"))
 @functools.partial(jax.jit, static_argnames=("chunk", "block"))
 def _chunk_hits_jit(nodes, cs, cols, trans_step, rot_step, *, chunk, block):
     """``cols: i32[3 C]``: the chunks' end nodes a, b and first pose index (one host→device copy per call)."""
@@ -606,6 +612,7 @@ def _chunk_hits_jit(nodes, cs, cols, trans_step, rot_step, *, chunk, block):
                               trans_step=trans_step, rot_step=rot_step, block=block)
 
 
+@trace_cache.cached(static_argnames=("voxel", "window"))
 @functools.partial(jax.jit, static_argnames=("voxel", "window"))
 def _goal_jit(nodes, target, origin, radius, *, voxel, window):
     return kr.goal_words(nodes, target, origin, radius=radius, voxel=voxel, window=window)
@@ -723,6 +730,7 @@ def undirected_edges(nbrs: np.ndarray) -> np.ndarray:
     return np.stack([key // v, key % v], -1).astype(np.int32)
 
 
+@trace_cache.cached(static_argnames=())
 @jax.jit
 def _edge_geometry_jit(nodes, edges, trans_step, rot_step):
     a, b = nodes[edges[:, 0]], nodes[edges[:, 1]]
@@ -845,6 +853,7 @@ def recheck_roadmap(rm: Roadmap, cs: CSpace, *, radius: float = 0.25) -> Roadmap
     return dataclasses.replace(rm, edge_free=free, goal=goal, num_worlds=cs.num_worlds)
 
 
+@trace_cache.cached(static_argnames=("steps",))
 @functools.partial(jax.jit, static_argnames=("steps",))
 def _edge_poses_jit(nodes, edges, trans_step, rot_step, *, steps):
     return kr.edge_poses(nodes, edges, steps=steps, trans_step=trans_step, rot_step=rot_step)

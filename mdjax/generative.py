@@ -66,7 +66,7 @@ from mdjax_kernels import semantic as semantic_k
 from mdjax_kernels.events import pad_polygon
 from mdjax_kernels.common import PAD_LABEL
 from mdjax_kernels.instances import CPU_MAP_BATCH, DEFAULT_GRID, LOSER_SLOTS, Placement, placement_batch
-from mdjax import bounds, devices, validate
+from mdjax import bounds, devices, trace_cache, validate
 from mdjax.estimators import _coverage_jit
 from mdjax.registry import METRICS, Metric, MetricRegistry, TaskContext, metric_values
 from mdjax.tasks import ROOMS, Task
@@ -235,6 +235,7 @@ def align_tasks(tasks: Sequence[Task], task_ids: Sequence[str] | None, num_tasks
 # -- jitted per-chunk work ---------------------------------------------------------
 
 
+@trace_cache.cached(static_argnames=("grid", "losers"))
 @functools.partial(jax.jit, static_argnames=("grid", "losers"))
 def _placement(targets, label, gt_boxes, gt_mask, voxel, *, grid, losers=LOSER_SLOTS):
     """:class:`Placement` ``[W]`` of W worlds' target buffers ``targets: f32[W C 4]`` (each world's rows
@@ -246,6 +247,7 @@ def _placement(targets, label, gt_boxes, gt_mask, voxel, *, grid, losers=LOSER_S
     return jax.tree_util.tree_map(lambda a: a[:, 0], out)
 
 
+@trace_cache.cached(static_argnames=("object_labels",))
 @functools.partial(jax.jit, static_argnames=("object_labels",))
 def _presence(points, *, object_labels):
     return semantic_k.presence(points, object_labels=object_labels)
@@ -491,6 +493,7 @@ def empty_placement(num_worlds: int) -> Placement:
                      np.ones((num_worlds, 3), np.int32), np.zeros(num_worlds, bool))
 
 
+@trace_cache.cached(static_argnames=("mode", "capacity", "form"))
 @functools.partial(jax.jit, static_argnames=("mode", "capacity", "form"))
 def _chamfer_chunk(pts, gt, region, voxel, *, mode, capacity, form):
     """``(f32[T N], bool[T])``: per-sample Chamfer and a per-task copy of the overflow flag (so that
@@ -706,6 +709,7 @@ def _chamfer_host(pts, gt, region, cfg, mesh) -> np.ndarray:
     return np.asarray(chamfer_chunk(pts, gt, region, cfg, mesh))
 
 
+@trace_cache.cached(static_argnames=())
 @functools.partial(jax.jit, static_argnames=())
 def _summaries(d, centre, detected, target, ks, taus):
     mopr_t, bopr_t = opr_k.opr_per_task(d, ks, taus)

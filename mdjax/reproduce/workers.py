@@ -84,12 +84,16 @@ def _portable_sources(methods: Sequence[str]) -> bytes:
     return pickle.dumps(out)
 
 
-def _init(out: str, cache_dir: str | None, min_compile_s: float, sources: bytes, progress_queue) -> None:
+def _init(out: str, cache_dir: str | None, min_compile_s: float, trace_dir: str | None, sources: bytes,
+          progress_queue) -> None:
     import jax
+
+    from mdjax import trace_cache
 
     if cache_dir:
         jax.config.update("jax_compilation_cache_dir", cache_dir)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
+    trace_cache.activate(trace_dir)   # the parent's traced kernels (none: off, as in the parent)
     from mdjax.sources import SOURCES
     from mdjax.synthdoor.sampler import load_benchmark
 
@@ -139,6 +143,9 @@ def run_sources(out: Path, cfg, tasks, contexts, *, workers: int, progress: bool
     seconds: dict = {}
     cache_dir = jax.config.jax_compilation_cache_dir
     min_s = float(jax.config.jax_persistent_cache_min_compile_time_secs)
+    from mdjax import trace_cache
+
+    trace_dir = None if trace_cache.directory() is None else str(trace_cache.directory())
 
     def drain(timeout: float) -> None:
         try:
@@ -159,7 +166,7 @@ def run_sources(out: Path, cfg, tasks, contexts, *, workers: int, progress: bool
 
     # the worker processes fill the cores already: one host device each (mdjax.devices)
     with one_device_children(), ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init,
-                                                    initargs=(str(out), cache_dir, min_s, blob, q)) as pool:
+                                                    initargs=(str(out), cache_dir, min_s, trace_dir, blob, q)) as pool:
         futures = {pool.submit(_run_source, str(out), cfg, m): m for m in order}
         left = set(futures)
         try:
