@@ -25,8 +25,10 @@ float64 formula in the same order:
    1.6 x the estimated k-th neighbour distance, grown until the finest grid
    has at most ``8 n + 64`` cells; any ``c`` is exact, only speed changes);
 2. the queries are visited in Morton (Z-curve) order of cells of edge ``c/2``
-   (a radix sort), in chunks of ``CHUNK`` (the parallel tasks; the chunks of
-   all clouds of a batch share one parallel call); a point's search radius
+   (a radix sort), in chunks of ``CHUNK`` (the tasks; the chunks of all
+   clouds of a batch are shared out over ``numba.get_num_threads()`` threads in
+   one call, thread ``w`` taking tasks ``w, w + threads, ...``, so the values do
+   not depend on the thread count); a point's search radius
    ``R`` starts at ``GROWTH`` x the previous point's k-th distance. Every point
    of every cell that a ball of radius ``R`` can reach (cell bounds padded by
    1e-9 cells against rounding) is compared, on the finest level whose cells
@@ -55,6 +57,7 @@ from __future__ import annotations
 
 import os
 import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
@@ -66,14 +69,22 @@ from perception._sortnet import WIDTH, sort32
 # numba's default OpenMP threading layer calls omp_set_num_threads on the libgomp that torch
 # shares: after one parallel call torch.get_num_threads() went from 1 to 2 (measured), which
 # changes every later torch stage and Open3D's OpenMP loops. The workqueue layer has its own
-# threads; it is not re-entrant, so parallel calls are serialised by _PARALLEL_LOCK.
-# NUMBA_THREADING_LAYER in the environment still wins.
+# threads; it is not re-entrant, so parallel calls (perception.filter's prange kernel) are
+# serialised by _PARALLEL_LOCK, which also guards _SCRATCH and _POOL. NUMBA_THREADING_LAYER in
+# the environment still wins. This module's own kernels are not parallel=True (parfor doubled the
+# search kernel's first compile, 27 s against 12 s): plain nogil kernels, one call per thread, on
+# Python threads (_on_threads). The kernels also fill and copy arrays element by element rather than
+# by row or slice assignment, .copy(), np.zeros or np.arange: each of those compiles its own numba
+# overload on first use (a row assignment also its shape-mismatch message code, numba's string
+# functions), ~2.5 s of a fresh checkout's first call together.
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "workqueue"
 _PARALLEL_LOCK = threading.Lock()
 #: largest scratch buffer kept between calls (bytes).
 SCRATCH_BYTES = 256 << 20
 _SCRATCH = [np.empty(0)]
+#: ``[pid, ThreadPoolExecutor | None, its threads]``: :func:`_on_threads`'s pool (held under ``_PARALLEL_LOCK``).
+_POOL = [0, None, 0]
 
 #: values of ``LiftSettings.outlier_backend``.
 BACKENDS = ("grid", "open3d")
@@ -88,7 +99,7 @@ LEVEL_RATIO = 3.0
 LEVELS = 4
 #: a search of radius r uses the finest level whose cell edge is >= r / SPAN.
 SPAN = 3.0
-#: consecutive queries (Morton order) per parallel task; each starts its radius from the previous point's.
+#: consecutive queries (Morton order) per task; each starts its radius from the previous point's.
 CHUNK = 256
 #: the next query's radius in units of the previous query's k-th distance.
 GROWTH = 1.1
@@ -117,8 +128,9 @@ def statistical_keep_clouds(xyz: np.ndarray, bounds: np.ndarray, *, neighbors: i
                             backend: str = "grid", info: dict | None = None) -> np.ndarray:
     """``bool[n]``: :func:`statistical_keep` of each cloud ``xyz[bounds[i]:bounds[i + 1]]``, all in one call.
 
-    With the grid backend the neighbour searches of all clouds run in one parallel call (the
-    tasks of every cloud share the threads); each cloud's statistic and decision are its own.
+    With the grid backend the neighbour searches of all clouds run in one call on
+    ``numba.get_num_threads()`` threads (the tasks of every cloud share the threads); each cloud's
+    statistic and decision are its own.
 
     Args:
       xyz: f[n 3] points in metres, the clouds one after another.
@@ -195,13 +207,49 @@ def mean_knn_distances(xyz: np.ndarray, bounds: np.ndarray, k: int) -> np.ndarra
     first = np.concatenate([np.arange(bounds[i], bounds[i + 1], CHUNK) for i in range(ns)] + [np.zeros(0, np.int64)])
     cloud = np.searchsorted(bounds, first, side="right") - 1
     tasks = np.stack([cloud, first, np.minimum(first + CHUNK, bounds[cloud + 1])], axis=1).astype(np.int64)
+    n = xyz.shape[0]
+    threads = numba.get_num_threads()
+    mx = int(np.diff(bounds).max())
     with _PARALLEL_LOCK:
         # int32 cell starts (half the cache footprint of the counting sort and the searches)
-        starts = np.zeros(soff[-1], np.int32 if xyz.shape[0] < 2 ** 31 else np.int64)
-        sx, order, queries = _bin_clouds(xyz, bounds, lo, edges, dims, nlev, soff,
-                                         _scratch(LEVELS * xyz.shape[0] * 3).reshape(LEVELS, -1, 3), starts)
-        return _knn_clouds(sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims, nlev, k, SPAN, GROWTH,
-                           numba.get_num_threads())
+        starts = np.zeros(soff[-1], np.int32 if n < 2 ** 31 else np.int64)
+        sx = _scratch(LEVELS * n * 3).reshape(LEVELS, -1, 3)
+        order = np.empty(n, np.int64)
+        queries = np.empty(n, np.int64)
+        _on_threads(_bin_worker, min(threads, max(ns, 1)),
+                    (xyz, bounds, lo, edges, dims, nlev, soff, sx, starts, order, queries))
+        out = np.empty(n)
+        _on_threads(_knn_worker, min(threads, max(tasks.shape[0], 1)),
+                    (sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims, nlev, k, SPAN, GROWTH,
+                     max(mx, WIDTH) + 1, out))
+        return out
+
+
+def _on_threads(worker, threads, args):
+    """``worker(*args, w, threads)`` for ``w < threads``: ``w = 0`` on the calling thread, the others on
+    :data:`_POOL`'s threads (the workers release the GIL and write disjoint outputs)."""
+    if threads <= 1:
+        worker(*args, 0, 1)
+        return
+    pool = _pool(threads - 1)
+    futures = [pool.submit(worker, *args, w, threads) for w in range(1, threads)]
+    try:
+        worker(*args, 0, threads)
+    finally:
+        for f in futures:
+            f.result()
+
+
+def _pool(size):
+    """A thread pool of at least ``size`` threads, made again after a fork (a forked child has none of
+    its parent's threads) or when more threads are needed."""
+    pid, pool, most = _POOL
+    if pool is None or pid != os.getpid() or most < size:
+        if pool is not None and pid == os.getpid():
+            pool.shutdown(wait=False)
+        pool = ThreadPoolExecutor(max_workers=size, thread_name_prefix="outliers")
+        _POOL[:] = [os.getpid(), pool, size]
+    return pool
 
 
 def _scratch(size):
@@ -253,8 +301,11 @@ def _cell_edge(xyz, lo, ext, k):
 def _box(xyz):
     """``(lo f64[3], hi f64[3])``: the bounding box of ``xyz f64[n 3]`` (n >= 1; numpy's axis-0 min/max
     over three columns took ~0.7 ms each on 20k points)."""
-    lo = xyz[0].copy()
-    hi = xyz[0].copy()
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for a in range(3):
+        lo[a] = xyz[0, a]
+        hi[a] = xyz[0, a]
     for i in range(1, xyz.shape[0]):
         for a in range(3):
             lo[a] = min(lo[a], xyz[i, a])
@@ -266,7 +317,9 @@ def _box(xyz):
 def _occupancy(xyz, lo, c, dims):
     """Point-weighted mean number of points in a point's cell (``sum count^2 / n``)."""
     n = xyz.shape[0]
-    cnt = np.zeros(dims[0] * dims[1] * dims[2], np.int64)
+    cnt = np.empty(dims[0] * dims[1] * dims[2], np.int64)
+    for j in range(cnt.shape[0]):
+        cnt[j] = 0
     for i in range(n):
         cnt[_cell_of(xyz[i], lo, c, dims)] += 1
     s = 0.0
@@ -283,21 +336,18 @@ def _cell_of(p, lo, c, dims):
     return (ix * dims[1] + iy) * dims[2] + iz
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _bin_clouds(xyz, bounds, lo, edges, dims, nlev, soff, sx, starts):
-    """Counting sort of each cloud's points into the cells of its levels, clouds in parallel.
+@numba.njit(cache=True, nogil=True)
+def _bin_worker(xyz, bounds, lo, edges, dims, nlev, soff, sx, starts, order, queries, w, threads):
+    """Counting sort of the points of clouds ``w, w + threads, ...`` into the cells of their levels.
 
     Fills ``sx`` (``f64[L n 3]``, level ``l``: each cloud's points in cell order, in its own
-    ``bounds`` range) and ``starts`` (zeros on entry, ``i32/i64[soff[-1]]``: CSR cell starts as
-    global point positions, cloud ``i`` level ``l`` from ``soff[i * L + l]``); returns ``order
-    i64[n]`` (the input index of each slot of the level-0 order) and ``queries i64[n]`` (each
-    cloud's level-0 slots in Morton order of cells of half the finest edge).
+    ``bounds`` range), ``starts`` (zeros on entry, ``i32/i64[soff[-1]]``: CSR cell starts as
+    global point positions, cloud ``i`` level ``l`` from ``soff[i * L + l]``), ``order i64[n]``
+    (the input index of each slot of the level-0 order) and ``queries i64[n]`` (each cloud's
+    level-0 slots in Morton order of cells of half the finest edge), in those clouds' ranges.
     """
-    n = xyz.shape[0]
     nl = edges.shape[1]
-    order = np.empty(n, np.int64)
-    queries = np.empty(n, np.int64)
-    for i in numba.prange(bounds.shape[0] - 1):
+    for i in range(w, bounds.shape[0] - 1, threads):
         b0, b1 = bounds[i], bounds[i + 1]
         m = b1 - b0
         if m == 0:
@@ -311,16 +361,18 @@ def _bin_clouds(xyz, bounds, lo, edges, dims, nlev, soff, sx, starts):
                 st[lin[j] + 1] += 1
             for j in range(1, st.shape[0]):
                 st[j] += st[j - 1]
-            fill = st[:-1].copy()
+            fill = np.empty(st.shape[0] - 1, np.int64)
+            for j in range(fill.shape[0]):
+                fill[j] = st[j]
             for j in range(m):
-                sx[l, fill[lin[j]]] = xyz[b0 + j]
+                for a in range(3):  # element-wise: a row assignment compiles numba's shape-mismatch message code
+                    sx[l, fill[lin[j]], a] = xyz[b0 + j, a]
                 if l == 0:
                     order[fill[lin[j]]] = b0 + j
                 fill[lin[j]] += 1
         _morton_order(sx[0, b0:b1], lo[i], 0.5 * edges[i, 0], queries[b0:b1])
         for j in range(m):
             queries[b0 + j] += b0
-    return sx, order, queries
 
 
 @numba.njit(cache=True, nogil=True)
@@ -336,11 +388,14 @@ def _morton_order(p, lo, c, out):
             for bit in range(10):
                 q |= ((v >> bit) & 1) << (3 * bit + a)
         key[j] = q
-    cur = np.arange(m)
+    cur = np.empty(m, np.int64)
+    for j in range(m):
+        cur[j] = j
     nxt = np.empty(m, np.int64)
     cnt = np.empty(1025, np.int64)
     for sh in range(0, 30, 10):
-        cnt[:] = 0
+        for r in range(1025):
+            cnt[r] = 0
         for j in range(m):
             cnt[((key[cur[j]] >> sh) & 1023) + 1] += 1
         for r in range(1, 1025):
@@ -350,55 +405,51 @@ def _morton_order(p, lo, c, out):
             nxt[cnt[r]] = cur[j]
             cnt[r] += 1
         cur, nxt = nxt, cur
-    out[:] = cur
+    for j in range(m):
+        out[j] = cur[j]
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _knn_clouds(sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims, nlev, k, span, growth, threads):
-    """``f64[n]`` (input order): ``a_i`` of every point, each within its own cloud.
+@numba.njit(cache=True, nogil=True)
+def _knn_worker(sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims, nlev, k, span, growth, size, out,
+                w, threads):
+    """``out f64[n]`` (input order): ``a_i`` of the points of tasks ``w, w + threads, ...``, each within its
+    own cloud.
 
-    ``tasks i64[T 3]``: (cloud, first, end) runs of ``queries``; thread ``w`` takes tasks
-    ``w, w + threads, ...`` with buffers allocated once per thread.
+    ``tasks i64[T 3]``: (cloud, first, end) runs of ``queries``; each task starts its radius afresh, so
+    the values do not depend on which thread runs it. ``size``: the buffers' length (at least the
+    largest cloud and ``WIDTH``, plus one), allocated once per call.
     """
-    n = sx.shape[1]
     nl = edges.shape[1]
-    out = np.empty(n)
-    mx = 1
-    for i in range(bounds.shape[0] - 1):
-        mx = max(mx, bounds[i + 1] - bounds[i])
-    size = max(mx, WIDTH) + 1  # the branchless append writes one slot past the last kept distance
-    for w in numba.prange(threads):
-        buf = np.empty(size)
-        key = np.empty(size, np.int64)
-        hist = np.empty(size + 2, np.int64)
-        head = np.empty(size)
-        for task in range(w, tasks.shape[0], threads):
-            i, t0, t1 = tasks[task, 0], tasks[task, 1], tasks[task, 2]
-            kk = min(k, bounds[i + 1] - bounds[i])
-            nli = nlev[i]
-            rad = edges[i, 0]
-            for t in range(t0, t1):
-                q = queries[t]
-                px, py, pz = sx[0, q, 0], sx[0, q, 1], sx[0, q, 2]
-                while True:
-                    lev = 0
-                    while lev < nli - 1 and rad > span * edges[i, lev]:
-                        lev += 1
-                    nb = _within(sx, starts, soff[i * nl + lev], lev, px, py, pz, lo[i], edges[i, lev],
-                                 dims[i, lev, 0], dims[i, lev, 1], dims[i, lev, 2], rad, buf)
-                    if nb >= kk:
-                        break
-                    rad *= max(1.5, min(4.0, 1.2 * np.sqrt(kk / max(nb, 1))))
-                if nb <= WIDTH:  # most queries: a branch-free sorting network
-                    sort32(buf, nb, head)
-                else:
-                    _smallest_sorted(buf, nb, kk, rad * rad, key, hist, head)
-                s = 0.0
-                for j in range(kk):
-                    s += np.sqrt(head[j])
-                out[order[q]] = s / kk
-                rad = growth * np.sqrt(head[kk - 1]) + 1e-9 * edges[i, 0]
-    return out
+    buf = np.empty(size)
+    key = np.empty(size, np.int64)
+    hist = np.empty(size + 2, np.int64)
+    head = np.empty(size)
+    for task in range(w, tasks.shape[0], threads):
+        i, t0, t1 = tasks[task, 0], tasks[task, 1], tasks[task, 2]
+        kk = min(k, bounds[i + 1] - bounds[i])
+        nli = nlev[i]
+        rad = edges[i, 0]
+        for t in range(t0, t1):
+            q = queries[t]
+            px, py, pz = sx[0, q, 0], sx[0, q, 1], sx[0, q, 2]
+            while True:
+                lev = 0
+                while lev < nli - 1 and rad > span * edges[i, lev]:
+                    lev += 1
+                nb = _within(sx, starts, soff[i * nl + lev], lev, px, py, pz, lo[i], edges[i, lev],
+                             dims[i, lev, 0], dims[i, lev, 1], dims[i, lev, 2], rad, buf)
+                if nb >= kk:
+                    break
+                rad *= max(1.5, min(4.0, 1.2 * np.sqrt(kk / max(nb, 1))))
+            if nb <= WIDTH:  # most queries: a branch-free sorting network
+                sort32(buf, nb, head)
+            else:
+                _smallest_sorted(buf, nb, kk, rad * rad, key, hist, head)
+            s = 0.0
+            for j in range(kk):
+                s += np.sqrt(head[j])
+            out[order[q]] = s / kk
+            rad = growth * np.sqrt(head[kk - 1]) + 1e-9 * edges[i, 0]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -499,7 +550,7 @@ def _decide(a, std_ratio, tol):
             sq += (a[i] - mean) * (a[i] - mean)
     std = np.sqrt(sq / (n - 1)) if n > 1 else np.nan
     thr = mean + std_ratio * std
-    keep = np.zeros(n, np.bool_)
+    keep = np.empty(n, np.bool_)  # every entry is set below
     near = False
     for i in range(n):
         keep[i] = a[i] > 0 and a[i] < thr

@@ -226,13 +226,13 @@ def test_batched_clouds_equal_one_call_per_cloud():
         statistical_keep_clouds(x, bounds[::-1], neighbors=20, std_ratio=2.0)
 
 
-def test_sorting_network_is_generated_and_sorts():
-    """perception/_sortnet.py is render()'s text, and sort32 sorts any nb <= 32 values (ties, zeros, +inf pad)."""
+def test_sorting_network_sorts_as_its_pairs_do():
+    """sort32 (the network emitted as LLVM IR) sorts any nb <= 32 values (ties, zeros, +inf pad) and gives,
+    bit for bit (signed zeros included), Python's min/max applied to batcher_pairs(32) in order."""
     from perception import _sortnet
 
-    src = (Path(_sortnet.__file__)).read_text()
-    assert src.endswith(_sortnet.render())
-    assert len(_sortnet.batcher_pairs(32)) == 191
+    pairs = _sortnet.batcher_pairs(32)
+    assert len(pairs) == 191 and tuple(pairs) == _sortnet.PAIRS
     rng = np.random.default_rng(7)
     out = np.empty(32)
     for nb in range(33):
@@ -241,6 +241,12 @@ def test_sorting_network_is_generated_and_sorts():
             if trial % 2:
                 buf = np.round(buf * 3) / 3  # many ties
             buf[: nb // 4] = 0.0
+            if trial % 4 == 3:
+                buf[: nb // 8] = -0.0
             _sortnet.sort32(buf, nb, out)
             np.testing.assert_array_equal(out[:nb], np.sort(buf[:nb]))
             assert np.isinf(out[nb:]).all()
+            v = [float(buf[i]) if i < nb else np.inf for i in range(32)]
+            for i, j in pairs:
+                v[i], v[j] = min(v[i], v[j]), max(v[i], v[j])
+            np.testing.assert_array_equal(out.view(np.int64), np.array(v).view(np.int64))
