@@ -1,7 +1,8 @@
 """The perception-backed SynthDoor sampler: render-backed model stages + the real lifting chain.
 
-Registered as the world source ``perception`` (:data:`mdjax.sources.SOURCES`, announced through
-the ``mdjax.sources`` entry point): ``mdjax reproduce`` and ``mdjax synthdoor sample`` find it by name.
+Registered as the world source ``perception`` by :mod:`perception.source` (:data:`mdjax.sources.SOURCES`,
+announced through the ``mdjax.sources`` entry point, which imports this module only when the source
+runs): ``mdjax reproduce`` and ``mdjax synthdoor sample`` find it by name.
 
 Per task, :func:`perception_batch`:
 
@@ -65,7 +66,6 @@ import torch
 from mdjax.synthdoor.generator import voxel_dedup
 from mdjax.synthdoor.prior import room_posterior
 from mdjax.synthdoor.sampler import VISIBLE_VOXEL, seen_classes
-from mdjax.sources import SOURCES
 from mdjax.validate import fail
 from mdjax.vocab import DEFAULT_CLASSES
 from perception.camera import Intrinsics
@@ -286,15 +286,6 @@ def perception_worlds(rec, target: str, num_samples: int, rng: np.random.Generat
     return perception_batch(rec, target, num_samples, rng, **kw).worlds
 
 
-@SOURCES.register("perception", scene=True, fuse_visible=True)
-def perception_source(task, context, num_worlds, rng, **params):
-    """Render-backed perception chain (outpaint, depth, segmentation, lifting) on the room prior.
-
-    The observation is the benchmark's stored image when the record knows its directory
-    (``context["bench_dir"]``, set by :func:`mdjax.synthdoor.sampler.load_benchmark`), else
-    re-rendered (identical depth and labels: ray casting is deterministic)."""
-    params.setdefault("bench_dir", context.get("bench_dir"))
-    return perception_batch(context, task.object, num_worlds, rng, **params).lifted
-
+from perception.source import perception_source  # noqa: E402  (registered there: the entry point)
 
 __all__ = ["LIFT", "TORCH_THREADS", "PerceptionBatch", "perception_batch", "perception_worlds", "perception_source", "to_world_frame"]
