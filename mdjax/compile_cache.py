@@ -15,6 +15,8 @@ XLA executables keyed on the program, the shapes, the devices and the JAX/XLA ve
 * ``mdjax reproduce`` uses the same cache (a run in a new ``OUT`` loads what an earlier one compiled);
   with the cache off it keeps one inside the run directory (``OUT/state/jax_cache``), from which it
   reloads the kernels it drops between sources.
+* The command line also keeps traced kernels in ``DIR/mdjax_traces`` (:mod:`mdjax.trace_cache`): the
+  persistent cache saves the compile, not the tracing and lowering that come before its lookup.
 """
 
 from __future__ import annotations

@@ -28,7 +28,11 @@ jaxpr, lowered once); ``tests/test_trace_cache.py`` checks the outputs are bit f
 direct call, in this process and in a fresh one that loads the file.
 
 ``MDJAX_TRACE_CACHE=off`` turns it off for the command line as well. Delete the directory to reclaim
-space (a few hundred kB per kernel and shape).
+space (~25 kB per kernel and shape: a quick reproduce writes ~50 files, ~1 MB).
+
+Measured (one process, ``MDJAX_CPU_DEVICES=1``, ``reproduce --quick --workers 1 --no-plan --no-gate`` of 4
+sources on a warm compilation cache): tracing 9.5 -> 1.3 s, lowering 5.0 -> 2.0 s, user CPU 82 -> 75 s;
+on an empty compilation cache the exports cost no measurable CPU (user 140 s either way).
 """
 
 from __future__ import annotations
