@@ -126,7 +126,7 @@ def voxel_downsample(cloud: Cloud, *, voxel: float) -> Cloud:
     span = float(cloud.num_samples) * nl * float(ext[0]) * float(ext[1]) * float(ext[2])
     if not span < 2.0 ** 62:
         return voxel_downsample_torch(cloud, voxel=voxel)
-    with outliers._PARALLEL_LOCK:  # numba's workqueue threads are not re-entrant
+    with outliers._PARALLEL_LOCK:  # guards outliers' thread pool
         out_xyz, out_key = _voxel_centroids(xyz, label, sample, q, qmin, ext, nl, cloud.num_samples)
     rest = torch.from_numpy(out_key) // int(ext[0] * ext[1] * ext[2])
     return Cloud(torch.from_numpy(out_xyz), rest % nl, rest // nl, cloud.num_samples)
@@ -157,49 +157,50 @@ def voxel_downsample_torch(cloud: Cloud, *, voxel: float) -> Cloud:
     return Cloud(xyz, label, sample, cloud.num_samples)
 
 
-@numba.njit(cache=True, nogil=True)
 def _voxel_cells(xyz, v):
     """``(q i64[P 3], lo i64[3], hi i64[3])``: ``floor(xyz / v)`` in float32 and its per-axis range."""
-    n = xyz.shape[0]
-    q = np.empty((n, 3), np.int64)
+    q = np.empty((xyz.shape[0], 3), np.int64)
     lo = np.full(3, np.iinfo(np.int64).max)
     hi = np.full(3, np.iinfo(np.int64).min)
-    for i in range(n):
-        for a in range(3):
-            c = int(np.floor(xyz[i, a] / v))
-            q[i, a] = c
-            lo[a] = min(lo[a], c)
-            hi[a] = max(hi[a], c)
+    _voxel_floor(xyz, v, q, lo, hi)
     return q, lo, hi
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
+@numba.njit(cache=True, nogil=True)
+def _voxel_floor(xyz, v, q, lo, hi):
+    """``q = floor(xyz / v)`` (float32, then int64) and ``lo``/``hi`` lowered/raised to its per-axis range (the
+    arrays allocated by the caller, as np.empty/np.full in a kernel each compile their own overload; the
+    running range in locals, which the stores to ``q`` cannot alias)."""
+    lo0, lo1, lo2, hi0, hi1, hi2 = lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+    for i in range(xyz.shape[0]):
+        c0 = int(np.floor(xyz[i, 0] / v))
+        c1 = int(np.floor(xyz[i, 1] / v))
+        c2 = int(np.floor(xyz[i, 2] / v))
+        q[i, 0], q[i, 1], q[i, 2] = c0, c1, c2
+        lo0, lo1, lo2 = min(lo0, c0), min(lo1, c1), min(lo2, c2)
+        hi0, hi1, hi2 = max(hi0, c0), max(hi1, c1), max(hi2, c2)
+    lo[0], lo[1], lo[2], hi[0], hi[1], hi[2] = lo0, lo1, lo2, hi0, hi1, hi2
+
+
 def _voxel_centroids(xyz, label, sample, q, lo, ext, nl, num_samples):
     """``(xyz f32[U 3], key i64[U])``: the centroid and key of each occupied (sample, label, voxel), keys ascending.
 
     Keys ``sample * span + local``, ``local = ((label e0 + q0) e1 + q1) e2 + q2`` (``q - lo``),
     sorted stably: a counting sort by sample, then an LSD radix sort of each sample's local keys
-    (at most 10 bits a pass, in cache; samples in parallel). Each voxel's points stay in input order, so the float32
+    (at most 10 bits a pass, in cache). Each voxel's points stay in input order, so the float32
     sums are ``((0 + x_first) + ...) + x_last`` as ``index_add_`` adds them, then divided by the count.
+
+    The per-sample sorts and means run on ``numba.get_num_threads()`` threads, thread ``w`` taking
+    samples ``w, w + threads, ...`` (:func:`perception.outliers._on_threads`; the values do not depend
+    on the thread count). Plain nogil kernels rather than one ``parallel=True`` kernel, and arrays
+    allocated here rather than in the kernels: the parfor kernel's first compile took ~7 s.
+    Call under ``outliers._PARALLEL_LOCK`` (it guards the thread pool).
     """
     n = xyz.shape[0]
     span = nl * ext[0] * ext[1] * ext[2]
-    local = np.empty(n, np.int64)
-    top = 0
     start = np.zeros(num_samples + 1, np.int64)
-    for i in range(n):
-        k = ((label[i] * ext[0] + (q[i, 0] - lo[0])) * ext[1] + (q[i, 1] - lo[1])) * ext[2] + (q[i, 2] - lo[2])
-        local[i] = k
-        top = max(top, k)
-        start[sample[i] + 1] += 1
-    for b in range(num_samples):
-        start[b + 1] += start[b]
-    fill = start[:-1].copy()
     cur, kc = np.empty(n, np.int64), np.empty(n, np.int64)  # (point, local key) pairs in the current order
-    for i in range(n):
-        cur[fill[sample[i]]] = i
-        kc[fill[sample[i]]] = local[i]
-        fill[sample[i]] += 1
+    top = int(_voxel_keys(label, sample, q, lo, ext, start, cur, kc))
     bits = 1
     while (top >> bits) > 0:
         bits += 1
@@ -208,12 +209,53 @@ def _voxel_centroids(xyz, label, sample, q, lo, ext, nl, num_samples):
     mask = (1 << width) - 1
     nxt, kn = np.empty(n, np.int64), np.empty(n, np.int64)
     ucount = np.zeros(num_samples + 1, np.int64)
-    for b in numba.prange(num_samples):  # samples in parallel: sort, then count the voxels
+    threads = min(numba.get_num_threads(), max(num_samples, 1))
+    outliers._on_threads(_voxel_sort_worker, threads, (start, cur, kc, nxt, kn, passes, width, mask, ucount))
+    np.cumsum(ucount, out=ucount)
+    u = int(ucount[num_samples])
+    out = np.zeros((u, 3), np.float32)
+    ukey = np.empty(u, np.int64)
+    outliers._on_threads(_voxel_mean_worker, threads, (xyz, start, cur, kc, ucount, span, out, ukey))
+    return out, ukey
+
+
+@numba.njit(cache=True, nogil=True)
+def _voxel_keys(label, sample, q, lo, ext, start, cur, kc):
+    """The counting sort by sample: ``start`` (zeros on entry, ``i64[S + 1]``) the sample bounds, ``cur``/``kc``
+    (``i64[n]``) each point and its local key in sample order (input order within a sample); returns the
+    largest local key."""
+    n = q.shape[0]
+    local = np.empty(n, np.int64)
+    top = 0
+    for i in range(n):
+        k = ((label[i] * ext[0] + (q[i, 0] - lo[0])) * ext[1] + (q[i, 1] - lo[1])) * ext[2] + (q[i, 2] - lo[2])
+        local[i] = k
+        top = max(top, k)
+        start[sample[i] + 1] += 1
+    num_samples = start.shape[0] - 1
+    for b in range(num_samples):
+        start[b + 1] += start[b]
+    fill = np.empty(num_samples, np.int64)
+    for b in range(num_samples):
+        fill[b] = start[b]
+    for i in range(n):
+        cur[fill[sample[i]]] = i
+        kc[fill[sample[i]]] = local[i]
+        fill[sample[i]] += 1
+    return top
+
+
+@numba.njit(cache=True, nogil=True)
+def _voxel_sort_worker(start, cur, kc, nxt, kn, passes, width, mask, ucount, w, threads):
+    """Samples ``w, w + threads, ...``: the stable LSD radix sort of their ``(cur, kc)`` ranges by ``kc``, and
+    ``ucount[b + 1]``: sample ``b``'s number of distinct keys."""
+    cnt = np.empty(mask + 2, np.int64)  # allocated here: a caller's array may alias nxt/kn (~10% slower)
+    for b in range(w, start.shape[0] - 1, threads):
         b0, b1 = start[b], start[b + 1]
-        cnt = np.empty(mask + 2, np.int64)
         for p in range(passes if b1 - b0 > 1 else 0):
             sh = p * width
-            cnt[:] = 0
+            for r in range(mask + 2):
+                cnt[r] = 0
             for i in range(b0, b1):
                 cnt[((kc[i] >> sh) & mask) + 1] += 1
             cnt[0] = b0
@@ -232,12 +274,13 @@ def _voxel_centroids(xyz, label, sample, q, lo, ext, nl, num_samples):
             if i == b0 or kc[i] != kc[i - 1]:
                 u += 1
         ucount[b + 1] = u
-    for b in range(num_samples):
-        ucount[b + 1] += ucount[b]
-    u = ucount[num_samples]
-    out = np.zeros((u, 3), np.float32)
-    ukey = np.empty(u, np.int64)
-    for b in numba.prange(num_samples):  # each sample's voxels: sums in input order, then the mean
+
+
+@numba.njit(cache=True, nogil=True)
+def _voxel_mean_worker(xyz, start, cur, kc, ucount, span, out, ukey, w, threads):
+    """Samples ``w, w + threads, ...``: each voxel's float32 sum in input order (``out`` zeros on entry), then
+    the mean, and its key, at rows ``ucount[b]...``."""
+    for b in range(w, start.shape[0] - 1, threads):
         g = ucount[b] - 1
         num = 0
         for i in range(start[b], start[b + 1]):
@@ -257,7 +300,6 @@ def _voxel_centroids(xyz, label, sample, q, lo, ext, nl, num_samples):
             c = np.float32(num)
             for a in range(3):
                 out[g, a] = out[g, a] / c
-    return out, ukey
 
 
 def remove_statistical_outliers(cloud: Cloud, *, neighbors: int = 20, std_ratio: float = 2.0,

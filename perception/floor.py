@@ -214,11 +214,14 @@ def _candidates_finite(x, m):
 
 @numba.njit(cache=True, nogil=True)
 def _compact_rows(x, m, out):
+    """``out[b, :n_b] = x[b, m[b]]`` per row, element by element (a row assignment compiled numba's
+    shape-mismatch message code: ~4 s of a fresh checkout's first call)."""
     for b in range(x.shape[0]):
         j = 0
         for i in range(x.shape[1]):
             if m[b, i]:
-                out[b, j] = x[b, i]
+                for a in range(x.shape[2]):
+                    out[b, j, a] = x[b, i, a]
                 j += 1
 
 

@@ -69,9 +69,10 @@ from perception._sortnet import WIDTH, sort32
 # numba's default OpenMP threading layer calls omp_set_num_threads on the libgomp that torch
 # shares: after one parallel call torch.get_num_threads() went from 1 to 2 (measured), which
 # changes every later torch stage and Open3D's OpenMP loops. The workqueue layer has its own
-# threads; it is not re-entrant, so parallel calls (perception.filter's prange kernel) are
-# serialised by _PARALLEL_LOCK, which also guards _SCRATCH and _POOL. NUMBA_THREADING_LAYER in
-# the environment still wins. This module's own kernels are not parallel=True (parfor doubled the
+# threads; it is not re-entrant, so any parallel=True call must hold _PARALLEL_LOCK (there is none
+# left: perception.filter's voxel kernels also run on _on_threads). The lock guards _SCRATCH and
+# _POOL. NUMBA_THREADING_LAYER in the environment still wins. This module's own kernels are not
+# parallel=True (parfor doubled the
 # search kernel's first compile, 27 s against 12 s): plain nogil kernels, one call per thread, on
 # Python threads (_on_threads). The kernels also fill and copy arrays element by element rather than
 # by row or slice assignment, .copy(), np.zeros or np.arange: each of those compiles its own numba
