@@ -27,9 +27,7 @@ def _main(ctx: typer.Context, compile_cache: str = typer.Option(
     except ValueError as e:
         raise typer.BadParameter(str(e), param_hint="--compile-cache") from None
     # traced kernels beside the compiled ones (mdjax.trace_cache), for this command only
-    scope = trace_cache.active(trace_cache.for_compile_cache(path))
-    scope.__enter__()
-    ctx.call_on_close(lambda: scope.__exit__(None, None, None))
+    ctx.with_resource(trace_cache.active(trace_cache.for_compile_cache(path)))
 
 
 def _register_all() -> None:

@@ -64,27 +64,31 @@ def for_compile_cache(compile_dir) -> Path | None:
     return Path(compile_dir) / "mdjax_traces"
 
 
+def _usable(path) -> Path | None:
+    """``path`` created, or None for None or an unwritable directory (trace as usual rather than fail)."""
+    if path is None:
+        return None
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return Path(path)
+
+
 @contextlib.contextmanager
 def active(path):
-    """Turns the cache on at ``path`` (created; None: leaves it off) for the block."""
+    """Turns the cache on at ``path`` (created; None: off) for the block."""
     old = _state["dir"]
-    new = None
-    if path is not None:
-        try:
-            Path(path).mkdir(parents=True, exist_ok=True)
-            new = Path(path)
-        except OSError:
-            new = None   # an unwritable directory: trace as usual rather than fail
-    _state["dir"] = new
+    _state["dir"] = _usable(path)
     try:
-        yield new
+        yield _state["dir"]
     finally:
         _state["dir"] = old
 
 
 def activate(path) -> None:
-    """:func:`active` for the rest of the process (``reproduce``'s worker processes)."""
-    active(path).__enter__()
+    """Turns the cache on at ``path`` (None: off) for the rest of the process (``reproduce``'s workers)."""
+    _state["dir"] = _usable(path)
 
 
 @functools.lru_cache(maxsize=1)

@@ -286,6 +286,4 @@ def perception_worlds(rec, target: str, num_samples: int, rng: np.random.Generat
     return perception_batch(rec, target, num_samples, rng, **kw).worlds
 
 
-from perception.source import perception_source  # noqa: E402  (registered there: the entry point)
-
-__all__ = ["LIFT", "TORCH_THREADS", "PerceptionBatch", "perception_batch", "perception_worlds", "perception_source", "to_world_frame"]
+__all__ = ["LIFT", "TORCH_THREADS", "PerceptionBatch", "perception_batch", "perception_worlds", "to_world_frame"]

@@ -48,12 +48,13 @@ def _fresh(kernel):
     return trace_cache._Cached(kernel.jitted, tuple(kernel.static))
 
 
-def test_off_by_default_writes_nothing(tmp_path):
+def test_off_by_default_loads_nothing(tmp_path):
     assert trace_cache.directory() is None
     grid, losers = G.sizes_of(64)
     args = _targets(0)
-    _same(G._placement(*args, grid=grid, losers=losers), G._placement.jitted(*args, grid=grid, losers=losers))
-    assert not G._placement.loaded
+    kernel = _fresh(G._placement)   # (G._placement itself may hold what an earlier command line test loaded)
+    _same(kernel(*args, grid=grid, losers=losers), G._placement.jitted(*args, grid=grid, losers=losers))
+    assert not kernel.loaded
 
 
 def test_placement_bit_identical_from_memory_and_file(tmp_path):
@@ -147,3 +148,33 @@ def test_for_compile_cache_and_env(tmp_path, monkeypatch):
     assert trace_cache.for_compile_cache(tmp_path) == tmp_path / "mdjax_traces"
     monkeypatch.setenv(trace_cache.ENV, "off")
     assert trace_cache.for_compile_cache(tmp_path) is None
+
+
+def test_command_line_uses_it_for_the_command_only(tmp_path):
+    """``mdjax --compile-cache DIR eval gen`` writes traces under DIR/mdjax_traces, reports the numbers of a
+    run with the caches off, and leaves the trace cache off again once the command returns."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from mdjax.cli import app
+    from mdjax.example import write_example
+
+    write_example(tmp_path / "ex", num_tasks=2, num_worlds=4, density=15.0)
+    runner = CliRunner()
+
+    def run(cache: str, name: str) -> dict:
+        out = tmp_path / name
+        ex = tmp_path / "ex"
+        res = runner.invoke(app, ["--compile-cache", cache, "eval", "gen", "--tasks", str(ex / "tasks.jsonl"),
+                                  "--worlds", str(ex / "worlds.npz"), "--K", "1,2", "--tau", "0.5,1",
+                                  "--out", str(out), "--no-progress"])
+        assert res.exit_code == 0, res.output
+        assert trace_cache.directory() is None
+        return json.loads(out.read_text())
+
+    with_traces = run(str(tmp_path / "cc"), "a.json")
+    assert list((tmp_path / "cc" / "mdjax_traces").glob(f"*{trace_cache.SUFFIX}"))
+    plain = run("off", "b.json")
+    assert with_traces["aggregate"] == plain["aggregate"]
+    assert with_traces["tasks"] == plain["tasks"]

@@ -122,6 +122,7 @@ def run_sources(out: Path, cfg, tasks, contexts, *, workers: int, progress: bool
     has work left. Returns seconds per source."""
     import jax
 
+    from mdjax import trace_cache
     from mdjax.reproduce.config import progress_bar
     from mdjax.reproduce.generation import _gen_run, _pending, stage_gen
 
@@ -143,9 +144,7 @@ def run_sources(out: Path, cfg, tasks, contexts, *, workers: int, progress: bool
     seconds: dict = {}
     cache_dir = jax.config.jax_compilation_cache_dir
     min_s = float(jax.config.jax_persistent_cache_min_compile_time_secs)
-    from mdjax import trace_cache
-
-    trace_dir = None if trace_cache.directory() is None else str(trace_cache.directory())
+    trace_dir = None if trace_cache.directory() is None else str(trace_cache.directory())   # the workers' too
 
     def drain(timeout: float) -> None:
         try:
@@ -165,8 +164,9 @@ def run_sources(out: Path, cfg, tasks, contexts, *, workers: int, progress: bool
     from mdjax.devices import one_device_children
 
     # the worker processes fill the cores already: one host device each (mdjax.devices)
+    init = (str(out), cache_dir, min_s, trace_dir, blob, q)
     with one_device_children(), ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init,
-                                                    initargs=(str(out), cache_dir, min_s, trace_dir, blob, q)) as pool:
+                                                    initargs=init) as pool:
         futures = {pool.submit(_run_source, str(out), cfg, m): m for m in order}
         left = set(futures)
         try:
