@@ -22,8 +22,8 @@ The key hashes the function's module and name, the text of every module of :mod:
 :mod:`mdjax_kernels` (any code change is a new key), the JAX and jaxlib versions, the backend and
 device count, the x64 and matmul-precision settings, the argument tree (with its static metadata),
 every leaf's shape, dtype and weak type, and the static arguments. A call whose tree or static
-arguments print an object address (nothing stable to key on), or that runs inside a trace, goes to
-the jitted kernel directly. The exported program is the one the jitted kernel would compile (the same
+arguments print an object address (nothing stable to key on), that runs inside a trace, or whose
+arrays are split over several devices, goes to the jitted kernel directly. The exported program is the one the jitted kernel would compile (the same
 jaxpr, lowered once); ``tests/test_trace_cache.py`` checks the outputs are bit for bit those of the
 direct call, in this process and in a fresh one that loads the file.
 
@@ -113,6 +113,10 @@ def _leaf_sig(x):
     import jax
     import numpy as np
 
+    if isinstance(x, jax.core.Tracer):
+        return None   # inside an outer trace
+    if isinstance(x, jax.Array) and len(x.sharding.device_set) > 1:
+        return None   # split over devices: the key holds no sharding, so such a call is not cached
     if isinstance(x, (jax.Array, np.ndarray, np.generic)):
         return (tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
     if isinstance(x, (bool, int, float, complex)):

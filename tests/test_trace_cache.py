@@ -178,3 +178,30 @@ def test_command_line_uses_it_for_the_command_only(tmp_path):
     plain = run("off", "b.json")
     assert with_traces["aggregate"] == plain["aggregate"]
     assert with_traces["tasks"] == plain["tasks"]
+
+
+def test_arrays_split_over_devices_are_not_cached(tmp_path):
+    """On two host devices (a fresh process: this one has one), a call whose array is split over both goes
+    to the jitted kernel and writes nothing; the same array on one device is cached."""
+    script = textwrap.dedent(f"""
+        import jax, jax.numpy as jnp, numpy as np
+        import jax.sharding as shd
+        import mdjax.collide as C
+        from mdjax import trace_cache
+        assert len(jax.devices()) == 2
+        mesh = shd.Mesh(np.array(jax.devices()), ("t",))
+        x = jnp.zeros((8, 3), jnp.float32)
+        split = jax.device_put(x, shd.NamedSharding(mesh, shd.PartitionSpec("t")))
+        d = {str(tmp_path / 'traces')!r}
+        with trace_cache.active(d):
+            C._edge_geometry_jit(split, jnp.zeros((4, 2), jnp.int32), 0.1, 0.2)
+            assert not list(trace_cache.directory().glob("*" + trace_cache.SUFFIX))
+            C._edge_geometry_jit(x, jnp.zeros((4, 2), jnp.int32), 0.1, 0.2)
+            assert len(list(trace_cache.directory().glob("*" + trace_cache.SUFFIX))) == 1
+        print("ok")
+    """)
+    env = {**os.environ, "MDJAX_CPU_DEVICES": "2"}
+    env.pop("XLA_FLAGS", None)
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env,
+                         cwd=Path(__file__).resolve().parents[1], timeout=300)
+    assert res.returncode == 0 and "ok" in res.stdout, res.stderr[-2000:]
