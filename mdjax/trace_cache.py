@@ -23,9 +23,10 @@ The key hashes the function's module and name, the text of every module of :mod:
 device count, the x64 and matmul-precision settings, the argument tree (with its static metadata),
 every leaf's shape, dtype and weak type, and the static arguments. A call whose tree or static
 arguments print an object address (nothing stable to key on), that runs inside a trace, or whose
-arrays are split over several devices, goes to the jitted kernel directly. The exported program is the one the jitted kernel would compile (the same
-jaxpr, lowered once); ``tests/test_trace_cache.py`` checks the outputs are bit for bit those of the
-direct call, in this process and in a fresh one that loads the file.
+arrays are split over several devices, goes to the jitted kernel directly. The exported program is
+the one the jitted kernel would compile (the same jaxpr, lowered once); ``tests/test_trace_cache.py``
+checks the outputs are bit for bit those of the direct call, in this process and in a fresh one that
+loads the file.
 
 ``MDJAX_TRACE_CACHE=off`` turns it off for the command line as well. Delete the directory to reclaim
 space (~25 kB per kernel and shape: a quick reproduce writes ~50 files, ~1 MB).
