@@ -54,3 +54,28 @@ def blob(rng: np.random.Generator, centre, size, count: int, label: int) -> np.n
     c, s = np.asarray(centre, np.float32), np.asarray(size, np.float32)
     xyz = rng.uniform(c - s, c + s, (count, 3)).astype(np.float32)
     return np.concatenate([xyz, np.full((count, 1), label, np.float32)], axis=1)
+
+
+#: memory maps of an xdist worker above which compiled executables are dropped after a test module.
+MAX_WORKER_MAPS = 30000
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _bounded_memory_maps():
+    """A long-lived xdist worker accumulates XLA:CPU executables (each with its own code mappings) over
+    hundreds of tests, and the kernel's limit is 65 530 maps per process: a session-11 rehearsal lost a
+    worker in test_readme (cause not confirmed). After a module, past :data:`MAX_WORKER_MAPS` maps, the
+    executables are dropped as ``mdjax.reproduce.generation.drop_compiled`` does (results unchanged)."""
+    yield
+    try:
+        with open("/proc/self/maps") as f:
+            maps = sum(1 for _ in f)
+    except OSError:
+        return
+    if maps > MAX_WORKER_MAPS:
+        import gc
+
+        import jax
+
+        jax.clear_caches()
+        gc.collect()
