@@ -43,7 +43,6 @@ import functools
 import hashlib
 import os
 import pickle
-import tempfile
 from pathlib import Path
 
 ENV = "MDJAX_TRACE_CACHE"
@@ -157,14 +156,14 @@ class _Cached:
             return self.jitted(*args, **kwargs)
         hit = self.loaded.get(mem)
         if hit is None:
-            hit = self._load_or_export(root, tree, sig, static, args, kwargs, leaves)
+            hit = self._load_or_export(root, tree, sig, static, leaves)
             if hit is None:
                 return self.jitted(*args, **kwargs)
             self.loaded[mem] = hit
         call, out_tree = hit
         return jax.tree_util.tree_unflatten(out_tree, call(*leaves))
 
-    def _load_or_export(self, root: Path, tree, sig, static, args, kwargs, leaves):
+    def _load_or_export(self, root: Path, tree, sig, static, leaves):
         import jax
         from jax import export
 
@@ -198,14 +197,10 @@ class _Cached:
             blob = len(head).to_bytes(8, "little") + head + bytes(exp.serialize())
         except Exception:   # not exportable (an effect, a callback, a pytree pickle cannot carry)
             return None
-        fd, tmp = tempfile.mkstemp(dir=root, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(blob)
-            os.replace(tmp, path)
-        except OSError:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
+        from mdjax.io import atomic_path
+
+        with contextlib.suppress(OSError), atomic_path(path) as tmp:   # unwritable: used, not kept
+            tmp.write_bytes(blob)
         return jax.jit(exp.call), out_tree
 
 
