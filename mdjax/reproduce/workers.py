@@ -11,13 +11,21 @@ Each worker loads the benchmark once (``OUT/bench``), uses the parent's persiste
 finished shards to the parent's one progress bar. A source registered only in the parent process (a test's toy source, a
 notebook's) is sent to the workers pickled; one that cannot be pickled is refused by name before any
 worker starts. A worker's error stops the stage (finished shards stay on disk; the run resumes).
+
+Workers never outlive the run: an error or Ctrl-C in the parent terminates them at once (rather than
+waiting for their running sources to finish), and each worker ends itself when its parent process ends
+(killed, even by SIGKILL: :func:`_exit_with_parent`). Before, a killed ``mdjax reproduce`` left both
+workers computing for minutes with nobody to read their results.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
+import os
 import pickle
 import queue as queue_mod
+import threading
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Sequence
@@ -84,8 +92,35 @@ def _portable_sources(methods: Sequence[str]) -> bytes:
     return pickle.dumps(out)
 
 
+def _exit_with_parent() -> None:
+    """In a spawned process: a daemon thread that ends this process as soon as its parent process ends
+    (the parent's sentinel, a pipe that reaches end of file when the parent is gone for any reason)."""
+    parent = mp.parent_process()
+    if parent is None:
+        return
+
+    def watch():
+        from multiprocessing.connection import wait as wait_for
+
+        wait_for([parent.sentinel])
+        os._exit(1)   # nobody reads this process's results any more; finished shards are on disk
+
+    threading.Thread(target=watch, name="mdjax-exit-with-parent", daemon=True).start()
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminates the pool's worker processes now (the parent is stopping on an error or Ctrl-C), instead
+    of waiting for their running sources to finish. Finished shards are on disk; the run resumes."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())   # (shutdown forgets them)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.terminate()
+
+
 def _init(out: str, cache_dir: str | None, min_compile_s: float, trace_dir: str | None, sources: bytes,
           progress_queue) -> None:
+    _exit_with_parent()
     import jax
 
     from mdjax import trace_cache
@@ -179,6 +214,7 @@ def run_sources(out: Path, cfg, tasks, contexts, *, workers: int, progress: bool
         except BaseException:
             for f in left:
                 f.cancel()
+            _stop_workers(pool)
             raise
         finally:
             drain(0.0)
