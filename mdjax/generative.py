@@ -412,6 +412,41 @@ def _grow_sizes(capacity: int, extent) -> None:
     _PLACEMENT_SIZES[capacity] = (grid, losers)
 
 
+#: Values of :class:`_Buffers`' ``backend``: ``"auto"`` places on the host with the compiled twin
+#: (:mod:`mdjax_kernels.instances_numba`) on the CPU backend when numba is installed, else with the
+#: jitted kernel (:func:`_placement`); ``"jax"`` always the kernel, ``"numba"`` always the twin.
+PLACEMENT_BACKENDS = ("auto", "jax", "numba")
+#: The backend of a :class:`_Buffers` made without one (what :func:`per_sample_statistics` uses).
+PLACEMENT_BACKEND = "auto"
+
+
+def _placement_twin(backend: str):
+    """The numba twin's module when ``backend`` resolves to it, else None (a ValueError names a bad value)."""
+    if backend not in PLACEMENT_BACKENDS:
+        raise ValueError(f"backend: one of {PLACEMENT_BACKENDS}, got {backend!r}")
+    if backend == "jax" or (backend == "auto" and jax.default_backend() != "cpu"):
+        return None
+    try:
+        from mdjax_kernels import instances_numba
+    except ImportError:
+        if backend == "numba":
+            raise
+        return None
+    return instances_numba
+
+
+def _twin_block(twin, rows, label, gt_boxes, gt_mask, voxel) -> Placement:
+    """:func:`_placement` of one block by the host twin (numpy :class:`Placement` ``[W]``). The twin has no
+    hash grid, so it is ``aliased`` only where the kernel is whatever its grid, an extent beyond 1021
+    voxels on some axis: the error :func:`_grow_sizes` raises for it."""
+    out = Placement(*twin.placement_block(rows, np.asarray(label), np.asarray(gt_boxes), np.asarray(gt_mask),
+                                          np.float32(np.asarray(voxel))))
+    if out.aliased.any():
+        validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
+                      f"{int(np.max(out.extent))} voxels")
+    return out
+
+
 class _Buffers:
     """Host-side placement sizes and the blocked placement of :meth:`placement`. The worlds of a call are
     sorted by target count and cut into blocks (:func:`placement_block`); each block gets the smallest
@@ -420,10 +455,18 @@ class _Buffers:
     the loser list are kept process-wide (:data:`_PLACEMENT_SIZES`), the list and then the grid grown only
     when a block reports aliasing; capacities are powers of two and the sizes only grow, so the number
     of executables stays bounded. The results do not depend on any of these sizes (tested bit for bit
-    against one capacity for all worlds)."""
+    against one capacity for all worlds).
 
-    def __init__(self):
-        self.used: dict[int, int] = {}   # capacity -> blocks run with it (the last call)
+    ``backend`` (:data:`PLACEMENT_BACKENDS`; None: :data:`PLACEMENT_BACKEND`): on the CPU backend the
+    blocks are placed by the compiled host twin (:mod:`mdjax_kernels.instances_numba`), the same bits
+    as the kernel (``tests/test_instances_numba.py``; the one exception, exactly tied components where
+    the kernel's hash grid wrapped, is in that module's docstring); the jitted kernel with ``"jax"``
+    and on accelerators."""
+
+    def __init__(self, backend: str | None = None):
+        self.backend = PLACEMENT_BACKEND if backend is None else backend
+        _placement_twin(self.backend)    # a bad value fails here
+        self.used: dict[int, int] = {}   # capacity -> blocks run with it (the last call), either backend
 
     def placement(self, points, ctx, voxel, presorted, mesh=None):
         """The chunk's :class:`Placement` (numpy, leading axes ``[T N]``) of ``points: f32[T N M 4]``: each
@@ -431,7 +474,10 @@ class _Buffers:
         target count (the padding to a whole number of blocks first) and placed in blocks
         (:func:`placement_block`; with ``mesh``, each block split over its devices), each block at its own
         capacity. A block without any target row is not run: its result is :func:`empty_placement`'s, the
-        kernel's for it."""
+        kernel's for it. With the compiled host twin (:attr:`backend`, :func:`_placement_twin`) each block
+        is placed on the host instead, at the same capacity (``used`` counts the same blocks; the hash
+        grid and loser list are not used, so :data:`_PLACEMENT_SIZES` does not change), with or without
+        ``mesh`` (one process: the mesh only splits the XLA work)."""
         pts = np.asarray(points)
         t, n, m = pts.shape[:3]
         w = t * n
@@ -449,6 +495,7 @@ class _Buffers:
         lab, boxes, gmask = worlds(ctx.label), worlds(ctx.gt_boxes), worlds(ctx.gt_mask)
         parts = list(empty_placement(total))
         self.used = {}
+        twin = _placement_twin(self.backend)
         for b in range(0, total, block):
             ids = order[b:b + block]
             counts = count[ids[ids >= 0]]
@@ -457,6 +504,12 @@ class _Buffers:
             cap = _target_capacity(counts)
             rows = _empty_rows(block, cap)
             _fill_rows(rows, flat, ids, lo, count, mask)
+            if twin is not None:
+                out = _twin_block(twin, rows, lab[b:b + block], boxes[b:b + block], gmask[b:b + block], voxel)
+                self.used[cap] = self.used.get(cap, 0) + 1
+                for k, a in enumerate(out):
+                    parts[k][b:b + block] = a
+                continue
             args = devices.put((rows, lab[b:b + block], boxes[b:b + block], gmask[b:b + block]), mesh)
             while True:
                 grid, losers = sizes_of(cap)

@@ -1,0 +1,315 @@
+"""The placement statistic compiled by numba: the CPU twin of :func:`mdjax_kernels.instances.placement`
+on the host target buffers of :mod:`mdjax.generative` (``placement_batch`` with ``presorted=False``).
+
+Why a second implementation: on CPU the jitted kernel steps one world at a time (``lax.map``, each
+step a hashed voxel graph and a while loop of min-label propagation rounds over 26 gathered neighbours
+per slot); here one world is a sort of its voxel keys, one sweep over the sorted voxels for the 13
+forward neighbours (a union-find), and one pass for the boxes.
+
+Same statistic, same bits (SPEC §4, :mod:`mdjax_kernels.instances`'s docstring), world by world:
+
+* slot ``k`` holds the ``k``-th row whose rounded label (half to even, as ``jnp.round``) is the queried
+  one (the kernel's prefix-sum compaction); ``count`` is their number;
+* voxel ``floor(x / voxel)`` (float32 division, then floor), ``extent`` the voxels spanned per axis
+  relative to the world's minimum voxel (1 per axis without a target point);
+* components: voxels at Chebyshev distance <= 1 (26-connected); one AABB per component (float32
+  min/max), ``d`` the smallest :func:`~mdjax_kernels.common.aabb_gap` to a real GT box
+  (``sqrt((sq0 + sq1) + sq2)`` of the squared per-axis gaps, no FMA: the kernel's barrier);
+* the centre: among the components attaining ``d`` (all of them when ``d = inf``) the smallest centre
+  distance to GT box 0's centre, ``sqrt(fma(e2, e2, fma(e0, e0, e1 * e1)))`` with ``e = 0.5 * (lo + hi)
+  - 0.5 * (g_lo + g_hi)``: XLA:CPU contracts the norm's multiply-adds into FMAs in exactly this order
+  (probed on permuted centres, whose plain sums tie), so :func:`_fma32` emits LLVM's ``fma``
+  intrinsic; equal distances go to the component of the smallest label, the kernel's ``argmin`` over
+  slots. The kernel's label of a component is the smallest ``rep`` of its points: the largest slot of
+  a voxel for every voxel that holds its hash cell, a point's own slot for one that lost it (the loser
+  list). The twin has no hash grid, so its label is the loser-free one, the smallest over the
+  component's voxels of the voxel's largest slot (see "Differences");
+* ``num_instances`` the number of components, ``detected = count > 0``; ``aliased`` only where the
+  kernel reports it whatever its grid: an extent beyond 1021 voxels on some axis.
+
+Differences: none in any output on a world where the kernel's hash grid sent no point to its loser
+list (no voxel wrapped onto an occupied cell). Where it did, the kernel may order exactly tied
+components (the same ``d``, bitwise equal centre distances, different centres) by other labels than
+the twin, and so return the other of the tied centres: the twin's choice is the one the kernel makes
+with a grid large enough for every voxel. Every other output is the same there too.
+
+Host code, not a jit/vmap kernel: :meth:`mdjax.generative._Buffers.placement` calls it on the CPU
+backend (``backend="auto"``) and keeps the jitted kernel for accelerators and ``backend="jax"``.
+Element loops throughout (no slice or row assignments, no ``parallel=True``): numba compiles each of
+those as its own overload, which made a fresh checkout's first call slow (:mod:`perception.outliers`).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numba.core import types
+from numba.extending import intrinsic
+
+#: The kernel's ``_MAX_EXTENT``: more voxels than this along an axis is reported as ``aliased``.
+MAX_EXTENT = 1021
+_F0 = np.float32(0.0)
+_HALF = np.float32(0.5)
+_INF = np.float32(np.inf)
+_NAN = np.float32(np.nan)
+
+
+@intrinsic
+def _fma32(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's ``llvm.fma.f32``), for float32 arguments."""
+    sig = types.float32(types.float32, types.float32, types.float32)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(args[0], args[1], args[2])
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _round_label(x):
+    """``jnp.round(x).astype(int32)`` of a float32 label: round half to even."""
+    f = np.floor(x)
+    r = x - f  # exact in float32
+    if r > _HALF or (r == _HALF and np.floor(f * _HALF) != f * _HALF):
+        f = f + np.float32(1.0)
+    return np.int64(f)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _below(x, acc):
+    """``x`` replaces the running minimum ``acc`` in XLA's float ``min`` (LLVM's ``minimum``: -0 < +0,
+    NaN wins)."""
+    return x < acc or x != x or (x == acc and np.signbit(x) and not np.signbit(acc))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _above(x, acc):
+    """``x`` replaces the running maximum ``acc`` in XLA's float ``max`` (+0 > -0, NaN wins)."""
+    return x > acc or x != x or (x == acc and np.signbit(acc) and not np.signbit(x))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _find(parent, i):
+    """The union-find root of ``i`` (path halving)."""
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _union(parent, a, b):
+    ra = _find(parent, a)
+    rb = _find(parent, b)
+    if ra < rb:
+        parent[rb] = ra
+    elif rb < ra:
+        parent[ra] = rb
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sweep(ukey, parent, nv, ptr, lo_key, i):
+    """Joins voxel ``i`` to the sorted voxels with keys ``lo_key .. lo_key + 2`` (one row of three
+    neighbours), advancing ``ptr`` (monotone: ``lo_key`` only grows with ``i``); returns the pointer."""
+    while ptr < nv and ukey[ptr] < lo_key:
+        ptr += 1
+    j = ptr
+    while j < nv and ukey[j] <= lo_key + 2:
+        _union(parent, i, j)
+        j += 1
+    return ptr
+
+
+@numba.njit(cache=True, nogil=True)
+def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch_f, out_f, out_i, w):
+    """One world of :func:`placement_block`: ``targets f32[C 4]``, ``label`` int, ``gt_boxes f32[G 6]``,
+    ``gt_mask bool[G]``, ``voxel`` float32; writes row ``w`` of ``out_f f32[W 4]`` (d, centre) and of
+    ``out_i i32[W 6]`` (count, num_instances, extent, aliased); ``scratch_i i64[8 C]`` and
+    ``scratch_f f32[3 C]`` are work space."""
+    c = targets.shape[0]
+    slot_row = scratch_i[0]
+    key = scratch_i[1]
+    order = scratch_i[2]
+    ukey = scratch_i[3]
+    umax = scratch_i[4]
+    parent = scratch_i[5]
+    pvox = scratch_i[6]
+    cid = scratch_i[7]
+    # 1. compaction (slot k = the k-th matching row) and the voxel of every slot
+    p = 0
+    for r in range(c):
+        if _round_label(targets[r, 3]) == label:
+            slot_row[p] = r
+            p += 1
+    vx = np.empty((p, 3), np.int64)
+    vmin0 = np.int64(0)
+    vmin1 = np.int64(0)
+    vmin2 = np.int64(0)
+    vmax0 = np.int64(0)
+    vmax1 = np.int64(0)
+    vmax2 = np.int64(0)
+    for k in range(p):
+        r = slot_row[k]
+        for a in range(3):
+            vx[k, a] = np.int64(np.int32(np.floor(targets[r, a] / voxel)))
+        if k == 0:
+            vmin0, vmin1, vmin2 = vx[0, 0], vx[0, 1], vx[0, 2]
+            vmax0, vmax1, vmax2 = vx[0, 0], vx[0, 1], vx[0, 2]
+        else:
+            vmin0 = min(vmin0, vx[k, 0])
+            vmin1 = min(vmin1, vx[k, 1])
+            vmin2 = min(vmin2, vx[k, 2])
+            vmax0 = max(vmax0, vx[k, 0])
+            vmax1 = max(vmax1, vx[k, 1])
+            vmax2 = max(vmax2, vx[k, 2])
+    e0 = vmax0 - vmin0 + 1
+    e1 = vmax1 - vmin1 + 1
+    e2 = vmax2 - vmin2 + 1
+    out_i[w, 0] = p
+    out_i[w, 2] = e0
+    out_i[w, 3] = e1
+    out_i[w, 4] = e2
+    out_i[w, 5] = 1 if (e0 > MAX_EXTENT or e1 > MAX_EXTENT or e2 > MAX_EXTENT) else 0
+    if p == 0:
+        out_i[w, 1] = 0
+        out_f[w, 0] = _INF
+        for a in range(3):
+            out_f[w, 1 + a] = _NAN
+        return
+    # 2. voxel keys with a one-voxel margin per axis (neighbour keys never wrap), sorted
+    sy = e1 + 2
+    sz = e2 + 2
+    for k in range(p):
+        key[k] = ((vx[k, 0] - vmin0 + 1) * sy + (vx[k, 1] - vmin1 + 1)) * sz + (vx[k, 2] - vmin2 + 1)
+    srt = np.argsort(key[:p])
+    # 3. the occupied voxels in key order, each with its largest slot; each slot's voxel
+    nv = 0
+    for j in range(p):
+        k = srt[j]
+        if nv == 0 or key[k] != ukey[nv - 1]:
+            ukey[nv] = key[k]
+            umax[nv] = k
+            parent[nv] = nv
+            nv += 1
+        elif k > umax[nv - 1]:
+            umax[nv - 1] = k
+        pvox[k] = nv - 1
+    # 4. 26-connected components: union with the 13 forward neighbours (rows of three keys)
+    p1 = 0
+    p2 = 0
+    p3 = 0
+    p4 = 0
+    for i in range(nv):
+        kk = ukey[i]
+        if i + 1 < nv and ukey[i + 1] == kk + 1:           # (0, 0, +1)
+            _union(parent, i, i + 1)
+        p1 = _sweep(ukey, parent, nv, p1, kk + sz - 1, i)          # (0, +1, -1..+1)
+        base = kk + sy * sz
+        p2 = _sweep(ukey, parent, nv, p2, base - sz - 1, i)        # (+1, -1, -1..+1)
+        p3 = _sweep(ukey, parent, nv, p3, base - 1, i)             # (+1, 0, -1..+1)
+        p4 = _sweep(ukey, parent, nv, p4, base + sz - 1, i)        # (+1, +1, -1..+1)
+    # 5. components: their labels (smallest largest-slot of their voxels) and boxes
+    lo = scratch_f[0]
+    hi = scratch_f[1]
+    ncomp = 0
+    for i in range(nv):
+        rt = _find(parent, i)
+        if rt == i:
+            cid[i] = ncomp
+            order[ncomp] = umax[i]
+            ncomp += 1
+        else:
+            cid[i] = cid[rt]  # rt < i: already numbered
+            if umax[i] < order[cid[i]]:
+                order[cid[i]] = umax[i]
+    box = np.empty((ncomp, 6), np.float32)
+    for q in range(ncomp):
+        for a in range(3):
+            box[q, a] = _INF
+            box[q, 3 + a] = -_INF
+    for k in range(p):
+        q = cid[pvox[k]]
+        r = slot_row[k]
+        for a in range(3):
+            x = targets[r, a]
+            if _below(x, box[q, a]):
+                box[q, a] = x
+            if _above(x, box[q, 3 + a]):
+                box[q, 3 + a] = x
+    # 6. d and the attaining centre
+    g = gt_boxes.shape[0]
+    d = _INF
+    dcomp = scratch_f[2]
+    for q in range(ncomp):
+        dq = _INF
+        for b in range(g):
+            if not gt_mask[b]:
+                continue
+            s0 = max(max(box[q, 0] - gt_boxes[b, 3], gt_boxes[b, 0] - box[q, 3]), _F0)
+            s1 = max(max(box[q, 1] - gt_boxes[b, 4], gt_boxes[b, 1] - box[q, 4]), _F0)
+            s2 = max(max(box[q, 2] - gt_boxes[b, 5], gt_boxes[b, 2] - box[q, 5]), _F0)
+            gap = np.sqrt(_fma32(s2, s2, _fma32(s0, s0, s1 * s1)))
+            if gap < dq:
+                dq = gap
+        dcomp[q] = dq
+        if dq < d:
+            d = dq
+    c0 = _HALF * (gt_boxes[0, 0] + gt_boxes[0, 3])
+    c1 = _HALF * (gt_boxes[0, 1] + gt_boxes[0, 4])
+    c2 = _HALF * (gt_boxes[0, 2] + gt_boxes[0, 5])
+    best = -1
+    best_dist = _INF
+    best_label = np.int64(0)
+    for q in range(ncomp):  # the kernel's argmin over slots: the smallest distance, then the smallest label
+        if dcomp[q] != d:
+            continue
+        t0 = _HALF * (box[q, 0] + box[q, 3]) - c0
+        t1 = _HALF * (box[q, 1] + box[q, 4]) - c1
+        t2 = _HALF * (box[q, 2] + box[q, 5]) - c2
+        dist = np.sqrt(_fma32(t2, t2, _fma32(t0, t0, t1 * t1)))
+        if dist < best_dist or (best >= 0 and dist == best_dist and order[q] < best_label):
+            best, best_dist, best_label = q, dist, order[q]
+    out_i[w, 1] = ncomp
+    out_f[w, 0] = d
+    if best < 0:  # no finite distance: the kernel's argmin is slot 0, the component labelled 0 if any
+        for q in range(ncomp):
+            if order[q] == 0:
+                best = q
+    for a in range(3):
+        out_f[w, 1 + a] = _HALF * (box[best, a] + box[best, 3 + a]) if best >= 0 else _NAN
+
+
+@numba.njit(cache=True, nogil=True)
+def _block_worker(targets, label, gt_boxes, gt_mask, voxel, out_f, out_i, w0, step):
+    """Worlds ``w0, w0 + step, ...`` of :func:`placement_block` (each world's rows of ``out_f``, ``out_i``)."""
+    c = targets.shape[1]
+    scratch_i = np.empty((8, c), np.int64)
+    scratch_f = np.empty((3, c), np.float32)
+    for w in range(w0, targets.shape[0], step):
+        placement_world(targets[w], label[w], gt_boxes[w], gt_mask[w], voxel, scratch_i, scratch_f, out_f, out_i, w)
+
+
+def placement_block(targets, label, gt_boxes, gt_mask, voxel):
+    """:func:`mdjax.generative._placement` on the host: the :class:`~mdjax_kernels.instances.Placement`
+    fields ``[W]`` as numpy arrays.
+
+    Args:
+      targets: f32[W C 4] each world's target rows (slot k = the k-th row of its label; padding -1).
+      label: i32[W] queried label per world.
+      gt_boxes: f32[W G 6]; gt_mask: bool[W G] (which boxes count for ``d``).
+      voxel: the instance voxel edge (rounded to float32, as the kernel sees it).
+
+    Returns:
+      ``(d f32[W], centre f32[W 3], detected bool[W], num_instances i32[W], count i32[W],
+      extent i32[W 3], aliased bool[W])``.
+    """
+    targets = np.ascontiguousarray(targets, np.float32)
+    label = np.ascontiguousarray(label, np.int32)
+    gt_boxes = np.ascontiguousarray(gt_boxes, np.float32)
+    gt_mask = np.ascontiguousarray(gt_mask, np.bool_)
+    w = targets.shape[0]
+    out_f = np.empty((w, 4), np.float32)
+    out_i = np.empty((w, 6), np.int32)
+    _block_worker(targets, label, gt_boxes, gt_mask, np.float32(voxel), out_f, out_i, 0, 1)
+    return (out_f[:, 0].copy(), out_f[:, 1:4].copy(), out_i[:, 0] > 0, out_i[:, 1].copy(), out_i[:, 0].copy(),
+            out_i[:, 2:5].copy(), out_i[:, 5] != 0)
