@@ -109,16 +109,38 @@ def code_digest() -> str:
     return h.hexdigest()
 
 
-def _leaf_sig(x):
-    import jax
-    import numpy as np
+_TYPES: list = []
 
-    if isinstance(x, jax.core.Tracer):
-        return None   # inside an outer trace
-    if isinstance(x, jax.Array) and len(x.sharding.device_set) > 1:
-        return None   # split over devices: the key holds no sharding, so such a call is not cached
-    if isinstance(x, (jax.Array, np.ndarray, np.generic)):
-        return (tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
+
+def _types() -> list:
+    """``[Tracer, jax.Array, SingleDeviceSharding, (ndarray, generic), tree_flatten, tree_unflatten]``, imported
+    once (jax is imported only when a cache is active; each call then skips the import machinery)."""
+    if not _TYPES:
+        import jax
+        import numpy as np
+        from jax.sharding import SingleDeviceSharding
+
+        _TYPES.extend([jax.core.Tracer, jax.Array, SingleDeviceSharding, (np.ndarray, np.generic),
+                       jax.tree_util.tree_flatten, jax.tree_util.tree_unflatten])
+    return _TYPES
+
+
+def _leaf_sig(x):
+    """``(shape, dtype, weak type)`` of an array leaf, ``(type name,)`` of a Python scalar, None when the
+    call cannot be cached. Read from the array's abstract value (``x.aval``: ~0.1 us, where ``x.dtype``
+    of a jax.Array costs ~6 us and this runs for every leaf of every call)."""
+    tracer, array, single, host, _, _ = _TYPES or _types()
+    if isinstance(x, array):
+        if isinstance(x, tracer):
+            return None   # inside an outer trace
+        if type(x.sharding) is not single and len(x.sharding.device_set) > 1:
+            return None   # split over devices: the key holds no sharding, so such a call is not cached
+        a = x.aval
+        return (a.shape, a.dtype, bool(a.weak_type))
+    if isinstance(x, tracer):
+        return None
+    if isinstance(x, host):
+        return (x.shape, x.dtype, False)
     if isinstance(x, (bool, int, float, complex)):
         return (type(x).__name__,)
     return None   # anything else: not cacheable
@@ -141,27 +163,28 @@ class _Cached:
         root = _state["dir"]
         if root is None:
             return self.jitted(*args, **kwargs)
-        import jax
-
-        static = tuple(sorted((k, v) for k, v in kwargs.items() if k in self.static))
-        dynamic = {k: v for k, v in kwargs.items() if k not in self.static}
-        leaves, tree = jax.tree_util.tree_flatten((args, dynamic))
-        sig = tuple(_leaf_sig(x) for x in leaves)
-        if any(s is None for s in sig):   # a tracer (inside an outer trace) or an unknown leaf
+        flatten, unflatten = (_TYPES or _types())[4:]
+        if kwargs:
+            static = tuple(sorted((k, v) for k, v in kwargs.items() if k in self.static))
+            dynamic = {k: v for k, v in kwargs.items() if k not in self.static}
+        else:
+            static, dynamic = (), {}
+        leaves, tree = flatten((args, dynamic))
+        sig = tuple(map(_leaf_sig, leaves))
+        if None in sig:   # a tracer (inside an outer trace) or an unknown leaf
             return self.jitted(*args, **kwargs)
+        mem = (tree, sig, static)
         try:
-            mem = (tree, sig, static)
-            hash(mem)
-        except TypeError:
+            hit = self.loaded.get(mem)
+        except TypeError:   # an unhashable static argument
             return self.jitted(*args, **kwargs)
-        hit = self.loaded.get(mem)
         if hit is None:
             hit = self._load_or_export(root, tree, sig, static, leaves)
             if hit is None:
                 return self.jitted(*args, **kwargs)
             self.loaded[mem] = hit
         call, out_tree = hit
-        return jax.tree_util.tree_unflatten(out_tree, call(*leaves))
+        return unflatten(out_tree, call(*leaves))
 
     def _load_or_export(self, root: Path, tree, sig, static, leaves):
         import jax
