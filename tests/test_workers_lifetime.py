@@ -51,6 +51,7 @@ def test_workers_end_when_the_parent_is_killed(tmp_path):
     script = tmp_path / "parent.py"
     script.write_text(PARENT)
     parent = subprocess.Popen([sys.executable, str(script)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    pid = None
     try:
         pid = int(parent.stdout.readline())
         assert _alive(pid)
@@ -61,6 +62,8 @@ def test_workers_end_when_the_parent_is_killed(tmp_path):
         assert _wait_gone(pid, 20), f"worker {pid} outlived its killed parent"
     finally:
         parent.kill()
+        if pid is not None and _alive(pid):   # a failed run leaves no orphan behind
+            os.kill(pid, signal.SIGKILL)
 
 
 def test_stop_workers_terminates_running_sources():
