@@ -27,13 +27,20 @@ Ours runs as ``eval gen`` does: each chunk's task axis split over the JAX host d
 before its timed loop (until 28c6351 it read a jax array per sample inside the loop, 0.1–0.4 ms a read,
 which inflated the reference and every speedup published before).
 
+The placement runs as ``eval gen`` runs it (:class:`mdjax.generative._Buffers`, ``placement_backend``
+in the JSON: on CPU the compiled host twin, :mod:`mdjax_kernels.instances_numba`); ``--jitted-kernel``
+also times the jitted XLA kernel (``backend="jax"``) on every chunk, alternating with ours in the same
+process, checks that every placement output is the same bit for bit, and adds
+``ours_us_per_sample_placement_jitted_kernel`` and ``speedup_vs_numpy_jitted_kernel`` (its compile and
+growth are not timed).
+
 Compile time is measured separately (first call minus a steady call); a later chunk that grows
 a buffer (a recompile) is counted in ``placement_recompiles_after_first_chunk`` and re-timed at
 steady state (its growth time is reported, not timed).
 Chamfer (ms/sample, M = P = 20 000) comes from ``experiments/chamfer_timing.py``.
 
     python experiments/bench_metrics.py [--tasks 184 --samples 100 --points 20000] [--layout sorted]
-        [--chamfer-samples 4 (0: skip)] [--json PATH]
+        [--chamfer-samples 4 (0: skip)] [--placement-backend auto|jax|numba] [--jitted-kernel] [--json PATH]
 """
 
 from __future__ import annotations
@@ -176,6 +183,10 @@ def main(argv=None):
                     help="worlds stored label-sorted (the canonical layout: the task's class is a slice "
                          "found by binary search, presorted=True) or in generation order (prefix-sum "
                          "compaction over all M rows)")
+    ap.add_argument("--placement-backend", choices=G.PLACEMENT_BACKENDS, default=G.PLACEMENT_BACKEND,
+                    help="ours: the placement's backend (auto: the numba host twin on CPU)")
+    ap.add_argument("--jitted-kernel", action="store_true",
+                    help="also time the jitted placement kernel (backend jax) on every chunk, same process")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     presorted = args.layout == "sorted"
@@ -196,6 +207,8 @@ def main(argv=None):
     mesh = devices.task_mesh() if args.chunk % max(len(jax.local_devices()), 1) == 0 else None
     ndev = devices.num_devices(mesh)
     t_one_place = 0.0  # the same chunks on one device (the pre-mesh layout), timed in the same run
+    t_jit_place = 0.0  # --jitted-kernel: the same chunks by the jitted kernel (backend "jax")
+    jit_buffers = None
     for lo in range(0, args.tasks, args.chunk):
         t = min(args.chunk, args.tasks - lo)
         pts, labels, gt = make_chunk(rng, args.chunk, args.samples, args.points)  # full chunk: fixed shapes
@@ -207,7 +220,7 @@ def main(argv=None):
         t_transfer += (time.perf_counter() - t0) * t / args.chunk
         hctx = ctx_for(labels, gt)  # placement reads the host worlds: its targets are taken out on the host
         if buffers is None:  # size the buffers on the first chunk (growing on overflow), then keep them
-            buffers = _Buffers()
+            buffers = _Buffers(backend=args.placement_backend)
             t0 = time.perf_counter()
             jax.block_until_ready(buffers.placement(pts, hctx, jnp.float32(VOXEL), presorted, mesh))
             first = time.perf_counter() - t0
@@ -234,6 +247,17 @@ def main(argv=None):
             del out1
         else:
             t_one_place += dt * t / args.chunk
+        if args.jitted_kernel:  # the jitted kernel on the same chunk (compile and growth untimed)
+            if jit_buffers is None:
+                jit_buffers = _Buffers(backend="jax")
+            jax.block_until_ready(jit_buffers.placement(pts, hctx, jnp.float32(VOXEL), presorted, mesh))
+            t0 = time.perf_counter()
+            outj = jax.block_until_ready(jit_buffers.placement(pts, hctx, jnp.float32(VOXEL), presorted, mesh))
+            t_jit_place += (time.perf_counter() - t0) * t / args.chunk
+            for name, a, b in zip(out._fields, out, outj):
+                if np.asarray(a).tobytes() != np.asarray(b).tobytes():
+                    raise SystemExit(f"chunk {lo // args.chunk}: {name} differs from the jitted kernel's")
+            del outj
         if compile_s is None:
             compile_s = max(first - dt, 0.0)
         t_ours_place += dt * t / args.chunk
@@ -282,6 +306,8 @@ def main(argv=None):
 
     cham = measure(args.chamfer_samples, args.points, args.points, 0) if args.chamfer_samples > 0 else {}
     ours_e2e = t_ours_place + t_ours_stats
+    sizes = G._PLACEMENT_SIZES   # filled by the jitted kernel only (the host twin has no hash grid)
+    top = max(sizes) if sizes else max(buffers.used, default=None)
     ref_e2e = t_ref_place + t_ref_stats
     fig = {
         "tasks": args.tasks, "samples": args.samples, "points": args.points, "K": list(KS), "tau": list(TAUS),
@@ -300,14 +326,20 @@ def main(argv=None):
         "speedup_vs_numpy_from_d": t_ref_stats / t_ours_stats,
         "ours_us_per_sample_placement": t_ours_place / (args.tasks * args.samples) * 1e6,
         "ref_us_per_sample_placement": t_ref_place / (args.tasks * args.samples) * 1e6,
-        "compile_seconds_placement": compile_s, "capacity": max(G._PLACEMENT_SIZES),
-        "capacities": {str(c): {"hash_grid": list(g), "losers": l} for c, (g, l) in sorted(G._PLACEMENT_SIZES.items())},
-        "hash_grid": list(G._PLACEMENT_SIZES[max(G._PLACEMENT_SIZES)][0]),
-        "losers": G._PLACEMENT_SIZES[max(G._PLACEMENT_SIZES)][1], "placement_recompiles_after_first_chunk": recompiles,
+        "placement_backend": args.placement_backend,
+        "placement_host_twin": G._placement_twin(args.placement_backend) is not None,
+        "compile_seconds_placement": compile_s, "capacity": top,
+        "capacities": {str(c): {"hash_grid": list(g), "losers": l} for c, (g, l) in sorted(sizes.items())},
+        "hash_grid": list(sizes[top][0]) if top in sizes else None,
+        "losers": sizes[top][1] if top in sizes else None, "placement_recompiles_after_first_chunk": recompiles,
         "placement_growth_seconds_untimed": growth_s, "compile_seconds_grid_energy": compile_stats,
         "chamfer": cham,
         "chamfer_ratio_vs_ckdtree": cham.get("chamfer_ratio_vs_ckdtree"),
     }
+    if args.jitted_kernel:
+        fig["ours_us_per_sample_placement_jitted_kernel"] = t_jit_place / (args.tasks * args.samples) * 1e6
+        fig["speedup_vs_numpy_jitted_kernel"] = ref_e2e / (t_jit_place + t_ours_stats)
+        fig["placement_speedup_vs_jitted_kernel"] = t_jit_place / t_ours_place
     print(f"generative metrics, {args.tasks} tasks x {args.samples} samples x {args.points} points, "
           f"K={list(KS)}, tau={list(TAUS)}  (devices: {len(jax.devices())} CPU)")
     print(f"{'stage':<42}{'ours (s)':>12}{'numpy ref (s)':>15}{'speedup':>10}")
@@ -322,6 +354,10 @@ def main(argv=None):
     print(f"placement per sample: ours {fig['ours_us_per_sample_placement']:.0f} us, "
           f"ref {fig['ref_us_per_sample_placement']:.0f} us; compile: placement {compile_s:.1f} s, "
           f"grid+energy {compile_stats:.2f} s")
+    if args.jitted_kernel:
+        print(f"jitted placement kernel (the same chunks): {fig['ours_us_per_sample_placement_jitted_kernel']:.0f} us "
+              f"per sample, end-to-end speedup {fig['speedup_vs_numpy_jitted_kernel']:.2f}x; ours "
+              f"{fig['placement_speedup_vs_jitted_kernel']:.2f}x faster")
     if cham:
         print("chamfer ms/sample: " + ", ".join(f"{k}={v:.1f}" for k, v in cham.items() if k.endswith("_ms")))
     print(f"chamfer_ratio_vs_ckdtree: {fig['chamfer_ratio_vs_ckdtree']}")

@@ -41,6 +41,10 @@ those as its own overload, which made a fresh checkout's first call slow (:mod:`
 
 from __future__ import annotations
 
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numba
 import numpy as np
 from numba.core import types
@@ -52,6 +56,14 @@ _F0 = np.float32(0.0)
 _HALF = np.float32(0.5)
 _INF = np.float32(np.inf)
 _NAN = np.float32(np.nan)
+#: Most threads a block is shared out over (worlds ``w, w + threads, ...`` per thread; each world is
+#: computed on its own, so the results do not depend on it). None: the cores this process may use.
+THREADS: int | None = None
+#: Fewest worlds per thread (a smaller block runs on fewer threads: a hand-off costs ~10-50 us).
+MIN_WORLDS_PER_THREAD = 8
+#: ``[pid, ThreadPoolExecutor | None, its threads]`` (guarded by ``_POOL_LOCK``).
+_POOL = [0, None, 0]
+_POOL_LOCK = threading.Lock()
 
 
 @intrinsic
@@ -88,6 +100,36 @@ def _above(x, acc):
     return x > acc or x != x or (x == acc and np.signbit(acc) and not np.signbit(x))
 
 
+@numba.njit(cache=True, nogil=True)
+def _radix_order(key, p, bound, a, b, cnt):
+    """The slots ``0..p-1`` in ascending ``key`` order (``0 <= key < bound``): an LSD radix sort in as few
+    passes of at most 11 bits as ``bound`` needs; returns whichever of the buffers ``a``, ``b`` (i64[>= p])
+    holds the order; ``cnt``: i64[>= 2049]."""
+    bits = 1
+    while (np.int64(1) << bits) < bound:
+        bits += 1
+    passes = (bits + 10) // 11
+    width = (bits + passes - 1) // passes
+    mask = (np.int64(1) << width) - 1
+    for k in range(p):
+        a[k] = k
+    shift = 0
+    for _ in range(passes):
+        for r in range(mask + 2):
+            cnt[r] = 0
+        for k in range(p):
+            cnt[((key[a[k]] >> shift) & mask) + 1] += 1
+        for r in range(1, mask + 2):
+            cnt[r] += cnt[r - 1]
+        for k in range(p):
+            r = (key[a[k]] >> shift) & mask
+            b[cnt[r]] = a[k]
+            cnt[r] += 1
+        a, b = b, a
+        shift += width
+    return a
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _find(parent, i):
     """The union-find root of ``i`` (path halving)."""
@@ -99,6 +141,7 @@ def _find(parent, i):
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _union(parent, a, b):
+    """Joins the sets of ``a`` and ``b`` (the smaller root stays the root)."""
     ra = _find(parent, a)
     rb = _find(parent, b)
     if ra < rb:
@@ -121,20 +164,20 @@ def _sweep(ukey, parent, nv, ptr, lo_key, i):
 
 
 @numba.njit(cache=True, nogil=True)
-def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch_f, out_f, out_i, w):
+def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch_f, scratch_c, out_f, out_i, w):
     """One world of :func:`placement_block`: ``targets f32[C 4]``, ``label`` int, ``gt_boxes f32[G 6]``,
     ``gt_mask bool[G]``, ``voxel`` float32; writes row ``w`` of ``out_f f32[W 4]`` (d, centre) and of
-    ``out_i i32[W 6]`` (count, num_instances, extent, aliased); ``scratch_i i64[8 C]`` and
-    ``scratch_f f32[3 C]`` are work space."""
+    ``out_i i32[W 6]`` (count, num_instances, extent, aliased); ``scratch_i i64[10 C]``, ``scratch_f
+    f32[3 C]`` and ``scratch_c i64[2049]`` are work space."""
     c = targets.shape[0]
     slot_row = scratch_i[0]
     key = scratch_i[1]
-    order = scratch_i[2]
-    ukey = scratch_i[3]
-    umax = scratch_i[4]
-    parent = scratch_i[5]
-    pvox = scratch_i[6]
-    cid = scratch_i[7]
+    ukey = scratch_i[2]
+    umax = scratch_i[3]
+    parent = scratch_i[4]
+    pvox = scratch_i[5]
+    cid = scratch_i[6]
+    clabel = scratch_i[7]
     # 1. compaction (slot k = the k-th matching row) and the voxel of every slot
     p = 0
     for r in range(c):
@@ -181,7 +224,7 @@ def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch
     sz = e2 + 2
     for k in range(p):
         key[k] = ((vx[k, 0] - vmin0 + 1) * sy + (vx[k, 1] - vmin1 + 1)) * sz + (vx[k, 2] - vmin2 + 1)
-    srt = np.argsort(key[:p])
+    srt = _radix_order(key, p, (e0 + 2) * sy * sz, scratch_i[8], scratch_i[9], scratch_c)
     # 3. the occupied voxels in key order, each with its largest slot; each slot's voxel
     nv = 0
     for j in range(p):
@@ -199,15 +242,15 @@ def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch
     p2 = 0
     p3 = 0
     p4 = 0
+    sxy = sy * sz
     for i in range(nv):
         kk = ukey[i]
-        if i + 1 < nv and ukey[i + 1] == kk + 1:           # (0, 0, +1)
+        if i + 1 < nv and ukey[i + 1] == kk + 1:                 # (0, 0, +1)
             _union(parent, i, i + 1)
         p1 = _sweep(ukey, parent, nv, p1, kk + sz - 1, i)          # (0, +1, -1..+1)
-        base = kk + sy * sz
-        p2 = _sweep(ukey, parent, nv, p2, base - sz - 1, i)        # (+1, -1, -1..+1)
-        p3 = _sweep(ukey, parent, nv, p3, base - 1, i)             # (+1, 0, -1..+1)
-        p4 = _sweep(ukey, parent, nv, p4, base + sz - 1, i)        # (+1, +1, -1..+1)
+        p2 = _sweep(ukey, parent, nv, p2, kk + sxy - sz - 1, i)    # (+1, -1, -1..+1)
+        p3 = _sweep(ukey, parent, nv, p3, kk + sxy - 1, i)         # (+1, 0, -1..+1)
+        p4 = _sweep(ukey, parent, nv, p4, kk + sxy + sz - 1, i)    # (+1, +1, -1..+1)
     # 5. components: their labels (smallest largest-slot of their voxels) and boxes
     lo = scratch_f[0]
     hi = scratch_f[1]
@@ -216,12 +259,12 @@ def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch
         rt = _find(parent, i)
         if rt == i:
             cid[i] = ncomp
-            order[ncomp] = umax[i]
+            clabel[ncomp] = umax[i]
             ncomp += 1
         else:
             cid[i] = cid[rt]  # rt < i: already numbered
-            if umax[i] < order[cid[i]]:
-                order[cid[i]] = umax[i]
+            if umax[i] < clabel[cid[i]]:
+                clabel[cid[i]] = umax[i]
     box = np.empty((ncomp, 6), np.float32)
     for q in range(ncomp):
         for a in range(3):
@@ -267,13 +310,13 @@ def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch
         t1 = _HALF * (box[q, 1] + box[q, 4]) - c1
         t2 = _HALF * (box[q, 2] + box[q, 5]) - c2
         dist = np.sqrt(_fma32(t2, t2, _fma32(t0, t0, t1 * t1)))
-        if dist < best_dist or (best >= 0 and dist == best_dist and order[q] < best_label):
-            best, best_dist, best_label = q, dist, order[q]
+        if dist < best_dist or (best >= 0 and dist == best_dist and clabel[q] < best_label):
+            best, best_dist, best_label = q, dist, clabel[q]
     out_i[w, 1] = ncomp
     out_f[w, 0] = d
     if best < 0:  # no finite distance: the kernel's argmin is slot 0, the component labelled 0 if any
         for q in range(ncomp):
-            if order[q] == 0:
+            if clabel[q] == 0:
                 best = q
     for a in range(3):
         out_f[w, 1 + a] = _HALF * (box[best, a] + box[best, 3 + a]) if best >= 0 else _NAN
@@ -283,13 +326,30 @@ def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch
 def _block_worker(targets, label, gt_boxes, gt_mask, voxel, out_f, out_i, w0, step):
     """Worlds ``w0, w0 + step, ...`` of :func:`placement_block` (each world's rows of ``out_f``, ``out_i``)."""
     c = targets.shape[1]
-    scratch_i = np.empty((8, c), np.int64)
+    scratch_i = np.empty((10, c), np.int64)
     scratch_f = np.empty((3, c), np.float32)
+    scratch_c = np.empty(2049, np.int64)
     for w in range(w0, targets.shape[0], step):
-        placement_world(targets[w], label[w], gt_boxes[w], gt_mask[w], voxel, scratch_i, scratch_f, out_f, out_i, w)
+        placement_world(targets[w], label[w], gt_boxes[w], gt_mask[w], voxel, scratch_i, scratch_f, scratch_c,
+                        out_f, out_i, w)
 
 
-def placement_block(targets, label, gt_boxes, gt_mask, voxel):
+def _pool(size):
+    """A thread pool of at least ``size`` threads, made again after a fork or when more are needed."""
+    with _POOL_LOCK:
+        pid, pool, most = _POOL
+        if pool is None or pid != os.getpid() or most < size:
+            pool = ThreadPoolExecutor(max_workers=size, thread_name_prefix="placement")
+            _POOL[:] = [os.getpid(), pool, size]
+        return pool
+
+
+def _threads(num_worlds: int) -> int:
+    cores = THREADS or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    return max(1, min(cores, num_worlds // MIN_WORLDS_PER_THREAD))
+
+
+def placement_block(targets, label, gt_boxes, gt_mask, voxel, *, threads: int | None = None):
     """:func:`mdjax.generative._placement` on the host: the :class:`~mdjax_kernels.instances.Placement`
     fields ``[W]`` as numpy arrays.
 
@@ -298,6 +358,8 @@ def placement_block(targets, label, gt_boxes, gt_mask, voxel):
       label: i32[W] queried label per world.
       gt_boxes: f32[W G 6]; gt_mask: bool[W G] (which boxes count for ``d``).
       voxel: the instance voxel edge (rounded to float32, as the kernel sees it).
+      threads: worlds shared out over this many threads (nogil, on a process-wide pool; None:
+        :data:`THREADS`, at least :data:`MIN_WORLDS_PER_THREAD` worlds each); the same results.
 
     Returns:
       ``(d f32[W], centre f32[W 3], detected bool[W], num_instances i32[W], count i32[W],
@@ -310,6 +372,16 @@ def placement_block(targets, label, gt_boxes, gt_mask, voxel):
     w = targets.shape[0]
     out_f = np.empty((w, 4), np.float32)
     out_i = np.empty((w, 6), np.int32)
-    _block_worker(targets, label, gt_boxes, gt_mask, np.float32(voxel), out_f, out_i, 0, 1)
+    args = (targets, label, gt_boxes, gt_mask, np.float32(voxel), out_f, out_i)
+    n = _threads(w) if threads is None else max(1, min(int(threads), w))
+    if n == 1:
+        _block_worker(*args, 0, 1)
+    else:
+        futures = [_pool(n - 1).submit(_block_worker, *args, k, n) for k in range(1, n)]
+        try:
+            _block_worker(*args, 0, n)
+        finally:
+            for f in futures:
+                f.result()
     return (out_f[:, 0].copy(), out_f[:, 1:4].copy(), out_i[:, 0] > 0, out_i[:, 1].copy(), out_i[:, 0].copy(),
             out_i[:, 2:5].copy(), out_i[:, 5] != 0)

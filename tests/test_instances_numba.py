@@ -342,3 +342,12 @@ def test_an_extent_beyond_the_packed_range_fails_as_with_the_kernel():
     for backend in ("jax", "numba"):
         with pytest.raises(ValueError, match="1021 instance voxels"):
             G._Buffers(backend=backend).placement(pts, dataclasses.replace(ctx), jnp.float32(VOXEL), False)
+
+
+def test_threads_do_not_change_the_results():
+    rng = np.random.default_rng(9)
+    t, lab, boxes, mask = random_block(rng, 40, 128)
+    ref = IN.placement_block(t, lab, boxes, mask, np.float32(VOXEL), threads=1)
+    for threads in (2, 3, 64):
+        out = IN.placement_block(t, lab, boxes, mask, np.float32(VOXEL), threads=threads)
+        assert_same(Placement(*out), Placement(*ref), f"{threads} threads")
