@@ -3,8 +3,14 @@ on the host target buffers of :mod:`mdjax.generative` (``placement_batch`` with 
 
 Why a second implementation: on CPU the jitted kernel steps one world at a time (``lax.map``, each
 step a hashed voxel graph and a while loop of min-label propagation rounds over 26 gathered neighbours
-per slot); here one world is a sort of its voxel keys, one sweep over the sorted voxels for the 13
-forward neighbours (a union-find), and one pass for the boxes.
+per slot); here one world is an LSD radix sort of its voxel keys, one sweep over the sorted voxels
+for the 13 forward neighbours (four monotone row pointers, a union-find), and one pass for the boxes;
+the worlds of a block are shared out over the cores (nogil workers on a thread pool, world ``w`` on
+thread ``w mod threads``: the results do not depend on the thread count). bench_metrics' rooms
+(capacity 512, ~500 target points and ~385 voxels per world, this 2-core machine, loaded): the kernel
+~375 us per world on one thread, the twin ~45 us on one thread and ~30 us on two; ``eval gen``'s whole
+placement (target extraction included, ``--tasks 16``) 194 -> 37 us per sample. A fresh numba cache
+compiles it in ~9 s (cached: ~0.3 s), like :mod:`mdjax_kernels.search_numba`'s ~6 s.
 
 Same statistic, same bits (SPEC §4, :mod:`mdjax_kernels.instances`'s docstring), world by world:
 
@@ -13,8 +19,11 @@ Same statistic, same bits (SPEC §4, :mod:`mdjax_kernels.instances`'s docstring)
 * voxel ``floor(x / voxel)`` (float32 division, then floor), ``extent`` the voxels spanned per axis
   relative to the world's minimum voxel (1 per axis without a target point);
 * components: voxels at Chebyshev distance <= 1 (26-connected); one AABB per component (float32
-  min/max), ``d`` the smallest :func:`~mdjax_kernels.common.aabb_gap` to a real GT box
-  (``sqrt((sq0 + sq1) + sq2)`` of the squared per-axis gaps, no FMA: the kernel's barrier);
+  min/max, in XLA's order of signed zeros: -0 below +0, so only a component of -0.0 coordinates alone
+  has a -0 centre coordinate), ``d`` the smallest :func:`~mdjax_kernels.common.aabb_gap` to a real GT
+  box, ``sqrt(fma(s2, s2, fma(s0, s0, s1 * s1)))`` of the per-axis gaps ``s``: the optimization
+  barrier keeps the squares apart in the HLO, yet XLA:CPU's LLVM backend (FMA fusion allowed)
+  contracts the two adds with the squares, in this order (probed on single points);
 * the centre: among the components attaining ``d`` (all of them when ``d = inf``) the smallest centre
   distance to GT box 0's centre, ``sqrt(fma(e2, e2, fma(e0, e0, e1 * e1)))`` with ``e = 0.5 * (lo + hi)
   - 0.5 * (g_lo + g_hi)``: XLA:CPU contracts the norm's multiply-adds into FMAs in exactly this order
