@@ -31,16 +31,19 @@ Same statistic, same bits (SPEC §4, :mod:`mdjax_kernels.instances`'s docstring)
   intrinsic; equal distances go to the component of the smallest label, the kernel's ``argmin`` over
   slots. The kernel's label of a component is the smallest ``rep`` of its points: the largest slot of
   a voxel for every voxel that holds its hash cell, a point's own slot for one that lost it (the loser
-  list). The twin has no hash grid, so its label is the loser-free one, the smallest over the
-  component's voxels of the voxel's largest slot (see "Differences");
-* ``num_instances`` the number of components, ``detected = count > 0``; ``aliased`` only where the
-  kernel reports it whatever its grid: an extent beyond 1021 voxels on some axis.
+  list), so the smallest over the component's voxels of the voxel's largest slot, or of its smallest
+  for a losing voxel. Which voxel holds a cell depends on the kernel's grid (``grid``, ``losers`` of
+  :func:`placement_block`, the sizes :func:`mdjax.generative.sizes_of` gives): the twin computes the
+  kernel's cells, ``(rel + 1) mod grid`` per axis, and the kernel's winner of each (the largest
+  quotient ``(rel + 1) // grid`` where slot and quotient are packed in 32 bits, else the voxel of the
+  cell's largest slot), only for these labels (the components themselves never depend on the grid);
+* ``num_instances`` the number of components, ``detected = count > 0``; ``aliased`` where the kernel
+  reports it: more than ``losers`` points lost their cell, or an extent beyond 1021 voxels on some
+  axis (the host then grows the sizes and runs again, as for the kernel).
 
-Differences: none in any output on a world where the kernel's hash grid sent no point to its loser
-list (no voxel wrapped onto an occupied cell). Where it did, the kernel may order exactly tied
-components (the same ``d``, bitwise equal centre distances, different centres) by other labels than
-the twin, and so return the other of the tied centres: the twin's choice is the one the kernel makes
-with a grid large enough for every voxel. Every other output is the same there too.
+The labels matter only for exactly tied components (the same ``d``, bitwise equal centre distances,
+different centres), and the grid only where some voxel lost its cell: on 1600 worlds of
+bench_metrics' rooms, 250 had several components at ``d``, none an exact tie, 2 a losing voxel.
 
 Host code, not a jit/vmap kernel: :meth:`mdjax.generative._Buffers.placement` calls it on the CPU
 backend (``backend="auto"``) and keeps the jitted kernel for accelerators and ``backend="jax"``.
@@ -173,11 +176,13 @@ def _sweep(ukey, parent, nv, ptr, lo_key, i):
 
 
 @numba.njit(cache=True, nogil=True)
-def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch_f, scratch_c, out_f, out_i, w):
+def placement_world(targets, label, gt_boxes, gt_mask, voxel, hp, table, scratch_i, scratch_f, scratch_c, out_f,
+                    out_i, w):
     """One world of :func:`placement_block`: ``targets f32[C 4]``, ``label`` int, ``gt_boxes f32[G 6]``,
     ``gt_mask bool[G]``, ``voxel`` float32; writes row ``w`` of ``out_f f32[W 4]`` (d, centre) and of
-    ``out_i i32[W 6]`` (count, num_instances, extent, aliased); ``scratch_i i64[10 C]``, ``scratch_f
-    f32[3 C]`` and ``scratch_c i64[2049]`` are work space."""
+    ``out_i i32[W 6]`` (count, num_instances, extent, aliased). ``hp i64[12]``: the kernel's hash grid
+    (:func:`_hash_params`); ``table i32[cells]``: all -1 (and left so); ``scratch_i i64[14 C]``,
+    ``scratch_f f32[3 C]`` and ``scratch_c i64[2049]`` are work space."""
     c = targets.shape[0]
     slot_row = scratch_i[0]
     key = scratch_i[1]
@@ -187,6 +192,10 @@ def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch
     pvox = scratch_i[5]
     cid = scratch_i[6]
     clabel = scratch_i[7]
+    umin = scratch_i[10]
+    ucount = scratch_i[11]
+    ucell = scratch_i[12]
+    uscore = scratch_i[13]
     # 1. compaction (slot k = the k-th matching row) and the voxel of every slot
     p = 0
     for r in range(c):
@@ -234,18 +243,50 @@ def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch
     for k in range(p):
         key[k] = ((vx[k, 0] - vmin0 + 1) * sy + (vx[k, 1] - vmin1 + 1)) * sz + (vx[k, 2] - vmin2 + 1)
     srt = _radix_order(key, p, (e0 + 2) * sy * sz, scratch_i[8], scratch_i[9], scratch_c)
-    # 3. the occupied voxels in key order, each with its largest slot; each slot's voxel
+    # 3. the occupied voxels in key order, each with its largest and smallest slot; each slot's voxel
     nv = 0
     for j in range(p):
         k = srt[j]
         if nv == 0 or key[k] != ukey[nv - 1]:
             ukey[nv] = key[k]
             umax[nv] = k
+            umin[nv] = k
+            ucount[nv] = 1
             parent[nv] = nv
             nv += 1
-        elif k > umax[nv - 1]:
-            umax[nv - 1] = k
+        else:
+            if k > umax[nv - 1]:
+                umax[nv - 1] = k
+            if k < umin[nv - 1]:
+                umin[nv - 1] = k
+            ucount[nv - 1] += 1
         pvox[k] = nv - 1
+    # 3b. the kernel's node labels: a voxel that holds its hash cell is labelled by its largest slot, the
+    # points of one that lost it (the loser list) each by their own, so the voxel by its smallest slot
+    if hp[11] != 0:
+        gx, gy, gz = hp[0], hp[1], hp[2]
+        for v in range(nv):
+            kk = ukey[v]
+            r2 = (kk % sz) & 1023                  # rel + 1 per axis: the kernel's r1
+            r1 = ((kk // sz) % sy) & 1023
+            r0 = (kk // (sy * sz)) & 1023
+            ucell[v] = ((r0 & (gx - 1)) * gy + (r1 & (gy - 1))) * gz + (r2 & (gz - 1))
+            if hp[9] != 0:   # packed (quotient, slot + 1): the largest quotient wins the cell
+                uscore[v] = (((r0 >> hp[3]) << (hp[7] + hp[8])) | ((r1 >> hp[4]) << hp[8])) | (r2 >> hp[5])
+            else:            # slots only: the voxel of the cell's largest slot wins it
+                uscore[v] = umax[v]
+            cur = table[ucell[v]]
+            if cur < 0 or uscore[v] > uscore[cur]:
+                table[ucell[v]] = v
+        nlose = 0
+        for v in range(nv):
+            if table[ucell[v]] != v:
+                umax[v] = umin[v]
+                nlose += ucount[v]
+        for v in range(nv):
+            table[ucell[v]] = -1
+        if nlose > hp[10]:
+            out_i[w, 5] = 1
     # 4. 26-connected components: union with the 13 forward neighbours (rows of three keys)
     p1 = 0
     p2 = 0
@@ -260,7 +301,7 @@ def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch
         p2 = _sweep(ukey, parent, nv, p2, kk + sxy - sz - 1, i)    # (+1, -1, -1..+1)
         p3 = _sweep(ukey, parent, nv, p3, kk + sxy - 1, i)         # (+1, 0, -1..+1)
         p4 = _sweep(ukey, parent, nv, p4, kk + sxy + sz - 1, i)    # (+1, +1, -1..+1)
-    # 5. components: their labels (smallest largest-slot of their voxels) and boxes
+    # 5. components: their labels (the smallest label of their voxels) and boxes
     lo = scratch_f[0]
     hi = scratch_f[1]
     ncomp = 0
@@ -332,15 +373,19 @@ def placement_world(targets, label, gt_boxes, gt_mask, voxel, scratch_i, scratch
 
 
 @numba.njit(cache=True, nogil=True)
-def _block_worker(targets, label, gt_boxes, gt_mask, voxel, out_f, out_i, w0, step):
+def _block_worker(targets, label, gt_boxes, gt_mask, voxel, hp, out_f, out_i, w0, step):
     """Worlds ``w0, w0 + step, ...`` of :func:`placement_block` (each world's rows of ``out_f``, ``out_i``)."""
     c = targets.shape[1]
-    scratch_i = np.empty((10, c), np.int64)
+    scratch_i = np.empty((14, c), np.int64)
     scratch_f = np.empty((3, c), np.float32)
     scratch_c = np.empty(2049, np.int64)
+    cells = hp[0] * hp[1] * hp[2] if hp[11] != 0 else 1
+    table = np.empty(cells, np.int32)
+    for k in range(cells):
+        table[k] = -1
     for w in range(w0, targets.shape[0], step):
-        placement_world(targets[w], label[w], gt_boxes[w], gt_mask[w], voxel, scratch_i, scratch_f, scratch_c,
-                        out_f, out_i, w)
+        placement_world(targets[w], label[w], gt_boxes[w], gt_mask[w], voxel, hp, table, scratch_i, scratch_f,
+                        scratch_c, out_f, out_i, w)
 
 
 def _pool(size):
@@ -358,7 +403,22 @@ def _threads(num_worlds: int) -> int:
     return max(1, min(cores, num_worlds // MIN_WORLDS_PER_THREAD))
 
 
-def placement_block(targets, label, gt_boxes, gt_mask, voxel, *, threads: int | None = None):
+def _hash_params(grid, losers, capacity: int) -> np.ndarray:
+    """``i64[12]``: the kernel's hash grid (:func:`mdjax_kernels.instances.voxel_graph`) for
+    :func:`placement_world`: shape, log2 of each axis, quotient bits per axis, packed or not, loser slots,
+    and 1 (0 for no grid: every voxel holds its cell)."""
+    if grid is None:
+        return np.zeros(12, np.int64)
+    bits = [int(g).bit_length() - 1 for g in grid]
+    if any(1 << b != int(g) for b, g in zip(bits, grid)):
+        raise ValueError(f"grid: powers of two, got {grid}")
+    qbits = [max(10 - b, 0) for b in bits]
+    packed = sum(qbits) + int(capacity + 1).bit_length() <= 32
+    return np.array([*grid, *bits, *qbits, int(packed), int(losers), 1], np.int64)
+
+
+def placement_block(targets, label, gt_boxes, gt_mask, voxel, *, grid=None, losers: int = 0,
+                    threads: int | None = None):
     """:func:`mdjax.generative._placement` on the host: the :class:`~mdjax_kernels.instances.Placement`
     fields ``[W]`` as numpy arrays.
 
@@ -367,6 +427,10 @@ def placement_block(targets, label, gt_boxes, gt_mask, voxel, *, threads: int | 
       label: i32[W] queried label per world.
       gt_boxes: f32[W G 6]; gt_mask: bool[W G] (which boxes count for ``d``).
       voxel: the instance voxel edge (rounded to float32, as the kernel sees it).
+      grid, losers: the kernel's hash grid and loser slots (:func:`mdjax.generative.sizes_of`): the
+        labels that order exactly tied components, and ``aliased`` where more than ``losers`` points
+        lose their cell, are then the kernel's with those sizes. None: no grid (no point loses its cell;
+        ``aliased`` only for an extent beyond 1021 voxels).
       threads: worlds shared out over this many threads (nogil, on a process-wide pool; None:
         :data:`THREADS`, at least :data:`MIN_WORLDS_PER_THREAD` worlds each); the same results.
 
@@ -381,7 +445,8 @@ def placement_block(targets, label, gt_boxes, gt_mask, voxel, *, threads: int | 
     w = targets.shape[0]
     out_f = np.empty((w, 4), np.float32)
     out_i = np.empty((w, 6), np.int32)
-    args = (targets, label, gt_boxes, gt_mask, np.float32(voxel), out_f, out_i)
+    args = (targets, label, gt_boxes, gt_mask, np.float32(voxel), _hash_params(grid, losers, targets.shape[1]),
+            out_f, out_i)
     n = _threads(w) if threads is None else max(1, min(int(threads), w))
     if n == 1:
         _block_worker(*args, 0, 1)

@@ -435,16 +435,13 @@ def _placement_twin(backend: str):
     return instances_numba
 
 
-def _twin_block(twin, rows, label, gt_boxes, gt_mask, voxel) -> Placement:
-    """:func:`_placement` of one block by the host twin (numpy :class:`Placement` ``[W]``). The twin has no
-    hash grid, so it is ``aliased`` only where the kernel is whatever its grid, an extent beyond 1021
-    voxels on some axis: the error :func:`_grow_sizes` raises for it."""
-    out = Placement(*twin.placement_block(rows, np.asarray(label), np.asarray(gt_boxes), np.asarray(gt_mask),
-                                          np.float32(np.asarray(voxel))))
-    if out.aliased.any():
-        validate.fail("worlds", "target points spanning at most 1021 instance voxels per axis",
-                      f"{int(np.max(out.extent))} voxels")
-    return out
+def _twin_block(twin, args, voxel, *, grid, losers) -> Placement:
+    """:func:`_placement` of one block (``args``: its rows, labels, GT boxes and mask) by the host twin, with
+    the kernel's hash grid and loser slots (they decide the labels that order exact ties, and
+    ``aliased``): numpy :class:`Placement` ``[W]``, the kernel's bits."""
+    rows, label, gt_boxes, gt_mask = (np.asarray(a) for a in args)
+    return Placement(*twin.placement_block(rows, label, gt_boxes, gt_mask, np.float32(np.asarray(voxel)),
+                                           grid=grid, losers=losers))
 
 
 class _Buffers:
@@ -459,9 +456,8 @@ class _Buffers:
 
     ``backend`` (:data:`PLACEMENT_BACKENDS`; None: :data:`PLACEMENT_BACKEND`): on the CPU backend the
     blocks are placed by the compiled host twin (:mod:`mdjax_kernels.instances_numba`), the same bits
-    as the kernel (``tests/test_instances_numba.py``; the one exception, exactly tied components where
-    the kernel's hash grid wrapped, is in that module's docstring); the jitted kernel with ``"jax"``
-    and on accelerators."""
+    as the kernel (``tests/test_instances_numba.py``); the jitted kernel with ``"jax"`` and on
+    accelerators."""
 
     def __init__(self, backend: str | None = None):
         self.backend = PLACEMENT_BACKEND if backend is None else backend
@@ -475,9 +471,9 @@ class _Buffers:
         (:func:`placement_block`; with ``mesh``, each block split over its devices), each block at its own
         capacity. A block without any target row is not run: its result is :func:`empty_placement`'s, the
         kernel's for it. With the compiled host twin (:attr:`backend`, :func:`_placement_twin`) each block
-        is placed on the host instead, at the same capacity (``used`` counts the same blocks; the hash
-        grid and loser list are not used, so :data:`_PLACEMENT_SIZES` does not change), with or without
-        ``mesh`` (one process: the mesh only splits the XLA work)."""
+        is placed on the host instead, with or without ``mesh`` (one process: the mesh only splits the
+        XLA work), at the same capacity and sizes, reporting the same aliasing (so ``used`` counts the
+        same blocks and :data:`_PLACEMENT_SIZES` grows as with the kernel)."""
         pts = np.asarray(points)
         t, n, m = pts.shape[:3]
         w = t * n
@@ -504,16 +500,15 @@ class _Buffers:
             cap = _target_capacity(counts)
             rows = _empty_rows(block, cap)
             _fill_rows(rows, flat, ids, lo, count, mask)
-            if twin is not None:
-                out = _twin_block(twin, rows, lab[b:b + block], boxes[b:b + block], gmask[b:b + block], voxel)
-                self.used[cap] = self.used.get(cap, 0) + 1
-                for k, a in enumerate(out):
-                    parts[k][b:b + block] = a
-                continue
-            args = devices.put((rows, lab[b:b + block], boxes[b:b + block], gmask[b:b + block]), mesh)
+            args = (rows, lab[b:b + block], boxes[b:b + block], gmask[b:b + block])
+            if twin is None:
+                args = devices.put(args, mesh)
             while True:
                 grid, losers = sizes_of(cap)
-                out = devices.over_tasks(_placement, mesh, args, (voxel,), grid=grid, losers=losers)
+                if twin is not None:
+                    out = _twin_block(twin, args, voxel, grid=grid, losers=losers)
+                else:
+                    out = devices.over_tasks(_placement, mesh, args, (voxel,), grid=grid, losers=losers)
                 if not np.asarray(out.aliased).any():
                     break
                 _grow_sizes(cap, np.asarray(out.extent).reshape(-1, 3).max(axis=0))

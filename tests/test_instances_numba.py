@@ -4,8 +4,10 @@ for bit in every :class:`~mdjax_kernels.instances.Placement` field (NaN centres 
 included): seeded random blocks (several instances, touching and diagonal voxels, points on voxel
 boundaries, negative coordinates, empty and one-point worlds, other labels and padding between the
 targets, masked GT boxes), hypothesis worlds on a half-voxel lattice, planted ties (the centre distance
-and the slot labels decide), the FMA order of the kernel's sums, real scans and the benchmark rooms;
-and the end-to-end statistics of :func:`mdjax.generative.per_sample_statistics` with either backend."""
+and the slot labels decide, also where the kernel's hash grid wraps and its losers relabel a component,
+packed and unpacked tables), the FMA order of the kernel's sums, real scans and the benchmark rooms;
+the same aliasing, blocks and size growth in :class:`mdjax.generative._Buffers`; and the end-to-end
+statistics of :func:`mdjax.generative.per_sample_statistics` with either backend."""
 
 from __future__ import annotations
 
@@ -26,15 +28,22 @@ from mdjax_kernels import instances_numba as IN  # noqa: E402
 VOXEL = 0.1
 
 
+def sizes(targets, grid=None, losers=None):
+    """The hash grid and loser slots of a block (by default the first ones of its capacity)."""
+    return grid or G._grid_for(targets.shape[1]), losers or G.LOSER_SLOTS
+
+
 def kernel(targets, label, boxes, mask, *, grid=None, losers=None) -> Placement:
-    """The jitted kernel on a block (the grid and loser list :func:`mdjax.generative.sizes_of` gives)."""
-    g, l = G._grid_for(targets.shape[1]), G.LOSER_SLOTS
-    out = G._placement(targets, label, boxes, mask, jnp.float32(VOXEL), grid=grid or g, losers=losers or l)
+    """The jitted kernel on a block."""
+    g, l = sizes(targets, grid, losers)
+    out = G._placement(targets, label, boxes, mask, jnp.float32(VOXEL), grid=g, losers=l)
     return Placement(*(np.asarray(a) for a in out))
 
 
-def twin(targets, label, boxes, mask) -> Placement:
-    return Placement(*IN.placement_block(targets, label, boxes, mask, np.float32(VOXEL)))
+def twin(targets, label, boxes, mask, *, grid=None, losers=None, **kw) -> Placement:
+    """The host twin on a block, with the kernel's sizes (``grid=False``: none)."""
+    g, l = (None, 0) if grid is False else sizes(targets, grid, losers)
+    return Placement(*IN.placement_block(targets, label, boxes, mask, np.float32(VOXEL), grid=g, losers=l, **kw))
 
 
 def assert_same(a: Placement, b: Placement, where=""):
@@ -48,10 +57,10 @@ def assert_same(a: Placement, b: Placement, where=""):
             np.testing.assert_array_equal(x, y, err_msg=f"{where} {name}")
 
 
-def check(targets, label, boxes, mask, where="", **sizes) -> Placement:
-    ref = kernel(targets, label, boxes, mask, **sizes)
+def check(targets, label, boxes, mask, where="", **kw) -> Placement:
+    ref = kernel(targets, label, boxes, mask, **kw)
     assert not ref.aliased.any(), "the test needs a kernel result that is valid"
-    got = twin(targets, label, boxes, mask)
+    got = twin(targets, label, boxes, mask, **kw)
     assert_same(got, ref, where)
     return got
 
@@ -180,11 +189,11 @@ def test_planted_ties_go_to_the_component_with_the_smaller_label():
     assert list(got.centre[:, 0] < 0) == [max(a) < max(b) for a, b in cases]
 
 
-def test_a_tie_where_the_kernels_grid_wraps_is_the_documented_difference():
-    """The one documented difference (module docstring): a third component wraps onto a tied
-    component's hash cell and wins it, so that component's points become the kernel's losers, each
-    labelled by its own slot; the kernel then orders the tie by the smallest slot and takes the other
-    centre. The twin's choice is the kernel's with a grid where nothing wraps."""
+def test_a_tie_where_the_kernels_grid_wraps_follows_the_kernels_losers():
+    """A third component wraps onto a tied component's hash cell and wins it, so that component's points
+    become the kernel's losers, each labelled by its own slot: the kernel then orders the tie by the
+    smallest slot and takes the other centre than with a grid where nothing wraps. The twin, given the
+    same grid, follows the kernel in both; without a grid it is the non-wrapping kernel."""
     t = np.zeros((1, 64, 4), np.float32)
     t[..., 3] = -1
     t[0, [0, 3]] = (-0.47, 0.55, 0.55, 3)   # A: voxel (-5, 5, 5), slots 0 and 3 (label 3 without losers)
@@ -193,11 +202,31 @@ def test_a_tie_where_the_kernels_grid_wraps_is_the_documented_difference():
     lab = np.full(1, 3, np.int32)
     boxes = np.array([[[-1.0, 0.0, 0.0, 1.0, 1.1, 1.1]]], np.float32)
     mask = np.ones((1, 1), bool)
-    big = check(t, lab, boxes, mask, grid=(64, 64, 16))          # nothing wraps: the same bits
+    big = check(t, lab, boxes, mask, grid=(64, 64, 16))          # nothing wraps
     assert big.centre[0, 0] == np.float32(0.47)                  # B (label 2 < 3)
-    wrapped = kernel(t, lab, boxes, mask, grid=DEFAULT_GRID, losers=64)
-    assert not wrapped.aliased.any() and wrapped.centre[0, 0] == np.float32(-0.47)   # A (losers 0, 3)
-    assert_same(twin(t, lab, boxes, mask), big)
+    wrapped = check(t, lab, boxes, mask, grid=DEFAULT_GRID, losers=64)
+    assert wrapped.centre[0, 0] == np.float32(-0.47)             # A (losers 0 and 3)
+    assert_same(twin(t, lab, boxes, mask, grid=False), big)
+    # one loser slot for two losing points: aliased, as the kernel reports it
+    assert kernel(t, lab, boxes, mask, grid=DEFAULT_GRID, losers=1).aliased[0]
+    assert twin(t, lab, boxes, mask, grid=DEFAULT_GRID, losers=1).aliased[0]
+
+
+def test_unpacked_hash_tables_follow_the_kernel():
+    """A capacity whose slot bits and quotient bits do not fit 32 bits together: the kernel's table holds
+    slots only (the voxel of a cell's largest slot wins it); random wrapping worlds and the planted tie."""
+    grid = (2, 4, 2)
+    assert not IN._hash_params(grid, 64, 64)[9] and IN._hash_params((4, 4, 2), 64, 64)[9]   # 26 + 7 > 32
+    rng = np.random.default_rng(13)
+    for _ in range(3):
+        check(*random_block(rng, 32, 64, spread=2.0), grid=grid, losers=64)
+    t = np.zeros((1, 64, 4), np.float32)
+    t[..., 3] = -1
+    t[0, [0, 3]] = (-0.47, 0.55, 0.55, 3)
+    t[0, [1, 2]] = (0.47, 0.55, 0.55, 3)
+    t[0, 4] = (2.75, 0.55, 0.55, 3)
+    check(t, np.full(1, 3, np.int32), np.array([[[-1.0, 0.0, 0.0, 1.0, 1.1, 1.1]]], np.float32),
+          np.ones((1, 1), bool), grid=grid, losers=64)
 
 
 def test_the_twin_compacts_like_the_kernel_on_raw_worlds():
@@ -313,7 +342,7 @@ def test_end_to_end_statistics_are_the_same_with_either_backend(monkeypatch, d_t
     assert out["auto"]["detected"].any() and np.isfinite(out["auto"]["d"]).any()
 
 
-def test_buffers_with_the_twin_count_the_same_blocks(monkeypatch):
+def test_buffers_with_the_twin_count_the_same_blocks_and_grow_the_same_sizes():
     from tests.test_generative_targets import context, with_label, worlds
 
     rng = np.random.default_rng(5)
@@ -321,15 +350,16 @@ def test_buffers_with_the_twin_count_the_same_blocks(monkeypatch):
     counts[1, :3] = [0, 700, 65]
     pts, label = worlds(rng, t=4, n=40, counts=counts.tolist(), m=1000)
     ctx = with_label(context(4), label)
+    pts[0, :4, 200:300, :2] *= 8.0        # targets spanning far more voxels than the grid: losers, growth
     res = {}
     for backend in ("jax", "numba"):
+        G._PLACEMENT_SIZES.clear()
         buffers = G._Buffers(backend=backend)
-        res[backend] = (buffers.placement(pts, ctx, jnp.float32(VOXEL), False), dict(buffers.used))
+        out = buffers.placement(pts, ctx, jnp.float32(VOXEL), False)
+        res[backend] = (out, dict(buffers.used), dict(G._PLACEMENT_SIZES))
     assert res["jax"][1] == res["numba"][1]
+    assert res["jax"][2] == res["numba"][2]
     assert_same(res["numba"][0], res["jax"][0])
-    sizes = dict(G._PLACEMENT_SIZES)
-    G._Buffers(backend="numba").placement(pts, ctx, jnp.float32(VOXEL), False)
-    assert G._PLACEMENT_SIZES == sizes                   # the twin grows nothing
 
 
 def test_an_extent_beyond_the_packed_range_fails_as_with_the_kernel():
