@@ -262,14 +262,15 @@ def placement_world(targets, label, gt_boxes, gt_mask, voxel, hp, table, scratch
             ucount[nv - 1] += 1
         pvox[k] = nv - 1
     # 3b. the kernel's node labels: a voxel that holds its hash cell is labelled by its largest slot, the
-    # points of one that lost it (the loser list) each by their own, so the voxel by its smallest slot
-    if hp[11] != 0:
+    # points of one that lost it (the loser list) each by their own, so the voxel by its smallest slot;
+    # only where some axis spans more voxels than the grid (else no two voxels share a cell)
+    if hp[11] != 0 and (e0 > hp[0] or e1 > hp[1] or e2 > hp[2]):
         gx, gy, gz = hp[0], hp[1], hp[2]
         for v in range(nv):
-            kk = ukey[v]
-            r2 = (kk % sz) & 1023                  # rel + 1 per axis: the kernel's r1
-            r1 = ((kk // sz) % sy) & 1023
-            r0 = (kk // (sy * sz)) & 1023
+            k = umin[v]
+            r0 = (vx[k, 0] - vmin0 + 1) & 1023     # rel + 1 per axis: the kernel's r1
+            r1 = (vx[k, 1] - vmin1 + 1) & 1023
+            r2 = (vx[k, 2] - vmin2 + 1) & 1023
             ucell[v] = ((r0 & (gx - 1)) * gy + (r1 & (gy - 1))) * gz + (r2 & (gz - 1))
             if hp[9] != 0:   # packed (quotient, slot + 1): the largest quotient wins the cell
                 uscore[v] = (((r0 >> hp[3]) << (hp[7] + hp[8])) | ((r1 >> hp[4]) << hp[8])) | (r2 >> hp[5])
