@@ -7,10 +7,11 @@ per slot); here one world is an LSD radix sort of its voxel keys, one sweep over
 for the 13 forward neighbours (four monotone row pointers, a union-find), and one pass for the boxes;
 the worlds of a block are shared out over the cores (nogil workers on a thread pool, world ``w`` on
 thread ``w mod threads``: the results do not depend on the thread count). bench_metrics' rooms
-(capacity 512, ~500 target points and ~385 voxels per world, this 2-core machine, loaded): the kernel
-~375 us per world on one thread, the twin ~45 us on one thread and ~30 us on two; ``eval gen``'s whole
-placement (target extraction included, ``--tasks 16``) 194 -> 37 us per sample. A fresh numba cache
-compiles it in ~9 s (cached: ~0.3 s), like :mod:`mdjax_kernels.search_numba`'s ~6 s.
+(capacity 512, ~500 target points and ~385 voxels per non-empty world; a 2-core machine shared with
+other jobs): the kernel ~375 us per world on one thread, the twin 45-53 us on one thread and 30-34 us
+on two; ``eval gen``'s whole placement (target extraction included, ``bench_metrics --tasks 16
+--jitted-kernel``) 194-205 -> 37-44 us per sample. A fresh numba cache compiles it in ~10 s (cached:
+~0.6 s for the first call), like :mod:`mdjax_kernels.search_numba`'s ~6 s.
 
 Same statistic, same bits (SPEC §4, :mod:`mdjax_kernels.instances`'s docstring), world by world:
 
