@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     ap.add_argument("--only", default=None, help="comma list of step names (metrics, chamfer, planner, eval_gen, "
                                                  "perception, quick_cold, quick_warm, full)")
     args = ap.parse_args(argv)
-    out = args.out
+    out = args.out.resolve()   # the steps run in the repository root
     if out.exists() and any(out.iterdir()):
         ap.error(f"--out: {out} exists and is not empty (each run gets a new directory)")
     out.mkdir(parents=True, exist_ok=True)
