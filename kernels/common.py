@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+
 import jax
 import jax.numpy as jnp
 
@@ -68,3 +70,24 @@ def safe_norm(x, *, axis=-1):
     sq = jnp.sum(x * x, axis=axis)
     nz = sq > 0
     return jnp.where(nz, jnp.sqrt(jnp.where(nz, sq, 1.0)), 0.0)
+
+
+#: Values of a ``backend`` argument that picks between a jitted kernel and its compiled host twin (numba):
+#: ``"auto"`` the twin on the CPU backend when numba is installed, else the kernel; ``"jax"`` always the
+#: kernel; ``"numba"`` always the twin. Both give the same bits (each twin's tests).
+TWIN_BACKENDS = ("auto", "jax", "numba")
+
+
+def host_twin(backend: str, module: str):
+    """Host helper: the twin module ``mdjax_kernels.<module>`` when ``backend`` resolves to it, else None (a
+    ValueError names a bad value; ``"numba"`` without numba raises the ImportError)."""
+    if backend not in TWIN_BACKENDS:
+        raise ValueError(f"backend: one of {TWIN_BACKENDS}, got {backend!r}")
+    if backend == "jax" or (backend == "auto" and jax.default_backend() != "cpu"):
+        return None
+    try:
+        return importlib.import_module(f"mdjax_kernels.{module}")
+    except ImportError:
+        if backend == "numba":
+            raise
+        return None

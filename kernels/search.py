@@ -57,6 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mdjax_kernels import bitset
+from mdjax_kernels.common import TWIN_BACKENDS, host_twin
 
 WORD = bitset.WORD
 
@@ -104,22 +105,12 @@ full_bits_np = bitset.full_np
 #: Values of ``backend`` in :func:`greedy_search` and :func:`adjacency`: ``"auto"`` is the compiled
 #: host twin (:mod:`mdjax_kernels.search_numba`) on the CPU backend when numba is installed, else the
 #: jitted kernel; both give the same bits.
-BACKENDS = ("auto", "jax", "numba")
+BACKENDS = TWIN_BACKENDS
 
 
 def _host_twin(backend: str):
     """The numba module when ``backend`` resolves to it, else None (a ValueError names a bad value)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend: one of {BACKENDS}, got {backend!r}")
-    if backend == "jax" or (backend == "auto" and jax.default_backend() != "cpu"):
-        return None
-    try:
-        from mdjax_kernels import search_numba
-    except ImportError:
-        if backend == "numba":
-            raise
-        return None
-    return search_numba
+    return host_twin(backend, "search_numba")
 
 
 def adjacency(edges: np.ndarray, *, num_nodes: int, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:

@@ -64,7 +64,7 @@ from mdjax_kernels import energy as energy_k
 from mdjax_kernels import opr as opr_k
 from mdjax_kernels import semantic as semantic_k
 from mdjax_kernels.events import pad_polygon
-from mdjax_kernels.common import PAD_LABEL
+from mdjax_kernels.common import PAD_LABEL, TWIN_BACKENDS, host_twin
 from mdjax_kernels.instances import CPU_MAP_BATCH, DEFAULT_GRID, LOSER_SLOTS, Placement, placement_batch
 from mdjax import bounds, devices, trace_cache, validate
 from mdjax.estimators import _coverage_jit
@@ -415,24 +415,14 @@ def _grow_sizes(capacity: int, extent) -> None:
 #: Values of :class:`_Buffers`' ``backend``: ``"auto"`` places on the host with the compiled twin
 #: (:mod:`mdjax_kernels.instances_numba`) on the CPU backend when numba is installed, else with the
 #: jitted kernel (:func:`_placement`); ``"jax"`` always the kernel, ``"numba"`` always the twin.
-PLACEMENT_BACKENDS = ("auto", "jax", "numba")
+PLACEMENT_BACKENDS = TWIN_BACKENDS
 #: The backend of a :class:`_Buffers` made without one (what :func:`per_sample_statistics` uses).
 PLACEMENT_BACKEND = "auto"
 
 
 def _placement_twin(backend: str):
     """The numba twin's module when ``backend`` resolves to it, else None (a ValueError names a bad value)."""
-    if backend not in PLACEMENT_BACKENDS:
-        raise ValueError(f"backend: one of {PLACEMENT_BACKENDS}, got {backend!r}")
-    if backend == "jax" or (backend == "auto" and jax.default_backend() != "cpu"):
-        return None
-    try:
-        from mdjax_kernels import instances_numba
-    except ImportError:
-        if backend == "numba":
-            raise
-        return None
-    return instances_numba
+    return host_twin(backend, "instances_numba")
 
 
 def _twin_block(twin, args, voxel, *, grid, losers) -> Placement:
