@@ -78,7 +78,7 @@ def safe_norm(x, *, axis=-1):
 TWIN_BACKENDS = ("auto", "jax", "numba")
 
 
-def host_twin(backend: str, module: str):
+def host_twin(backend: str, *, module: str):
     """Host helper: the twin module ``mdjax_kernels.<module>`` when ``backend`` resolves to it, else None (a
     ValueError names a bad value; ``"numba"`` without numba raises the ImportError)."""
     if backend not in TWIN_BACKENDS:

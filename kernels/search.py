@@ -110,7 +110,7 @@ BACKENDS = TWIN_BACKENDS
 
 def _host_twin(backend: str):
     """The numba module when ``backend`` resolves to it, else None (a ValueError names a bad value)."""
-    return host_twin(backend, "search_numba")
+    return host_twin(backend, module="search_numba")
 
 
 def adjacency(edges: np.ndarray, *, num_nodes: int, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:

@@ -422,7 +422,7 @@ PLACEMENT_BACKEND = "auto"
 
 def _placement_twin(backend: str):
     """The numba twin's module when ``backend`` resolves to it, else None (a ValueError names a bad value)."""
-    return host_twin(backend, "instances_numba")
+    return host_twin(backend, module="instances_numba")
 
 
 def _twin_block(twin, args, voxel, *, grid, losers) -> Placement:
