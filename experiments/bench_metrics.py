@@ -306,7 +306,7 @@ def main(argv=None):
 
     cham = measure(args.chamfer_samples, args.points, args.points, 0) if args.chamfer_samples > 0 else {}
     ours_e2e = t_ours_place + t_ours_stats
-    sizes = G._PLACEMENT_SIZES   # filled by the jitted kernel only (the host twin has no hash grid)
+    sizes = G._PLACEMENT_SIZES   # the hash grid per capacity (either backend: the twin follows the kernel's sizes)
     top = max(sizes) if sizes else max(buffers.used, default=None)
     ref_e2e = t_ref_place + t_ref_stats
     fig = {
