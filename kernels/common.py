@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import importlib
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -91,3 +94,36 @@ def host_twin(backend: str, *, module: str):
         if backend == "numba":
             raise
         return None
+
+
+#: ``[pid, ThreadPoolExecutor | None, its threads]``: :func:`on_threads`' process-wide pool.
+_POOL = [0, None, 0]
+_POOL_LOCK = threading.Lock()
+
+
+def _pool(size: int) -> ThreadPoolExecutor:
+    """A thread pool of at least ``size`` threads, made again after a fork (a forked child has none of its
+    parent's threads) or when more threads are needed."""
+    with _POOL_LOCK:
+        pid, pool, most = _POOL
+        if pool is None or pid != os.getpid() or most < size:
+            if pool is not None and pid == os.getpid():
+                pool.shutdown(wait=False)
+            pool = ThreadPoolExecutor(max_workers=size, thread_name_prefix="mdjax-host")
+            _POOL[:] = [os.getpid(), pool, size]
+        return pool
+
+
+def on_threads(worker, args, *, threads: int) -> None:
+    """Host helper: ``worker(*args, w, threads)`` for every ``w < threads``, ``w = 0`` on the calling thread
+    and the others on a process-wide pool (for nogil numba workers writing disjoint outputs, as the
+    placement twin and the perception kernels do); returns when all are done, re-raising a worker's error."""
+    if threads <= 1:
+        worker(*args, 0, 1)
+        return
+    futures = [_pool(threads - 1).submit(worker, *args, w, threads) for w in range(1, threads)]
+    try:
+        worker(*args, 0, threads)
+    finally:
+        for f in futures:
+            f.result()

@@ -55,13 +55,13 @@ those as its own overload, which made a fresh checkout's first call slow (:mod:`
 from __future__ import annotations
 
 import os
-import threading
-from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
 from numba.core import types
 from numba.extending import intrinsic
+
+from mdjax_kernels.common import on_threads
 
 #: The kernel's ``_MAX_EXTENT``: more voxels than this along an axis is reported as ``aliased``.
 MAX_EXTENT = 1021
@@ -74,9 +74,6 @@ _NAN = np.float32(np.nan)
 THREADS: int | None = None
 #: Fewest worlds per thread (a smaller block runs on fewer threads: a hand-off costs ~10-50 us).
 MIN_WORLDS_PER_THREAD = 8
-#: ``[pid, ThreadPoolExecutor | None, its threads]`` (guarded by ``_POOL_LOCK``).
-_POOL = [0, None, 0]
-_POOL_LOCK = threading.Lock()
 
 
 @intrinsic
@@ -390,16 +387,6 @@ def _block_worker(targets, label, gt_boxes, gt_mask, voxel, hp, out_f, out_i, w0
                         scratch_c, out_f, out_i, w)
 
 
-def _pool(size):
-    """A thread pool of at least ``size`` threads, made again after a fork or when more are needed."""
-    with _POOL_LOCK:
-        pid, pool, most = _POOL
-        if pool is None or pid != os.getpid() or most < size:
-            pool = ThreadPoolExecutor(max_workers=size, thread_name_prefix="placement")
-            _POOL[:] = [os.getpid(), pool, size]
-        return pool
-
-
 def _threads(num_worlds: int) -> int:
     cores = THREADS or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
     return max(1, min(cores, num_worlds // MIN_WORLDS_PER_THREAD))
@@ -450,14 +437,6 @@ def placement_block(targets, label, gt_boxes, gt_mask, voxel, *, grid=None, lose
     args = (targets, label, gt_boxes, gt_mask, np.float32(voxel), _hash_params(grid, losers, targets.shape[1]),
             out_f, out_i)
     n = _threads(w) if threads is None else max(1, min(int(threads), w))
-    if n == 1:
-        _block_worker(*args, 0, 1)
-    else:
-        futures = [_pool(n - 1).submit(_block_worker, *args, k, n) for k in range(1, n)]
-        try:
-            _block_worker(*args, 0, n)
-        finally:
-            for f in futures:
-                f.result()
+    on_threads(_block_worker, args, threads=n)
     return (out_f[:, 0].copy(), out_f[:, 1:4].copy(), out_i[:, 0] > 0, out_i[:, 1].copy(), out_i[:, 0].copy(),
             out_i[:, 2:5].copy(), out_i[:, 5] != 0)

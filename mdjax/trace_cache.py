@@ -130,15 +130,13 @@ def _leaf_sig(x):
     call cannot be cached. Read from the array's abstract value (``x.aval``: ~0.1 us, where ``x.dtype``
     of a jax.Array costs ~6 us and this runs for every leaf of every call)."""
     tracer, array, single, host, _, _ = _TYPES or _types()
+    if isinstance(x, tracer):
+        return None   # inside an outer trace
     if isinstance(x, array):
-        if isinstance(x, tracer):
-            return None   # inside an outer trace
         if type(x.sharding) is not single and len(x.sharding.device_set) > 1:
             return None   # split over devices: the key holds no sharding, so such a call is not cached
         a = x.aval
         return (a.shape, a.dtype, bool(a.weak_type))
-    if isinstance(x, tracer):
-        return None
     if isinstance(x, host):
         return (x.shape, x.dtype, False)
     if isinstance(x, (bool, int, float, complex)):

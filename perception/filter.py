@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from mdjax.validate import fail
+from mdjax_kernels.common import on_threads
 from perception import outliers
 from perception.pack import Cloud
 
@@ -126,7 +127,7 @@ def voxel_downsample(cloud: Cloud, *, voxel: float) -> Cloud:
     span = float(cloud.num_samples) * nl * float(ext[0]) * float(ext[1]) * float(ext[2])
     if not span < 2.0 ** 62:
         return voxel_downsample_torch(cloud, voxel=voxel)
-    with outliers._PARALLEL_LOCK:  # guards outliers' thread pool
+    with outliers._PARALLEL_LOCK:  # guards outliers' scratch buffers
         out_xyz, out_key = _voxel_centroids(xyz, label, sample, q, qmin, ext, nl, cloud.num_samples)
     rest = torch.from_numpy(out_key) // int(ext[0] * ext[1] * ext[2])
     return Cloud(torch.from_numpy(out_xyz), rest % nl, rest // nl, cloud.num_samples)
@@ -191,10 +192,10 @@ def _voxel_centroids(xyz, label, sample, q, lo, ext, nl, num_samples):
     sums are ``((0 + x_first) + ...) + x_last`` as ``index_add_`` adds them, then divided by the count.
 
     The per-sample sorts and means run on ``numba.get_num_threads()`` threads, thread ``w`` taking
-    samples ``w, w + threads, ...`` (:func:`perception.outliers._on_threads`; the values do not depend
+    samples ``w, w + threads, ...`` (:func:`mdjax_kernels.common.on_threads`; the values do not depend
     on the thread count). Plain nogil kernels rather than one ``parallel=True`` kernel, and arrays
     allocated here rather than in the kernels: the parfor kernel's first compile took ~7 s.
-    Call under ``outliers._PARALLEL_LOCK`` (it guards the thread pool).
+    Call under ``outliers._PARALLEL_LOCK`` (as the outlier kernels are called).
     """
     n = xyz.shape[0]
     span = nl * ext[0] * ext[1] * ext[2]
@@ -210,12 +211,12 @@ def _voxel_centroids(xyz, label, sample, q, lo, ext, nl, num_samples):
     nxt, kn = np.empty(n, np.int64), np.empty(n, np.int64)
     ucount = np.zeros(num_samples + 1, np.int64)
     threads = min(numba.get_num_threads(), max(num_samples, 1))
-    outliers._on_threads(_voxel_sort_worker, threads, (start, cur, kc, nxt, kn, passes, width, mask, ucount))
+    on_threads(_voxel_sort_worker, (start, cur, kc, nxt, kn, passes, width, mask, ucount), threads=threads)
     np.cumsum(ucount, out=ucount)
     u = int(ucount[num_samples])
     out = np.zeros((u, 3), np.float32)
     ukey = np.empty(u, np.int64)
-    outliers._on_threads(_voxel_mean_worker, threads, (xyz, start, cur, kc, ucount, span, out, ukey))
+    on_threads(_voxel_mean_worker, (xyz, start, cur, kc, ucount, span, out, ukey), threads=threads)
     return out, ukey
 
 

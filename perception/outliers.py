@@ -57,24 +57,23 @@ from __future__ import annotations
 
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
 import open3d as o3d
 
 from mdjax.validate import fail
+from mdjax_kernels.common import on_threads
 from perception._sortnet import WIDTH, sort32
 
 # numba's default OpenMP threading layer calls omp_set_num_threads on the libgomp that torch
 # shares: after one parallel call torch.get_num_threads() went from 1 to 2 (measured), which
 # changes every later torch stage and Open3D's OpenMP loops. The workqueue layer has its own
 # threads; it is not re-entrant, so any parallel=True call must hold _PARALLEL_LOCK (there is none
-# left: perception.filter's voxel kernels also run on _on_threads). The lock guards _SCRATCH and
-# _POOL. NUMBA_THREADING_LAYER in the environment still wins. This module's own kernels are not
+# left: perception.filter's voxel kernels also run on on_threads). The lock guards _SCRATCH. NUMBA_THREADING_LAYER in the environment still wins. This module's own kernels are not
 # parallel=True (parfor doubled the
 # search kernel's first compile, 27 s against 12 s): plain nogil kernels, one call per thread, on
-# Python threads (_on_threads). The kernels also fill and copy arrays element by element rather than
+# Python threads (mdjax_kernels.common.on_threads). The kernels also fill and copy arrays element by element rather than
 # by row or slice assignment, .copy(), np.zeros or np.arange: each of those compiles its own numba
 # overload on first use (a row assignment also its shape-mismatch message code, numba's string
 # functions), ~2.5 s of a fresh checkout's first call together.
@@ -84,8 +83,6 @@ _PARALLEL_LOCK = threading.Lock()
 #: largest scratch buffer kept between calls (bytes).
 SCRATCH_BYTES = 256 << 20
 _SCRATCH = [np.empty(0)]
-#: ``[pid, ThreadPoolExecutor | None, its threads]``: :func:`_on_threads`'s pool (held under ``_PARALLEL_LOCK``).
-_POOL = [0, None, 0]
 
 #: values of ``LiftSettings.outlier_backend``.
 BACKENDS = ("grid", "open3d")
@@ -217,40 +214,13 @@ def mean_knn_distances(xyz: np.ndarray, bounds: np.ndarray, k: int) -> np.ndarra
         sx = _scratch(LEVELS * n * 3).reshape(LEVELS, -1, 3)
         order = np.empty(n, np.int64)
         queries = np.empty(n, np.int64)
-        _on_threads(_bin_worker, min(threads, max(ns, 1)),
-                    (xyz, bounds, lo, edges, dims, nlev, soff, sx, starts, order, queries))
+        on_threads(_bin_worker, threads=min(threads, max(ns, 1)),
+                   args=(xyz, bounds, lo, edges, dims, nlev, soff, sx, starts, order, queries))
         out = np.empty(n)
-        _on_threads(_knn_worker, min(threads, max(tasks.shape[0], 1)),
-                    (sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims, nlev, k, SPAN, GROWTH,
-                     max(mx, WIDTH) + 1, out))
+        on_threads(_knn_worker, threads=min(threads, max(tasks.shape[0], 1)),
+                   args=(sx, starts, soff, order, queries, bounds, tasks, lo, edges, dims, nlev, k, SPAN, GROWTH,
+                         max(mx, WIDTH) + 1, out))
         return out
-
-
-def _on_threads(worker, threads, args):
-    """``worker(*args, w, threads)`` for ``w < threads``: ``w = 0`` on the calling thread, the others on
-    :data:`_POOL`'s threads (the workers release the GIL and write disjoint outputs)."""
-    if threads <= 1:
-        worker(*args, 0, 1)
-        return
-    pool = _pool(threads - 1)
-    futures = [pool.submit(worker, *args, w, threads) for w in range(1, threads)]
-    try:
-        worker(*args, 0, threads)
-    finally:
-        for f in futures:
-            f.result()
-
-
-def _pool(size):
-    """A thread pool of at least ``size`` threads, made again after a fork (a forked child has none of
-    its parent's threads) or when more threads are needed."""
-    pid, pool, most = _POOL
-    if pool is None or pid != os.getpid() or most < size:
-        if pool is not None and pid == os.getpid():
-            pool.shutdown(wait=False)
-        pool = ThreadPoolExecutor(max_workers=size, thread_name_prefix="outliers")
-        _POOL[:] = [os.getpid(), pool, size]
-    return pool
 
 
 def _scratch(size):

@@ -65,7 +65,7 @@ def _bounded_memory_maps():
     """A long-lived xdist worker accumulates XLA:CPU executables (each with its own code mappings) over
     hundreds of tests, and the kernel's limit is 65 530 maps per process: a session-11 rehearsal lost a
     worker in test_readme (cause not confirmed). After a module, past :data:`MAX_WORKER_MAPS` maps, the
-    executables are dropped as ``mdjax.reproduce.generation.drop_compiled`` does (results unchanged)."""
+    executables are dropped by ``mdjax.reproduce.generation.drop_compiled`` (results unchanged)."""
     yield
     try:
         with open("/proc/self/maps") as f:
@@ -73,9 +73,6 @@ def _bounded_memory_maps():
     except OSError:
         return
     if maps > MAX_WORKER_MAPS:
-        import gc
+        from mdjax.reproduce.generation import drop_compiled
 
-        import jax
-
-        jax.clear_caches()
-        gc.collect()
+        drop_compiled(force=True)
